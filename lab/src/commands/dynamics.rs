@@ -1,0 +1,10 @@
+//! `uuv-lab dynamics` (not built yet: placeholder so the command table compiles).
+
+/// Arguments of `uuv-lab dynamics`.
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+/// Runs the command.
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("uuv-lab dynamics is not built yet")
+}

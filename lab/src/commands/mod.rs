@@ -1,0 +1,11 @@
+//! One module per subcommand: argument parsing and wiring to the library, nothing else.
+
+pub mod dataset;
+pub mod dynamics;
+pub mod eval;
+pub mod infer;
+pub mod mission;
+pub mod plot;
+pub mod scenario;
+pub mod sonar;
+pub mod train;

@@ -1,0 +1,10 @@
+//! `uuv-lab scenario` (not built yet: placeholder so the command table compiles).
+
+/// Arguments of `uuv-lab scenario`.
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+/// Runs the command.
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("uuv-lab scenario is not built yet")
+}

@@ -1,0 +1,10 @@
+//! `uuv-lab train` (not built yet: placeholder so the command table compiles).
+
+/// Arguments of `uuv-lab train`.
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+/// Runs the command.
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("uuv-lab train is not built yet")
+}

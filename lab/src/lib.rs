@@ -1,0 +1,2 @@
+//! The offline lab: in-process missions, the expert, datasets, training, evaluation, figures
+//! and the inspection commands of `uuv-lab`.

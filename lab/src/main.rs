@@ -1,0 +1,67 @@
+//! `uuv-lab`: the offline lab's command line. Each subcommand is a thin shell over the
+//! library crates; see `uuv-lab <command> --help`.
+
+mod commands;
+
+use clap::{Parser, Subcommand};
+
+/// The offline lab of the UUV obstacle-avoidance runtime: inspection, missions, datasets,
+/// training and evaluation.
+#[derive(Debug, Parser)]
+#[command(name = "uuv-lab", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print the 80 sonar ranges seen from a pose in a scenario, as JSON.
+    Sonar(commands::sonar::Args),
+    /// Integrate a CSV of piecewise-constant thrust through the vehicle model.
+    Dynamics(commands::dynamics::Args),
+    /// Draw a scenario's map (obstacles, start, target) as a PNG.
+    Scenario(commands::scenario::Args),
+    /// Run the CNN on JSON lines from stdin, one decision per line.
+    Infer(commands::infer::Args),
+    /// Run one in-process mission and write its trace CSV and figure.
+    Mission(commands::mission::Args),
+    /// Generate a training dataset on seeded learning maps (expert labels, DAgger rounds).
+    Dataset(commands::dataset::Args),
+    /// Train the CNN on a dataset.
+    Train(commands::train::Args),
+    /// Evaluate a policy on random maps or a folder of scenarios (the paper's Table 1).
+    Eval(commands::eval::Args),
+    /// Draw the track and yaw figures of a runtime recording (MCAP).
+    Plot(commands::plot::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sonar(a) => commands::sonar::run(a),
+        Command::Dynamics(a) => commands::dynamics::run(a),
+        Command::Scenario(a) => commands::scenario::run(a),
+        Command::Infer(a) => commands::infer::run(a),
+        Command::Mission(a) => commands::mission::run(a),
+        Command::Dataset(a) => commands::dataset::run(a),
+        Command::Train(a) => commands::train::run(a),
+        Command::Eval(a) => commands::eval::run(a),
+        Command::Plot(a) => commands::plot::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the outermost context first, then each cause.
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

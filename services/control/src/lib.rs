@@ -1,0 +1,1 @@
+//! Heading and speed tracking at 10 Hz within the vehicle's actuator limits.

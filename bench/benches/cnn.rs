@@ -1,0 +1,2 @@
+//! Placeholder: the cnn benchmark is being written.
+fn main() {}

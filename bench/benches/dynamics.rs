@@ -1,0 +1,2 @@
+//! Placeholder: the dynamics benchmark is being written.
+fn main() {}

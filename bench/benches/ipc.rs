@@ -1,0 +1,2 @@
+//! Placeholder: the ipc benchmark is being written.
+fn main() {}

@@ -1,0 +1,2 @@
+//! Placeholder: the sonar benchmark is being written.
+fn main() {}

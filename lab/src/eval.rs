@@ -1,0 +1,525 @@
+//! Evaluation of a policy: the paper's statistical experiment (Table 1: random maps with 30 /
+//! 50 / 80 obstacles) and any folder of scenario files.
+//!
+//! Missions run in parallel with rayon, one mission per task, each mission single-threaded
+//! (the CNN takes its batch-1 path inside the mission loop), so a decision time is the time one
+//! core spent in the policy. The summary reports the paper's three columns (success, average
+//! decision time, average path cost) and what they hide: how the failures ended, how much and
+//! how often the policy turns, and how close it came to an obstacle.
+//!
+//! Metric definitions (also in docs/evaluation.md):
+//! - *success*: the mission ended `Reached`;
+//! - *decision time*: wall-clock nanoseconds of `decide()` per decision, measured by the mission
+//!   loop; the group figure is the mean over all decisions of all missions;
+//! - *path cost*: length of the travelled path, mean over the successful missions only;
+//! - *mean |yaw change|*: mean of `|yaw_delta_rad|` over all commands, degrees;
+//! - *yaw reversals per km*: sign changes between consecutive commands whose `|yaw_delta|` is at
+//!   least [`REVERSAL_DEADBAND_DEG`], summed over missions and divided by the kilometres travelled;
+//! - *closest approach*: the smallest hull-to-obstacle clearance seen (at every 10 Hz tick).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+/// Commands with a smaller `|yaw_delta|` are ignored when counting reversals: a policy that
+/// dithers by a fraction of a degree around straight ahead is not swinging.
+pub const REVERSAL_DEADBAND_DEG: f64 = 0.5;
+
+/// The paper's Table 1, for comparison in the written report: (obstacles, success %,
+/// average time-consumption ms, average path cost m).
+pub const PAPER_TABLE1: [(usize, f64, f64, f64); 3] =
+    [(30, 100.0, 142.66, 1006.5), (50, 99.0, 143.52, 1029.33), (80, 95.0, 145.36, 1051.17)];
+
+/// How a mission ended (the mission loop's outcome, in a serialisable form).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EndReason {
+    /// The vehicle reached the target circle.
+    Reached,
+    /// The hull touched an obstacle.
+    Collision,
+    /// The vehicle left the map.
+    OutOfMap,
+    /// The scenario's time limit passed first.
+    Timeout,
+}
+
+impl EndReason {
+    /// Lower-case label used in tables and file names.
+    pub fn label(self) -> &'static str {
+        match self {
+            EndReason::Reached => "reached",
+            EndReason::Collision => "collision",
+            EndReason::OutOfMap => "out_of_map",
+            EndReason::Timeout => "timeout",
+        }
+    }
+}
+
+/// What one mission contributes to the summary.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MissionMetrics {
+    /// Group the mission belongs to (e.g. `30 obstacles` or the scenario folder name).
+    pub group: String,
+    /// Scenario name (map seed for random maps).
+    pub scenario: String,
+    /// Number of obstacles on the map.
+    pub obstacles: usize,
+    /// Seed the map was generated from, if it is a random map.
+    pub map_seed: Option<u64>,
+    /// How the mission ended.
+    pub outcome: EndReason,
+    /// Simulated duration, seconds.
+    pub duration_s: f64,
+    /// Length of the travelled path, metres.
+    pub path_length_m: f64,
+    /// Number of decisions taken.
+    pub decisions: usize,
+    /// Mean decision time, nanoseconds.
+    pub mean_decision_ns: f64,
+    /// Largest decision time, nanoseconds.
+    pub max_decision_ns: u64,
+    /// Sum of `|yaw_delta|` over the commands, degrees.
+    pub sum_abs_yaw_delta_deg: f64,
+    /// Sign changes between consecutive significant yaw commands.
+    pub yaw_reversals: usize,
+    /// Smallest hull-to-obstacle clearance seen, metres.
+    pub min_clearance_m: f64,
+}
+
+/// Counts sign changes between consecutive commands with `|yaw_delta| >= deadband`.
+pub fn count_reversals(yaw_deltas_rad: &[f64], deadband_deg: f64) -> usize {
+    let deadband = deadband_deg.to_radians();
+    let mut last_sign = 0.0_f64;
+    let mut count = 0;
+    for &d in yaw_deltas_rad {
+        if d.abs() < deadband || !d.is_finite() {
+            continue;
+        }
+        let s = d.signum();
+        if last_sign != 0.0 && s != last_sign {
+            count += 1;
+        }
+        last_sign = s;
+    }
+    count
+}
+
+impl MissionMetrics {
+    /// Builds the metrics of one mission from its per-decision commands and timings.
+    pub fn from_parts(
+        group: &str,
+        scenario: &str,
+        obstacles: usize,
+        map_seed: Option<u64>,
+        outcome: EndReason,
+        duration_s: f64,
+        path_length_m: f64,
+        min_clearance_m: f64,
+        yaw_deltas_rad: &[f64],
+        decision_ns: &[u64],
+    ) -> Self {
+        let decisions = yaw_deltas_rad.len();
+        let mean_decision_ns = if decision_ns.is_empty() {
+            0.0
+        } else {
+            decision_ns.iter().map(|&n| n as f64).sum::<f64>() / decision_ns.len() as f64
+        };
+        MissionMetrics {
+            group: group.to_string(),
+            scenario: scenario.to_string(),
+            obstacles,
+            map_seed,
+            outcome,
+            duration_s,
+            path_length_m,
+            decisions,
+            mean_decision_ns,
+            max_decision_ns: decision_ns.iter().copied().max().unwrap_or(0),
+            sum_abs_yaw_delta_deg: yaw_deltas_rad.iter().map(|d| d.abs().to_degrees()).sum(),
+            yaw_reversals: count_reversals(yaw_deltas_rad, REVERSAL_DEADBAND_DEG),
+            min_clearance_m,
+        }
+    }
+}
+
+/// One row of the summary table: a group of missions (an obstacle count, or a scenario folder).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupSummary {
+    /// Group label.
+    pub group: String,
+    /// Obstacle count of the group when all its maps share one, else `None`.
+    pub obstacles: Option<usize>,
+    /// Missions run.
+    pub missions: usize,
+    /// Missions that reached the target.
+    pub reached: usize,
+    /// Missions that ended in a collision.
+    pub collisions: usize,
+    /// Missions that left the map.
+    pub out_of_map: usize,
+    /// Missions that ran out of time.
+    pub timeouts: usize,
+    /// `reached / missions`, percent.
+    pub success_pct: f64,
+    /// Mean decision time over all decisions, milliseconds.
+    pub mean_decision_ms: f64,
+    /// Largest single decision time, milliseconds.
+    pub max_decision_ms: f64,
+    /// Mean path length of the successful missions, metres (`None` when none succeeded).
+    pub mean_path_cost_m: Option<f64>,
+    /// Mean `|yaw change|` per decision over all decisions, degrees.
+    pub mean_abs_yaw_delta_deg: f64,
+    /// Yaw reversals per kilometre travelled (all missions).
+    pub yaw_reversals_per_km: f64,
+    /// Smallest clearance over all missions, metres.
+    pub min_clearance_m: f64,
+    /// Mean over missions of each mission's smallest clearance, metres.
+    pub mean_min_clearance_m: f64,
+}
+
+/// Summarises the missions of one group.
+pub fn summarize(group: &str, missions: &[&MissionMetrics]) -> GroupSummary {
+    let n = missions.len();
+    let count = |r: EndReason| missions.iter().filter(|m| m.outcome == r).count();
+    let reached = count(EndReason::Reached);
+    let decisions: usize = missions.iter().map(|m| m.decisions).sum();
+    let total_decision_ns: f64 =
+        missions.iter().map(|m| m.mean_decision_ns * m.decisions as f64).sum();
+    let ok: Vec<f64> = missions
+        .iter()
+        .filter(|m| m.outcome == EndReason::Reached)
+        .map(|m| m.path_length_m)
+        .collect();
+    let km: f64 = missions.iter().map(|m| m.path_length_m).sum::<f64>() / 1000.0;
+    let reversals: usize = missions.iter().map(|m| m.yaw_reversals).sum();
+    let obstacles = match missions.first() {
+        Some(first) if missions.iter().all(|m| m.obstacles == first.obstacles) => {
+            Some(first.obstacles)
+        }
+        _ => None,
+    };
+    GroupSummary {
+        group: group.to_string(),
+        obstacles,
+        missions: n,
+        reached,
+        collisions: count(EndReason::Collision),
+        out_of_map: count(EndReason::OutOfMap),
+        timeouts: count(EndReason::Timeout),
+        success_pct: if n == 0 { 0.0 } else { 100.0 * reached as f64 / n as f64 },
+        mean_decision_ms: if decisions == 0 {
+            0.0
+        } else {
+            total_decision_ns / decisions as f64 / 1e6
+        },
+        max_decision_ms: missions.iter().map(|m| m.max_decision_ns).max().unwrap_or(0) as f64 / 1e6,
+        mean_path_cost_m: if ok.is_empty() {
+            None
+        } else {
+            Some(ok.iter().sum::<f64>() / ok.len() as f64)
+        },
+        mean_abs_yaw_delta_deg: if decisions == 0 {
+            0.0
+        } else {
+            missions.iter().map(|m| m.sum_abs_yaw_delta_deg).sum::<f64>() / decisions as f64
+        },
+        yaw_reversals_per_km: if km > 0.0 { reversals as f64 / km } else { 0.0 },
+        min_clearance_m: missions.iter().map(|m| m.min_clearance_m).fold(f64::INFINITY, f64::min),
+        mean_min_clearance_m: if n == 0 {
+            0.0
+        } else {
+            missions.iter().map(|m| m.min_clearance_m).sum::<f64>() / n as f64
+        },
+    }
+}
+
+/// Groups missions by their `group` label (in order of first appearance) and summarises each.
+pub fn summarize_groups(missions: &[MissionMetrics]) -> Vec<GroupSummary> {
+    let mut order: Vec<&str> = Vec::new();
+    for m in missions {
+        if !order.contains(&m.group.as_str()) {
+            order.push(&m.group);
+        }
+    }
+    order
+        .iter()
+        .map(|g| {
+            let members: Vec<&MissionMetrics> = missions.iter().filter(|m| m.group == *g).collect();
+            summarize(g, &members)
+        })
+        .collect()
+}
+
+/// Everything an evaluation run measured, as written to `results.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Policy name as given on the command line (`cnn`, `expert`, a classical policy).
+    pub policy: String,
+    /// Model file, for the CNN policy.
+    pub model: Option<PathBuf>,
+    /// What was evaluated: `statistical` or the scenario folder.
+    pub source: String,
+    /// Worker threads that ran missions in parallel.
+    pub threads: usize,
+    /// Wall-clock time of the whole evaluation, seconds.
+    pub wall_s: f64,
+    /// One summary per group.
+    pub groups: Vec<GroupSummary>,
+    /// Every mission's metrics.
+    pub missions: Vec<MissionMetrics>,
+}
+
+fn fmt_opt(v: Option<f64>, decimals: usize) -> String {
+    match v {
+        Some(x) => format!("{x:.decimals$}"),
+        None => "-".to_string(),
+    }
+}
+
+/// The summary as a Markdown table (the paper's three columns first, then the hidden ones).
+pub fn markdown_table(groups: &[GroupSummary]) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "| group | missions | success | avg decision time | avg path cost | collisions | \
+         timeouts | out of map | mean abs yaw change | yaw reversals / km | closest approach | \
+         mean closest approach |\n",
+    );
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for g in groups {
+        s.push_str(&format!(
+            "| {} | {} | {:.1} % | {:.3} ms | {} m | {} | {} | {} | {:.2} deg | {:.2} | {:.1} m | {:.1} m |\n",
+            g.group,
+            g.missions,
+            g.success_pct,
+            g.mean_decision_ms,
+            fmt_opt(g.mean_path_cost_m, 1),
+            g.collisions,
+            g.timeouts,
+            g.out_of_map,
+            g.mean_abs_yaw_delta_deg,
+            g.yaw_reversals_per_km,
+            g.min_clearance_m,
+            g.mean_min_clearance_m,
+        ));
+    }
+    s
+}
+
+/// The paper's Table 1 next to the measured rows that share its obstacle counts, as Markdown.
+/// Empty when no group has 30, 50 or 80 obstacles.
+pub fn paper_comparison(groups: &[GroupSummary]) -> String {
+    let mut rows = String::new();
+    for (obst, succ, ms, cost) in PAPER_TABLE1 {
+        if let Some(g) =
+            groups.iter().find(|g| g.obstacles == Some(obst) && g.group.contains("obstacles"))
+        {
+            rows.push_str(&format!(
+                "| {obst} | {succ:.0} % | {:.1} % | {ms:.2} ms | {:.3} ms | {cost:.2} m | {} m |\n",
+                g.success_pct,
+                g.mean_decision_ms,
+                fmt_opt(g.mean_path_cost_m, 2),
+            ));
+        }
+    }
+    if rows.is_empty() {
+        return rows;
+    }
+    format!(
+        "| obstacles | paper success | measured success | paper time | measured time | \
+         paper path cost | measured path cost |\n|---:|---:|---:|---:|---:|---:|---:|\n{rows}"
+    )
+}
+
+/// The full `results.md`: header, summary table, comparison with the paper, failures.
+pub fn markdown_report(report: &EvalReport) -> String {
+    let mut s = format!("# Evaluation: policy `{}` on {}\n\n", report.policy, report.source);
+    if let Some(m) = &report.model {
+        s.push_str(&format!("Model: `{}`\n\n", m.display()));
+    }
+    s.push_str(&format!(
+        "{} missions on {} worker threads, wall time {:.1} s. Decision time is the policy's \
+         `decide()` only, one core per mission.\n\n",
+        report.missions.len(),
+        report.threads,
+        report.wall_s
+    ));
+    s.push_str(&markdown_table(&report.groups));
+    let cmp = paper_comparison(&report.groups);
+    if !cmp.is_empty() {
+        s.push_str("\n## Against the paper's Table 1\n\n");
+        s.push_str(&cmp);
+    }
+    let failures: Vec<&MissionMetrics> =
+        report.missions.iter().filter(|m| m.outcome != EndReason::Reached).collect();
+    if !failures.is_empty() {
+        s.push_str("\n## Failed missions\n\n| group | scenario | outcome | time | path |\n|---|---|---|---:|---:|\n");
+        for m in failures {
+            s.push_str(&format!(
+                "| {} | {} | {} | {:.0} s | {:.0} m |\n",
+                m.group,
+                m.scenario,
+                m.outcome.label(),
+                m.duration_s,
+                m.path_length_m
+            ));
+        }
+    }
+    s
+}
+
+/// The summary as a fixed-width text table for the terminal.
+pub fn text_table(groups: &[GroupSummary]) -> String {
+    let mut s = format!(
+        "{:<16} {:>6} {:>8} {:>10} {:>10} {:>5} {:>5} {:>5} {:>9} {:>8} {:>9}\n",
+        "group",
+        "runs",
+        "success",
+        "decision",
+        "path cost",
+        "coll",
+        "tout",
+        "oom",
+        "|dyaw|",
+        "rev/km",
+        "min clr"
+    );
+    for g in groups {
+        s.push_str(&format!(
+            "{:<16} {:>6} {:>7.1}% {:>7.3} ms {:>8} m {:>5} {:>5} {:>5} {:>5.2} deg {:>8.2} {:>7.1} m\n",
+            g.group,
+            g.missions,
+            g.success_pct,
+            g.mean_decision_ms,
+            fmt_opt(g.mean_path_cost_m, 1),
+            g.collisions,
+            g.timeouts,
+            g.out_of_map,
+            g.mean_abs_yaw_delta_deg,
+            g.yaw_reversals_per_km,
+            g.min_clearance_m,
+        ));
+    }
+    s
+}
+
+/// Errors of writing an evaluation's files.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// An output file could not be written.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The report could not be serialised.
+    #[error("serialising {path}: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: serde_json::Error,
+    },
+}
+
+/// Writes `results.json` and `results.md` into `dir` (created if missing).
+pub fn write_report(report: &EvalReport, dir: &Path) -> Result<(), EvalError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|source| EvalError::Write { path: dir.to_path_buf(), source })?;
+    let json_path = dir.join("results.json");
+    let json = serde_json::to_string_pretty(report)
+        .map_err(|source| EvalError::Json { path: json_path.clone(), source })?;
+    std::fs::write(&json_path, json + "\n")
+        .map_err(|source| EvalError::Write { path: json_path.clone(), source })?;
+    let md_path = dir.join("results.md");
+    std::fs::write(&md_path, markdown_report(report))
+        .map_err(|source| EvalError::Write { path: md_path.clone(), source })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(
+        group: &str,
+        outcome: EndReason,
+        len: f64,
+        clr: f64,
+        yaws: &[f64],
+        ns: &[u64],
+    ) -> MissionMetrics {
+        MissionMetrics::from_parts(group, "s", 30, Some(1), outcome, 100.0, len, clr, yaws, ns)
+    }
+
+    #[test]
+    fn reversals_ignore_the_deadband_and_count_sign_changes() {
+        let d = 1.0_f64.to_radians();
+        // + + (tiny -) + - - + : the tiny one is ignored -> changes at +->- and -->+ = 2
+        let yaws = [d, d, -0.1_f64.to_radians(), d, -d, -d, d];
+        assert_eq!(count_reversals(&yaws, 0.5), 2);
+        assert_eq!(count_reversals(&[0.0; 5], 0.5), 0);
+        assert_eq!(count_reversals(&[d, -d, d, -d], 0.5), 3);
+    }
+
+    #[test]
+    fn summary_counts_outcomes_and_averages_path_cost_over_successes_only() {
+        let d = 2.0_f64.to_radians();
+        let ms = vec![
+            m("30 obstacles", EndReason::Reached, 1000.0, 5.0, &[d, -d], &[100, 300]),
+            m("30 obstacles", EndReason::Reached, 1020.0, 7.0, &[0.0, 0.0], &[200, 200]),
+            m("30 obstacles", EndReason::Collision, 400.0, 0.0, &[d, d], &[100, 100]),
+            m("50 obstacles", EndReason::Timeout, 2000.0, 3.0, &[d], &[1000]),
+        ];
+        let g = summarize_groups(&ms);
+        assert_eq!(g.len(), 2);
+        let a = &g[0];
+        assert_eq!(
+            (a.missions, a.reached, a.collisions, a.timeouts, a.out_of_map),
+            (3, 2, 1, 0, 0)
+        );
+        assert!((a.success_pct - 200.0 / 3.0).abs() < 1e-9);
+        assert_eq!(a.mean_path_cost_m, Some(1010.0));
+        // 6 decisions: 1000 ns total -> 166.67 ns = 1.6667e-4 ms
+        assert!((a.mean_decision_ms - 1000.0 / 6.0 / 1e6).abs() < 1e-12);
+        assert!((a.max_decision_ms - 300.0 / 1e6).abs() < 1e-15);
+        // |yaw| sum = 4 * 2 deg over 6 decisions
+        assert!((a.mean_abs_yaw_delta_deg - 8.0 / 6.0).abs() < 1e-9);
+        // one reversal over 2.42 km
+        assert!((a.yaw_reversals_per_km - 1.0 / 2.42).abs() < 1e-9);
+        assert_eq!(a.min_clearance_m, 0.0);
+        assert!((a.mean_min_clearance_m - 4.0).abs() < 1e-12);
+        assert_eq!(a.obstacles, Some(30));
+        assert_eq!(g[1].mean_path_cost_m, None);
+        assert_eq!(g[1].success_pct, 0.0);
+    }
+
+    #[test]
+    fn markdown_has_one_row_per_group_and_the_paper_comparison() {
+        let ms = vec![
+            m("30 obstacles", EndReason::Reached, 1000.0, 5.0, &[0.0], &[100_000]),
+            m("scenarios", EndReason::OutOfMap, 10.0, 5.0, &[0.0], &[100_000]),
+        ];
+        let report = EvalReport {
+            policy: "cnn".into(),
+            model: None,
+            source: "test".into(),
+            threads: 1,
+            wall_s: 1.0,
+            groups: summarize_groups(&ms),
+            missions: ms,
+        };
+        let md = markdown_report(&report);
+        assert!(md.contains("| 30 obstacles | 1 | 100.0 % | 0.100 ms | 1000.0 m |"), "{md}");
+        assert!(
+            md.contains("| 30 | 100 % | 100.0 % | 142.66 ms | 0.100 ms | 1006.50 m | 1000.00 m |"),
+            "{md}"
+        );
+        assert!(md.contains("| scenarios | s | out_of_map |"), "{md}");
+        let json = serde_json::to_value(&report).unwrap();
+        assert_eq!(json["groups"][1]["out_of_map"], 1);
+        assert_eq!(json["missions"][1]["outcome"], "out_of_map");
+    }
+}

@@ -14,6 +14,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod ipc;
+
 /// Number of sonar beams in one forward-looking-sonar scan.
 pub const BEAM_COUNT: usize = 80;
 /// Angular spacing between neighbouring beams, degrees.

@@ -1,0 +1,871 @@
+//! iceoryx2 plumbing shared by every process of the runtime: the per-run configuration
+//! (root path + file prefix), one service name per topic, ports that publish loaned samples
+//! and wake their readers, health reporting, fault injection hooks and the cycle's time base.
+//!
+//! Every topic is a publish-subscribe service plus an event service of the same name: the
+//! publisher writes a loaned sample in place and then notifies, so a reader sleeps on a
+//! [`iceoryx2::prelude::WaitSet`] instead of polling (five processes share two cores). The
+//! supervisor creates every service first (with the deadlines of its configuration); the
+//! services only open them, so a service cannot silently create a topic with other settings.
+//!
+//! Each run gets its own root path and file prefix ([`RunIpc`]), so two missions or parallel
+//! tests on one machine never see each other's shared memory, and the supervisor can remove
+//! whatever a killed process left behind ([`RunIpc::remove_leftovers`]).
+
+use core::time::Duration;
+use std::path::{Path, PathBuf};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::{
+    CONTROL_TICKS_PER_DECISION, DECISION_PERIOD_S, HealthReport, HealthState, ProcessRole,
+};
+
+/// Environment variable carrying the run identifier (file prefix of the run).
+pub const ENV_RUN_ID: &str = "UUV_RUN_ID";
+/// Environment variable carrying the run's iceoryx2 root path.
+pub const ENV_IPC_ROOT: &str = "UUV_IPC_ROOT";
+/// Environment variable with a test-only fault to inject (same syntax as `--fault`).
+pub const ENV_FAULT: &str = "UUV_FAULT";
+/// Directory under which per-run root paths are created when none is given.
+pub const DEFAULT_ROOT_BASE: &str = "/tmp/uuv-iox2";
+/// Directory holding POSIX shared memory on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+/// Node name of the supervisor; services watch this node to detect a lost supervisor.
+pub const SUPERVISOR_NODE: &str = "uuv-supervisor";
+
+/// Event id a publisher sends after each sample.
+pub const EVENT_SAMPLE: usize = 1;
+/// Event id iceoryx2 emits when a dead notifier of the service was cleaned up.
+pub const EVENT_NOTIFIER_DEAD: usize = 2;
+
+/// Depth of a subscriber queue; samples beyond it overwrite the oldest (safe overflow).
+pub const SUBSCRIBER_BUFFER: usize = 64;
+/// Maximum queue depth a subscriber may request (the recorder asks for this).
+pub const MAX_SUBSCRIBER_BUFFER: usize = 1024;
+
+/// Failure of an IPC operation; each variant names the topic or resource.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The run identifier is empty or has characters not allowed in a file name.
+    #[error("invalid run id {0:?}: use letters, digits, '-', '_' or '.'")]
+    InvalidRunId(String),
+    /// The root path is not a valid iceoryx2 path.
+    #[error("invalid iceoryx2 root path {0}")]
+    InvalidRoot(String),
+    /// An environment variable the service needs is not set.
+    #[error("environment variable {0} is not set (services are started by uuv-supervisor)")]
+    MissingEnv(&'static str),
+    /// Creating the process's iceoryx2 node failed.
+    #[error("cannot create iceoryx2 node {name}: {detail}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Creating or opening a service (topic) failed.
+    #[error("cannot open service {service}: {detail}")]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Creating a port (publisher, subscriber, notifier, listener) failed.
+    #[error("cannot create {port} on {service}: {detail}")]
+    Port {
+        /// Kind of port.
+        port: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Publishing or receiving a sample failed.
+    #[error("{op} on {service} failed: {detail}")]
+    Transfer {
+        /// Operation (loan, send, receive, notify).
+        op: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Listing nodes of the run failed.
+    #[error("cannot list iceoryx2 nodes: {0}")]
+    NodeList(String),
+    /// A `--fault` specification could not be parsed.
+    #[error("invalid fault {0:?}: expected hang-at-cycle=N or exit-at-cycle=N")]
+    InvalidFault(String),
+}
+
+/// The iceoryx2 identity of one run: file prefix and root path, shared by all its processes.
+#[derive(Debug, Clone)]
+pub struct RunIpc {
+    run_id: String,
+    root: PathBuf,
+    config: Config,
+}
+
+impl RunIpc {
+    /// A run with identifier `run_id` (letters, digits, `-`, `_`, `.`) and root path `root`.
+    pub fn new(run_id: &str, root: &Path) -> Result<Self, IpcError> {
+        let valid = !run_id.is_empty()
+            && run_id.len() <= 64
+            && run_id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+        if !valid {
+            return Err(IpcError::InvalidRunId(run_id.to_string()));
+        }
+        let prefix = format!("uuv{run_id}_");
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|_| IpcError::InvalidRunId(run_id.to_string()))?;
+        let root_text = root.to_string_lossy().into_owned();
+        let root_path = iceoryx2::prelude::Path::new(root_text.as_bytes())
+            .map_err(|_| IpcError::InvalidRoot(root_text.clone()))?;
+        config.global.set_root_path(&root_path);
+        Ok(Self { run_id: run_id.to_string(), root: root.to_path_buf(), config })
+    }
+
+    /// A run with identifier `run_id` under the default root base (`/tmp/uuv-iox2/<id>`).
+    pub fn with_default_root(run_id: &str) -> Result<Self, IpcError> {
+        Self::new(run_id, &Path::new(DEFAULT_ROOT_BASE).join(run_id))
+    }
+
+    /// The run a service belongs to, from `UUV_RUN_ID` and `UUV_IPC_ROOT` (set by the
+    /// supervisor or the systemd unit; the root defaults to `/tmp/uuv-iox2/<id>`).
+    pub fn from_env() -> Result<Self, IpcError> {
+        let id = std::env::var(ENV_RUN_ID).map_err(|_| IpcError::MissingEnv(ENV_RUN_ID))?;
+        match std::env::var(ENV_IPC_ROOT) {
+            Ok(root) if !root.is_empty() => Self::new(&id, Path::new(&root)),
+            _ => Self::with_default_root(&id),
+        }
+    }
+
+    /// The environment variables a child process needs to join this run.
+    pub fn env_vars(&self) -> [(&'static str, String); 2] {
+        [
+            (ENV_RUN_ID, self.run_id.clone()),
+            (ENV_IPC_ROOT, self.root.to_string_lossy().into_owned()),
+        ]
+    }
+
+    /// The run identifier.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The run's iceoryx2 root path.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The prefix of every file iceoryx2 creates for this run.
+    pub fn prefix(&self) -> String {
+        format!("uuv{}_", self.run_id)
+    }
+
+    /// The iceoryx2 configuration of the run.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Creates this process's node. `signals` decides whether iceoryx2 handles SIGINT/SIGTERM
+    /// (then [`WaitSet`] waits return `Interrupt`/`TerminationRequest`).
+    pub fn node(&self, name: &str, signals: bool) -> Result<Node<ipc::Service>, IpcError> {
+        let err = |d: String| IpcError::Node { name: name.to_string(), detail: d };
+        let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let mode = if signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(mode)
+            .create::<ipc::Service>()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// The liveness of the node named `name` in this run.
+    pub fn node_liveness(&self, name: &str) -> Result<NodeLiveness, IpcError> {
+        let mut result = NodeLiveness::Absent;
+        Node::<ipc::Service>::list(&self.config, |state| {
+            let (is_alive, details) = match &state {
+                NodeState::Alive(v) => (true, v.details().clone()),
+                NodeState::Dead(v) => (false, v.details().clone()),
+                _ => return CallbackProgression::Continue,
+            };
+            if details.as_ref().is_some_and(|d| d.name().as_str() == name) {
+                if is_alive {
+                    result = NodeLiveness::Alive;
+                    return CallbackProgression::Stop;
+                }
+                result = NodeLiveness::Dead;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::NodeList(format!("{e:?}")))?;
+        Ok(result)
+    }
+
+    /// Removes the stale resources of every dead node of the run; returns the names of the
+    /// nodes cleaned up (iceoryx2 then wakes listeners with [`EVENT_NOTIFIER_DEAD`]).
+    pub fn cleanup_dead_nodes(&self) -> Result<Vec<String>, IpcError> {
+        let mut dead = Vec::new();
+        Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_string())
+                    .unwrap_or_else(|| "<unnamed>".to_string());
+                if view.try_remove_stale_resources().is_ok() {
+                    dead.push(name);
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::NodeList(format!("{e:?}")))?;
+        Ok(dead)
+    }
+
+    /// Files of this run still present: shared memory under `/dev/shm` with the run's prefix
+    /// and anything under the run's root path.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        let prefix = self.prefix();
+        if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    out.push(e.path());
+                }
+            }
+        }
+        collect_files(&self.root, &mut out);
+        out
+    }
+
+    /// Removes every file of the run (after all its processes stopped): shared memory with the
+    /// run's prefix and the root path. Returns how many files were removed.
+    pub fn remove_leftovers(&self) -> usize {
+        let files = self.leftovers();
+        let mut removed = 0;
+        for f in &files {
+            if std::fs::remove_file(f).is_ok() {
+                removed += 1;
+            }
+        }
+        if self.root.exists() {
+            let _ = std::fs::remove_dir_all(&self.root);
+        }
+        removed
+    }
+}
+
+fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                collect_files(&p, out);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+}
+
+/// What iceoryx2 knows about a node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeLiveness {
+    /// The node's process is alive.
+    Alive,
+    /// The node's process died without cleaning up.
+    Dead,
+    /// No node of that name exists.
+    Absent,
+}
+
+/// The topics of the runtime, one publish-subscribe + event service pair each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// `ClockTick`, supervisor -> all.
+    Clock,
+    /// `VehicleState`, dynamics -> sonar, inference, control.
+    VehicleState,
+    /// `SonarFrame`, sonar -> inference.
+    SonarFrame,
+    /// `Guidance`, inference (and control's fail-safe) -> control.
+    Guidance,
+    /// `Actuation`, control -> dynamics.
+    Actuation,
+    /// `WorldStatus`, sonar -> supervisor.
+    WorldStatus,
+    /// `HealthReport` of one process -> supervisor.
+    Health(ProcessRole),
+}
+
+impl Topic {
+    /// Every data topic (not health), in the order the recorder lists them.
+    pub const DATA: [Topic; 6] = [
+        Topic::Clock,
+        Topic::VehicleState,
+        Topic::SonarFrame,
+        Topic::Guidance,
+        Topic::Actuation,
+        Topic::WorldStatus,
+    ];
+
+    /// The service name of the topic.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Clock => "uuv/clock",
+            Topic::VehicleState => "uuv/vehicle_state",
+            Topic::SonarFrame => "uuv/sonar_frame",
+            Topic::Guidance => "uuv/guidance",
+            Topic::Actuation => "uuv/actuation",
+            Topic::WorldStatus => "uuv/world_status",
+            Topic::Health(role) => match role {
+                ProcessRole::Sonar => "uuv/health/sonar",
+                ProcessRole::Dynamics => "uuv/health/dynamics",
+                ProcessRole::Inference => "uuv/health/inference",
+                ProcessRole::Control => "uuv/health/control",
+                ProcessRole::Supervisor => "uuv/health/supervisor",
+                _ => "uuv/health/recorder",
+            },
+        }
+    }
+}
+
+/// The child process roles, in start order.
+pub const CHILD_ROLES: [ProcessRole; 4] =
+    [ProcessRole::Dynamics, ProcessRole::Sonar, ProcessRole::Inference, ProcessRole::Control];
+
+/// Short lower-case name of a role (`sonar`, `dynamics`, ...), used for nodes and files.
+pub fn role_name(role: ProcessRole) -> &'static str {
+    match role {
+        ProcessRole::Sonar => "sonar",
+        ProcessRole::Dynamics => "dynamics",
+        ProcessRole::Inference => "inference",
+        ProcessRole::Control => "control",
+        ProcessRole::Supervisor => "supervisor",
+        _ => "recorder",
+    }
+}
+
+/// Node name of a role's process (`uuv-sonar`, ...).
+pub fn node_name(role: ProcessRole) -> &'static str {
+    match role {
+        ProcessRole::Sonar => "uuv-sonar",
+        ProcessRole::Dynamics => "uuv-dynamics",
+        ProcessRole::Inference => "uuv-inference",
+        ProcessRole::Control => "uuv-control",
+        ProcessRole::Supervisor => SUPERVISOR_NODE,
+        _ => "uuv-recorder",
+    }
+}
+
+/// Whether a service is created (supervisor, with deadlines) or only opened (services).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Open {
+    /// Create or open; the event service gets `deadline` if given.
+    Create {
+        /// Deadline of the event service: notifications must come at least this often.
+        deadline: Option<Duration>,
+    },
+    /// Open an existing service, retrying until `timeout` (the supervisor creates it).
+    Existing {
+        /// How long to keep retrying.
+        timeout: Duration,
+    },
+}
+
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventSvc = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// The two services of a topic.
+#[derive(Debug)]
+pub struct TopicServices<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    topic: Topic,
+    pubsub: PubSub<T>,
+    event: EventSvc,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> TopicServices<T> {
+    /// Opens (or creates) the publish-subscribe and event services of `topic`.
+    pub fn open(node: &Node<ipc::Service>, topic: Topic, how: Open) -> Result<Self, IpcError> {
+        let name = topic.name();
+        let err = |d: String| IpcError::Service { service: name.to_string(), detail: d };
+        let service_name = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let started = std::time::Instant::now();
+        loop {
+            let pubsub = node
+                .service_builder(&service_name)
+                .publish_subscribe::<T>()
+                .max_publishers(8)
+                .max_subscribers(8)
+                .max_nodes(16)
+                .subscriber_max_buffer_size(MAX_SUBSCRIBER_BUFFER)
+                .subscriber_max_borrowed_samples(4)
+                .history_size(0)
+                .enable_safe_overflow(true);
+            let pubsub = match how {
+                Open::Create { .. } => pubsub.open_or_create().map_err(|e| format!("{e:?}")),
+                Open::Existing { .. } => pubsub.open().map_err(|e| format!("{e:?}")),
+            };
+            let event = pubsub.and_then(|ps| {
+                let ev = node
+                    .service_builder(&service_name)
+                    .event()
+                    .max_notifiers(8)
+                    .max_listeners(8)
+                    .max_nodes(16)
+                    .notifier_dead_event(EventId::new(EVENT_NOTIFIER_DEAD));
+                let ev = match how {
+                    Open::Create { deadline } => {
+                        let ev = match deadline {
+                            Some(d) => ev.deadline(d),
+                            None => ev,
+                        };
+                        ev.open_or_create().map_err(|e| format!("{e:?}"))
+                    }
+                    Open::Existing { .. } => ev.open().map_err(|e| format!("{e:?}")),
+                };
+                ev.map(|ev| (ps, ev))
+            });
+            match (event, how) {
+                (Ok((pubsub, event)), _) => return Ok(Self { topic, pubsub, event }),
+                (Err(e), Open::Existing { timeout }) if started.elapsed() < timeout => {
+                    tracing::debug!(service = name, error = %e, "service not there yet, retrying");
+                    let _ = node.wait(Duration::from_millis(20));
+                }
+                (Err(e), _) => return Err(err(e)),
+            }
+        }
+    }
+
+    /// The topic.
+    pub fn topic(&self) -> Topic {
+        self.topic
+    }
+
+    /// A publisher that notifies readers after each sample.
+    pub fn outbox(&self) -> Result<Outbox<T>, IpcError> {
+        let service = self.topic.name();
+        let port_err = |port: &'static str, d: String| IpcError::Port {
+            port,
+            service: service.to_string(),
+            detail: d,
+        };
+        let publisher = self
+            .pubsub
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| port_err("publisher", format!("{e:?}")))?;
+        let notifier = self
+            .event
+            .notifier_builder()
+            .default_event_id(EventId::new(EVENT_SAMPLE))
+            .create()
+            .map_err(|e| port_err("notifier", format!("{e:?}")))?;
+        Ok(Outbox { topic: self.topic, publisher, notifier, sent: 0 })
+    }
+
+    /// A subscriber with a queue of `buffer` samples; with `wake` it also gets a listener to
+    /// attach to a [`WaitSet`].
+    pub fn inbox(&self, buffer: usize, wake: bool) -> Result<Inbox<T>, IpcError> {
+        let service = self.topic.name();
+        let port_err = |port: &'static str, d: String| IpcError::Port {
+            port,
+            service: service.to_string(),
+            detail: d,
+        };
+        let subscriber = self
+            .pubsub
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, MAX_SUBSCRIBER_BUFFER))
+            .create()
+            .map_err(|e| port_err("subscriber", format!("{e:?}")))?;
+        let listener = if wake {
+            Some(
+                self.event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| port_err("listener", format!("{e:?}")))?,
+            )
+        } else {
+            None
+        };
+        Ok(Inbox { topic: self.topic, subscriber, listener, dead_notifiers: 0 })
+    }
+}
+
+/// Publishing end of a topic: loans a sample in shared memory, writes it, sends, notifies.
+#[derive(Debug)]
+pub struct Outbox<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    topic: Topic,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    sent: u64,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
+    /// Publishes `value` (zero copy: written once into a loaned sample) and wakes the readers.
+    pub fn publish(&mut self, value: T) -> Result<(), IpcError> {
+        self.publish_quiet(value)?;
+        // A notifier reports MissedDeadline after delivering when the previous notification
+        // was too long ago; the readers got it, so that is not a failure of this send.
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+
+    /// Publishes `value` without waking anyone (readers drain it on their next wake).
+    pub fn publish_quiet(&mut self, value: T) -> Result<(), IpcError> {
+        let service = self.topic.name();
+        let sample = self.publisher.loan_uninit().map_err(|e| IpcError::Transfer {
+            op: "loan",
+            service: service.to_string(),
+            detail: format!("{e:?}"),
+        })?;
+        let sample = sample.write_payload(value);
+        sample.send().map_err(|e| IpcError::Transfer {
+            op: "send",
+            service: service.to_string(),
+            detail: format!("{e:?}"),
+        })?;
+        self.sent += 1;
+        Ok(())
+    }
+
+    /// Samples sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+}
+
+/// Receiving end of a topic.
+#[derive(Debug)]
+pub struct Inbox<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    topic: Topic,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Option<Listener<ipc::Service>>,
+    dead_notifiers: u64,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+    /// The listener to attach to a [`WaitSet`] (None for a quiet inbox).
+    pub fn listener(&self) -> Option<&Listener<ipc::Service>> {
+        self.listener.as_ref()
+    }
+
+    /// Consumes pending notifications (the WaitSet is level-triggered: this must run on every
+    /// wake). Returns how many notifications said a publisher of the topic died.
+    pub fn clear_events(&mut self) -> u64 {
+        let mut dead = 0;
+        if let Some(l) = &self.listener {
+            let _ = l.try_wait(|a| {
+                if a.id == EventId::new(EVENT_NOTIFIER_DEAD) {
+                    dead += 1;
+                }
+            });
+        }
+        self.dead_notifiers += dead;
+        dead
+    }
+
+    /// Calls `f` on every pending sample, oldest first; returns how many there were.
+    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    f(sample.payload());
+                    n += 1;
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => {
+                    return Err(IpcError::Transfer {
+                        op: "receive",
+                        service: self.topic.name().to_string(),
+                        detail: format!("{e:?}"),
+                    });
+                }
+            }
+        }
+    }
+
+    /// Clears events, then drains samples (the order every service uses on a wake).
+    pub fn take(&mut self, f: impl FnMut(&T)) -> Result<usize, IpcError> {
+        self.clear_events();
+        self.drain(f)
+    }
+
+    /// Dead-publisher notifications seen so far.
+    pub fn dead_notifiers(&self) -> u64 {
+        self.dead_notifiers
+    }
+}
+
+/// Periodic [`HealthReport`] publisher of one process.
+#[derive(Debug)]
+pub struct HealthReporter {
+    outbox: Outbox<HealthReport>,
+    report: HealthReport,
+}
+
+impl HealthReporter {
+    /// A reporter for `role` on the health topic of that role.
+    pub fn new(node: &Node<ipc::Service>, role: ProcessRole, how: Open) -> Result<Self, IpcError> {
+        let services = TopicServices::<HealthReport>::open(node, Topic::Health(role), how)?;
+        let outbox = services.outbox()?;
+        let report = HealthReport {
+            role: role as u32,
+            state: HealthState::Starting as u32,
+            pid: std::process::id(),
+            ..Default::default()
+        };
+        Ok(Self { outbox, report })
+    }
+
+    /// The report that will be sent next (update its counters freely).
+    pub fn report_mut(&mut self) -> &mut HealthReport {
+        &mut self.report
+    }
+
+    /// Sets the lifecycle state and sends a report at once.
+    pub fn set_state(&mut self, state: HealthState) -> Result<(), IpcError> {
+        self.report.state = state as u32;
+        self.beat()
+    }
+
+    /// Sends one report (heartbeat) and wakes the supervisor.
+    pub fn beat(&mut self) -> Result<(), IpcError> {
+        self.report.seq += 1;
+        self.outbox.publish(self.report)
+    }
+
+    /// Records that `cycle` is complete with `step_ns` of compute and sends a report without
+    /// waking the supervisor (it reads these on its next wake, for the per-stage statistics).
+    pub fn cycle_done(&mut self, cycle: u64, step_ns: u64) -> Result<(), IpcError> {
+        self.report.cycle = cycle;
+        self.report.last_step_ns = step_ns;
+        self.report.seq += 1;
+        self.outbox.publish_quiet(self.report)
+    }
+}
+
+/// How a service's wait ended, from [`iceoryx2::waitset::WaitSetRunResult`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Events were handled (or the timeout passed): go on.
+    Continue,
+    /// SIGINT or SIGTERM: stop cleanly.
+    Signal,
+}
+
+/// Maps a WaitSet result to [`Wake`]; an error is returned as text for the caller's context.
+pub fn wake_of(
+    r: Result<iceoryx2::waitset::WaitSetRunResult, iceoryx2::waitset::WaitSetRunError>,
+) -> Result<Wake, String> {
+    use iceoryx2::waitset::WaitSetRunResult as R;
+    match r {
+        Ok(R::AllEventsHandled) | Ok(R::StopRequest) => Ok(Wake::Continue),
+        Ok(R::Interrupt) | Ok(R::TerminationRequest) => Ok(Wake::Signal),
+        Err(e) => Err(format!("{e:?}")),
+    }
+}
+
+/// Detects a lost supervisor: the parent process changed (the supervisor died and the child
+/// was re-parented) or the supervisor's iceoryx2 node is dead or gone after it was seen.
+#[derive(Debug)]
+pub struct SupervisorWatch {
+    parent: u32,
+    seen: bool,
+}
+
+impl SupervisorWatch {
+    /// Starts watching; call at process start, before the parent could have died.
+    pub fn new() -> Self {
+        Self { parent: std::os::unix::process::parent_id(), seen: false }
+    }
+
+    /// Whether the supervisor is lost. Checks the parent pid (cheap) and the node list.
+    pub fn lost(&mut self, run: &RunIpc) -> bool {
+        if self.parent != 1 && std::os::unix::process::parent_id() != self.parent {
+            return true;
+        }
+        match run.node_liveness(SUPERVISOR_NODE) {
+            Ok(NodeLiveness::Alive) => {
+                self.seen = true;
+                false
+            }
+            Ok(NodeLiveness::Dead) => true,
+            Ok(NodeLiveness::Absent) => self.seen,
+            Err(_) => false,
+        }
+    }
+}
+
+impl Default for SupervisorWatch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// A test-only fault a service plays on purpose (`--fault` or `UUV_FAULT`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// Stop responding (sleep forever, no health reports) when cycle N starts.
+    HangAtCycle(u64),
+    /// Exit abruptly with code 101 (as a crash would) when cycle N starts.
+    ExitAtCycle(u64),
+}
+
+impl Fault {
+    /// Parses `hang-at-cycle=N` or `exit-at-cycle=N`.
+    pub fn parse(text: &str) -> Result<Self, IpcError> {
+        let bad = || IpcError::InvalidFault(text.to_string());
+        let (kind, n) = text.split_once('=').ok_or_else(bad)?;
+        let n: u64 = n.trim().parse().map_err(|_| bad())?;
+        match kind.trim() {
+            "hang-at-cycle" => Ok(Fault::HangAtCycle(n)),
+            "exit-at-cycle" => Ok(Fault::ExitAtCycle(n)),
+            _ => Err(bad()),
+        }
+    }
+
+    /// The fault from an optional CLI value, falling back to `UUV_FAULT`.
+    pub fn from_arg_or_env(arg: Option<&str>) -> Result<Option<Self>, IpcError> {
+        match arg {
+            Some(a) => Self::parse(a).map(Some),
+            None => match std::env::var(ENV_FAULT) {
+                Ok(v) if !v.is_empty() => Self::parse(&v).map(Some),
+                _ => Ok(None),
+            },
+        }
+    }
+
+    /// Plays the fault if `cycle` is its trigger: never returns then.
+    pub fn trigger(self, cycle: u64) {
+        match self {
+            Fault::HangAtCycle(n) if n == cycle => {
+                tracing::warn!(cycle, "fault injection: hanging (test-only)");
+                loop {
+                    std::thread::sleep(Duration::from_secs(3600));
+                }
+            }
+            Fault::ExitAtCycle(n) if n == cycle => {
+                tracing::warn!(cycle, "fault injection: exiting abruptly (test-only)");
+                std::process::exit(101);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Simulated time of decision `cycle`, seconds: the same expression as the in-process
+/// mission loop, so both call `World::set_time` with identical bits.
+pub fn decision_time_s(cycle: u64) -> f64 {
+    cycle as f64 * DECISION_PERIOD_S
+}
+
+/// Controller period, seconds.
+pub const CONTROL_DT_S: f64 = DECISION_PERIOD_S / CONTROL_TICKS_PER_DECISION as f64;
+
+/// Simulated time after `tick` controller steps of cycle `cycle` (tick 0 = decision time,
+/// tick 10 = end of the cycle), seconds; same expression as the in-process mission loop.
+pub fn tick_time_s(cycle: u64, tick: u32) -> f64 {
+    if tick == 0 {
+        decision_time_s(cycle)
+    } else {
+        decision_time_s(cycle) + tick as f64 * CONTROL_DT_S
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ClockTick, Guidance};
+
+    fn unique_run(tag: &str) -> RunIpc {
+        let id = format!(
+            "t{}-{}-{}",
+            tag,
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.subsec_nanos())
+                .unwrap_or(0)
+        );
+        RunIpc::with_default_root(&id).expect("valid run id")
+    }
+
+    #[test]
+    fn run_ids_are_validated() {
+        assert!(RunIpc::with_default_root("").is_err());
+        assert!(RunIpc::with_default_root("a/b").is_err());
+        let r = RunIpc::with_default_root("20260101-1").expect("valid");
+        assert_eq!(r.prefix(), "uuv20260101-1_");
+        assert_eq!(r.root(), Path::new("/tmp/uuv-iox2/20260101-1"));
+    }
+
+    #[test]
+    fn faults_parse() {
+        assert_eq!(Fault::parse("hang-at-cycle=3").ok(), Some(Fault::HangAtCycle(3)));
+        assert_eq!(Fault::parse("exit-at-cycle=12").ok(), Some(Fault::ExitAtCycle(12)));
+        assert!(Fault::parse("explode=1").is_err());
+        assert!(Fault::parse("exit-at-cycle=x").is_err());
+    }
+
+    #[test]
+    fn tick_times_start_at_the_decision_time() {
+        assert_eq!(tick_time_s(7, 0).to_bits(), 7.0f64.to_bits());
+        assert!((tick_time_s(7, 10) - 8.0).abs() < 1e-12);
+        assert!((tick_time_s(0, 3) - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn samples_cross_and_the_run_leaves_no_files() {
+        let run = unique_run("x");
+        {
+            let node = run.node("ipc-test", false).expect("node");
+            let clock = TopicServices::<ClockTick>::open(
+                &node,
+                Topic::Clock,
+                Open::Create { deadline: None },
+            )
+            .expect("clock");
+            let guidance = TopicServices::<Guidance>::open(
+                &node,
+                Topic::Guidance,
+                Open::Create { deadline: Some(Duration::from_secs(1)) },
+            )
+            .expect("guidance");
+            let mut inbox = clock.inbox(8, true).expect("inbox");
+            let mut outbox = clock.outbox().expect("outbox");
+            let _g = guidance.outbox().expect("guidance outbox");
+            for k in 0..3 {
+                outbox.publish(ClockTick { cycle: k, ..Default::default() }).expect("publish");
+            }
+            let mut got = Vec::new();
+            let n = inbox.take(|t| got.push(t.cycle)).expect("take");
+            assert_eq!(n, 3);
+            assert_eq!(got, vec![0, 1, 2]);
+            assert_eq!(run.node_liveness("ipc-test").expect("list"), NodeLiveness::Alive);
+            assert_eq!(run.node_liveness("nobody").expect("list"), NodeLiveness::Absent);
+            assert!(!run.leftovers().is_empty(), "a live run has files");
+        }
+        run.remove_leftovers();
+        assert!(run.leftovers().is_empty(), "left behind: {:?}", run.leftovers());
+    }
+}

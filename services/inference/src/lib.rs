@@ -1,2 +1,23 @@
 //! The CNN engine on faer (forward, backward, Adam), the model file, the policy input assembly
-//! and the classical policies.
+//! and the classical policies of the UUV obstacle-avoidance runtime.
+//!
+//! - [`engine`]: network configuration, parameter layout, forward/backward kernels
+//!   (im2col + faer GEMM, channels-last activations), batch-1 and batched paths;
+//! - [`train`]: MSE loss, Adam, the multi-threaded [`train::Trainer`] and its checkpoints;
+//! - [`model`]: [`model::Model`] (architecture + weights + Min-Max normalisation) and its
+//!   PyTorch-compatible safetensors file (`docs/model-format.md`);
+//! - [`policy_input`]: the fixed-size history of scans and outputs the network reads;
+//! - [`policy`]: the [`policy::Policy`] trait, the CNN policy and classical policies;
+//! - [`reference`]: naive NCHW implementations used as test oracles.
+#![warn(missing_docs)]
+
+pub mod engine;
+pub mod model;
+pub mod policy;
+pub mod policy_input;
+pub mod reference;
+pub mod train;
+
+pub use engine::{NetworkConfig, enable_flush_denormals};
+pub use model::{DEFAULT_MODEL_PATH, Model, ModelError};
+pub use train::{TrainOptions, Trainer};

@@ -1,0 +1,116 @@
+//! The network's input, assembled from the last T scans and the policy's last T outputs.
+//!
+//! Conventions (also in `docs/model-format.md`):
+//! - grid `[H = 80][W = T]`, row-major: `grid[beam * T + t]` is beam `beam` (0 = port-most)
+//!   of scan `t`, `t = 0` the oldest and `t = T - 1` the newest;
+//! - side `[target bearing relative to the heading (rad, wrapped to (-pi, pi]), target
+//!   distance (m), then T pairs (yaw_delta_rad, speed_mps), oldest first]` = 22 values;
+//! - before T scans exist, the missing older scans repeat the first scan; before T outputs
+//!   exist, the missing ones are (0, initial speed) -- the state of a vehicle cruising
+//!   straight ahead. Until the first scan arrives, the grid reads `MAX_RANGE_M` (no returns).
+
+use shared_types::{BEAM_COUNT, HISTORY_T, MAX_RANGE_M, Pose};
+
+/// Grid values per sample.
+pub const GRID_LEN: usize = BEAM_COUNT * HISTORY_T;
+/// Side values per sample.
+pub const SIDE_LEN: usize = 2 + 2 * HISTORY_T;
+
+/// The last T scans and the last T policy outputs, in fixed arrays (no heap).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyHistory {
+    /// Ring of scans; `scans[(head + t) % T]` is the t-th oldest.
+    scans: [[f32; BEAM_COUNT]; HISTORY_T],
+    /// Ring of (yaw_delta_rad, speed_mps); same indexing, own head.
+    outputs: [[f32; 2]; HISTORY_T],
+    scan_head: usize,
+    output_head: usize,
+    scan_count: u64,
+}
+
+impl PolicyHistory {
+    /// An empty history: no scans, outputs (0, `initial_speed_mps`).
+    pub fn new(initial_speed_mps: f32) -> Self {
+        Self {
+            scans: [[MAX_RANGE_M; BEAM_COUNT]; HISTORY_T],
+            outputs: [[0.0, initial_speed_mps]; HISTORY_T],
+            scan_head: 0,
+            output_head: 0,
+            scan_count: 0,
+        }
+    }
+
+    /// Back to the state of [`PolicyHistory::new`].
+    pub fn reset(&mut self, initial_speed_mps: f32) {
+        *self = Self::new(initial_speed_mps);
+    }
+
+    /// Scans pushed since the last reset.
+    pub fn scan_count(&self) -> u64 {
+        self.scan_count
+    }
+
+    /// Appends the newest scan (the first one fills the whole history).
+    pub fn push_scan(&mut self, ranges: &[f32; BEAM_COUNT]) {
+        if self.scan_count == 0 {
+            self.scans = [*ranges; HISTORY_T];
+            self.scan_head = 0;
+        } else {
+            // Overwrite the oldest, which becomes the newest.
+            self.scans[self.scan_head] = *ranges;
+            self.scan_head = (self.scan_head + 1) % HISTORY_T;
+        }
+        self.scan_count += 1;
+    }
+
+    /// Appends the newest output of the policy.
+    pub fn push_output(&mut self, yaw_delta_rad: f32, speed_mps: f32) {
+        self.outputs[self.output_head] = [yaw_delta_rad, speed_mps];
+        self.output_head = (self.output_head + 1) % HISTORY_T;
+    }
+
+    /// Writes the network input: `grid` (`GRID_LEN` values) and `side` (`SIDE_LEN`).
+    ///
+    /// # Panics
+    /// If `grid` or `side` is shorter than the layout above.
+    pub fn features(
+        &self,
+        target_bearing_rad: f32,
+        target_distance_m: f32,
+        grid: &mut [f32],
+        side: &mut [f32],
+    ) {
+        let grid = &mut grid[..GRID_LEN];
+        for t in 0..HISTORY_T {
+            let scan = &self.scans[(self.scan_head + t) % HISTORY_T];
+            for (b, &r) in scan.iter().enumerate() {
+                grid[b * HISTORY_T + t] = r;
+            }
+        }
+        side[0] = target_bearing_rad;
+        side[1] = target_distance_m;
+        for t in 0..HISTORY_T {
+            let o = &self.outputs[(self.output_head + t) % HISTORY_T];
+            side[2 + 2 * t] = o[0];
+            side[3 + 2 * t] = o[1];
+        }
+    }
+}
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    let mut w = a.rem_euclid(tau);
+    if w > std::f64::consts::PI {
+        w -= tau;
+    }
+    w
+}
+
+/// The target's bearing relative to the heading (radians, wrapped to (-pi, pi], positive =
+/// starboard, i.e. clockwise as the heading) and its distance (m) from `pose`.
+pub fn target_relative(pose: Pose, target_x: f64, target_y: f64) -> (f64, f64) {
+    let (dx, dy) = (target_x - pose.x_m, target_y - pose.y_m);
+    let bearing = dy.atan2(dx); // from north towards east
+    (wrap_angle(bearing - pose.psi_rad), dx.hypot(dy))
+}

@@ -1,0 +1,307 @@
+//! The project's shared figure code (plotters, bitmap backend, the committed DejaVu Sans font).
+//!
+//! Maps are drawn north up: the horizontal axis is y (east), the vertical axis x (north),
+//! both in metres with equal scale. [`map_chart`] builds such a chart on any drawing area,
+//! [`draw_map`] draws a world into it (obstacles at the world's current time, velocity
+//! arrows, start and target), and callers overlay their own series in plot coordinates
+//! `(y, x)`, e.g. with [`draw_track`]. [`map_png`] and [`map_png_with`] do all of it into a PNG.
+//!
+//! ```no_run
+//! use uuv_lab::figures;
+//! use uuv_sonar::{scenario::learning_map, world::World};
+//! let world = World::new(&learning_map(30, 1));
+//! figures::map_png_with(std::path::Path::new("map.png"), &world, "learning map", |chart| {
+//!     let track = [(100.0, 400.0), (600.0, 420.0), (1100.0, 400.0)]; // (x north, y east)
+//!     figures::draw_track(chart, &track, figures::TRACK_COLOR, "track")
+//! })
+//! .unwrap();
+//! ```
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use uuv_sonar::scenario::MapSpec;
+use uuv_sonar::world::World;
+
+/// The committed font (DejaVu Sans, see `assets/fonts/DejaVu-LICENSE.txt`).
+pub static FONT_BYTES: &[u8] =
+    include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/fonts/DejaVuSans.ttf"));
+
+/// Font family name every figure uses.
+pub const FONT: &str = "sans-serif";
+/// Fill of static obstacles.
+pub const STATIC_COLOR: RGBColor = RGBColor(110, 110, 120);
+/// Fill of moving obstacles.
+pub const MOVING_COLOR: RGBColor = RGBColor(230, 150, 60);
+/// Velocity arrows.
+pub const ARROW_COLOR: RGBColor = RGBColor(170, 40, 20);
+/// Start marker.
+pub const START_COLOR: RGBColor = RGBColor(30, 90, 200);
+/// Target circle.
+pub const TARGET_COLOR: RGBColor = RGBColor(20, 150, 60);
+/// Default colour for a vehicle track.
+pub const TRACK_COLOR: RGBColor = RGBColor(200, 20, 120);
+/// Velocity arrows show this many seconds of motion.
+pub const ARROW_SECONDS: f64 = 10.0;
+
+/// A map chart: plot coordinates are `(y east, x north)` in metres.
+pub type MapChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Errors of drawing a figure.
+#[derive(Debug, thiserror::Error)]
+pub enum FigureError {
+    /// The committed font could not be registered.
+    #[error("cannot register the figure font: {0}")]
+    Font(String),
+    /// The backend failed to draw or to write the file.
+    #[error("drawing failed: {0}")]
+    Draw(String),
+    /// The output file cannot be written (its folder does not exist).
+    #[error("{path}: cannot write figure: {reason}")]
+    Output {
+        /// The output path.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Converts a plotters error.
+pub fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> FigureError {
+    FigureError::Draw(e.to_string())
+}
+
+/// Registers the committed font under [`FONT`] (once per process; later calls are free).
+pub fn register_font() -> Result<(), FigureError> {
+    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES)
+            .map_err(|_| "DejaVuSans.ttf is not a valid font".to_string())
+    })
+    .clone()
+    .map_err(FigureError::Font)
+}
+
+/// Plot coordinates of a world point: `(y east, x north)`.
+pub fn plot_xy(x_north_m: f64, y_east_m: f64) -> (f64, f64) {
+    (y_east_m, x_north_m)
+}
+
+/// Pixel size of a map PNG whose plot area is `plot_width_px` wide with equal axis scales.
+pub fn map_png_size(map: &MapSpec, plot_width_px: u32) -> (u32, u32) {
+    let plot_h = (plot_width_px as f64 * map.height_m / map.width_m).round() as u32;
+    // Margins: left label area 70 + margin, bottom 50, caption ~40, right margin, legend.
+    (plot_width_px + 100, plot_h + 110)
+}
+
+/// Builds a north-up map chart with axes in metres on `area`.
+pub fn map_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    map: &MapSpec,
+    caption: &str,
+) -> Result<MapChart<'a, DB>, FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    register_font()?;
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..map.width_m, 0.0..map.height_m)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("y east (m)")
+        .y_desc("x north (m)")
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 15))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(chart)
+}
+
+/// A polygon approximating a circle in plot coordinates.
+fn circle_points(cx_north: f64, cy_east: f64, r: f64) -> Vec<(f64, f64)> {
+    (0..48)
+        .map(|k| {
+            let a = k as f64 / 48.0 * std::f64::consts::TAU;
+            plot_xy(cx_north + r * a.cos(), cy_east + r * a.sin())
+        })
+        .collect()
+}
+
+/// Draws `world` (at its current time) into `chart`: obstacles as filled polygons (static
+/// grey, moving orange with an arrow showing [`ARROW_SECONDS`] of motion), the start as a
+/// triangle pointing along the start heading, and the target circle. Adds legend entries;
+/// call `chart.configure_series_labels()` after your own series to show them.
+pub fn draw_map<DB: DrawingBackend>(
+    chart: &mut MapChart<'_, DB>,
+    world: &World,
+) -> Result<(), FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    let n = world.obstacle_count();
+    let polygon = |i: usize| -> Vec<(f64, f64)> {
+        world.obstacle_vertices(i).iter().map(|p| plot_xy(p[0], p[1])).collect()
+    };
+    let moving = |i: usize| world.obstacle_velocity(i) != [0.0, 0.0];
+    let statics: Vec<usize> = (0..n).filter(|&i| !moving(i)).collect();
+    let movers: Vec<usize> = (0..n).filter(|&i| moving(i)).collect();
+    if !statics.is_empty() {
+        chart
+            .draw_series(statics.iter().map(|&i| Polygon::new(polygon(i), STATIC_COLOR.filled())))
+            .map_err(draw_err)?
+            .label("static obstacle")
+            .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], STATIC_COLOR.filled()));
+    }
+    if !movers.is_empty() {
+        chart
+            .draw_series(movers.iter().map(|&i| Polygon::new(polygon(i), MOVING_COLOR.filled())))
+            .map_err(draw_err)?
+            .label(format!("moving obstacle (arrow: {ARROW_SECONDS:.0} s)"))
+            .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], MOVING_COLOR.filled()));
+        let style = ARROW_COLOR.stroke_width(2);
+        for &i in &movers {
+            let c = world.obstacle_centroid(i);
+            let v = world.obstacle_velocity(i);
+            let tip = [c[0] + v[0] * ARROW_SECONDS, c[1] + v[1] * ARROW_SECONDS];
+            let len = v[0].hypot(v[1]) * ARROW_SECONDS;
+            let (ux, uy) = (v[0] * ARROW_SECONDS / len, v[1] * ARROW_SECONDS / len);
+            let head = (0.35 * len).min(12.0);
+            let side = |sgn: f64| {
+                let (s, co) = (sgn * 0.45f64).sin_cos();
+                let (bx, by) = (-(ux * co - uy * s), -(ux * s + uy * co));
+                plot_xy(tip[0] + head * bx, tip[1] + head * by)
+            };
+            let lines = [
+                vec![plot_xy(c[0], c[1]), plot_xy(tip[0], tip[1])],
+                vec![side(1.0), plot_xy(tip[0], tip[1]), side(-1.0)],
+            ];
+            for l in lines {
+                chart.draw_series(std::iter::once(PathElement::new(l, style))).map_err(draw_err)?;
+            }
+        }
+    }
+
+    let s = world.scenario();
+    let t = &s.target;
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            circle_points(t.x_m, t.y_m, t.radius_m),
+            TARGET_COLOR.mix(0.35).filled(),
+        )))
+        .map_err(draw_err)?
+        .label(format!("target (r {} m)", t.radius_m))
+        .legend(|(x, y)| Circle::new((x + 7, y), 5, TARGET_COLOR.filled()));
+    let mut ring = circle_points(t.x_m, t.y_m, t.radius_m);
+    ring.push(ring[0]);
+    chart
+        .draw_series(std::iter::once(PathElement::new(ring, TARGET_COLOR.stroke_width(2))))
+        .map_err(draw_err)?;
+
+    let st = &s.start;
+    let psi = st.heading_deg.to_radians();
+    let (sp, cp) = psi.sin_cos();
+    let (l, w) = (28.0, 11.0);
+    let pt = |ahead: f64, right: f64| {
+        plot_xy(st.x_m + ahead * cp - right * sp, st.y_m + ahead * sp + right * cp)
+    };
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            vec![pt(l * 0.6, 0.0), pt(-l * 0.4, w), pt(-l * 0.4, -w)],
+            START_COLOR.filled(),
+        )))
+        .map_err(draw_err)?
+        .label(format!("start (heading {} deg)", st.heading_deg))
+        .legend(|(x, y)| {
+            Polygon::new(
+                vec![(x + 7, y - 6), (x + 13, y + 5), (x + 1, y + 5)],
+                START_COLOR.filled(),
+            )
+        });
+    Ok(())
+}
+
+/// Draws a track given as `(x north, y east)` points, with a legend label.
+pub fn draw_track<DB: DrawingBackend>(
+    chart: &mut MapChart<'_, DB>,
+    points: &[(f64, f64)],
+    color: RGBColor,
+    label: &str,
+) -> Result<(), FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().map(|&(x, y)| plot_xy(x, y)),
+            color.stroke_width(2),
+        ))
+        .map_err(draw_err)?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], color.stroke_width(2)));
+    Ok(())
+}
+
+/// Draws the map of `world` into a PNG at `path`.
+pub fn map_png(path: &Path, world: &World, caption: &str) -> Result<(), FigureError> {
+    map_png_with(path, world, caption, |_| Ok(()))
+}
+
+/// Draws the map of `world` into a PNG at `path`, then lets `overlay` add series (in plot
+/// coordinates `(y, x)`; see [`plot_xy`], [`draw_track`]) before the legend is drawn.
+pub fn map_png_with<F>(
+    path: &Path,
+    world: &World,
+    caption: &str,
+    overlay: F,
+) -> Result<(), FigureError>
+where
+    F: FnOnce(&mut MapChart<'_, BitMapBackend<'_>>) -> Result<(), FigureError>,
+{
+    check_output(path)?;
+    let size = map_png_size(world.map(), 600);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    {
+        let mut chart = map_chart(&root, world.map(), caption)?;
+        draw_map(&mut chart, world)?;
+        overlay(&mut chart)?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font((FONT, 13))
+            .draw()
+            .map_err(draw_err)?;
+    }
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(())
+}
+
+/// Fails early (with the path named) when the output folder does not exist.
+pub fn check_output(path: &Path) -> Result<(), FigureError> {
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(p) = parent
+        && !p.is_dir()
+    {
+        return Err(FigureError::Output {
+            path: path.display().to_string(),
+            reason: format!("folder {} does not exist", p.display()),
+        });
+    }
+    Ok(())
+}

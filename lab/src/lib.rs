@@ -3,7 +3,3 @@
 pub mod eval;
 pub mod figures;
 pub mod train;
-pub mod dataset;
-pub mod expert;
-pub mod mission;
-pub mod seeds;

@@ -32,13 +32,12 @@ pub const MAX_RANDOM_COUNT: usize = 10_000;
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     /// The scenario file could not be read.
-    #[error("{path}: cannot read scenario file: {source}")]
+    #[error("{path}: cannot read scenario file: {error}")]
     Read {
         /// The file.
         path: String,
-        /// The I/O error.
-        #[source]
-        source: std::io::Error,
+        /// The I/O error (part of the message, so not repeated as a source).
+        error: std::io::Error,
     },
     /// The text is not TOML of the scenario schema (syntax, unknown or missing key, wrong type).
     #[error("{origin}:{line}:{column}: {message}")]
@@ -328,7 +327,7 @@ impl Scenario {
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
         let origin = path.display().to_string();
         let text = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Read { path: origin.clone(), source })?;
+            .map_err(|error| ScenarioError::Read { path: origin.clone(), error })?;
         Self::from_toml_str(&text, &origin)
     }
 

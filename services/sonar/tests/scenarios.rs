@@ -173,3 +173,18 @@ fn every_shipped_scenario_loads() {
     }
     assert!(n >= 3);
 }
+
+#[test]
+fn the_documented_example_parses() {
+    let doc = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../docs/scenario-format.md"
+    ))
+    .unwrap();
+    let start = doc.find("```toml\n").expect("toml block") + 8;
+    let end = start + doc[start..].find("```").unwrap();
+    let s = Scenario::from_toml_str(&doc[start..end], "docs/scenario-format.md").unwrap();
+    s.validate(HULL_M).unwrap();
+    assert_eq!(s.all_obstacles().len(), 22);
+    assert_eq!(s.obstacles[1].velocity(), [0.0, 2.0]);
+}

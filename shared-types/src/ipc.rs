@@ -32,6 +32,38 @@ pub const ENV_RUN_ID: &str = "UUV_RUN_ID";
 pub const ENV_IPC_ROOT: &str = "UUV_IPC_ROOT";
 /// Environment variable with a test-only fault to inject (same syntax as `--fault`).
 pub const ENV_FAULT: &str = "UUV_FAULT";
+/// Environment variable: heartbeat (health report) period of a service, milliseconds.
+pub const ENV_HEARTBEAT_MS: &str = "UUV_HEARTBEAT_MS";
+/// Environment variable: how long a service waits for a clock tick before checking whether
+/// the supervisor is still there, milliseconds.
+pub const ENV_SUPERVISOR_TIMEOUT_MS: &str = "UUV_SUPERVISOR_TIMEOUT_MS";
+
+/// Heartbeat and supervisor-loss timing of a service, from the environment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServiceTiming {
+    /// Health report period.
+    pub heartbeat: Duration,
+    /// Clock silence after which the service checks for a lost supervisor.
+    pub supervisor_timeout: Duration,
+}
+
+impl ServiceTiming {
+    /// From `UUV_HEARTBEAT_MS` (default 100) and `UUV_SUPERVISOR_TIMEOUT_MS` (default 3000).
+    pub fn from_env() -> Self {
+        let ms = |var: &str, default: u64| {
+            std::env::var(var)
+                .ok()
+                .and_then(|v| v.parse::<u64>().ok())
+                .filter(|v| *v > 0)
+                .unwrap_or(default)
+        };
+        Self {
+            heartbeat: Duration::from_millis(ms(ENV_HEARTBEAT_MS, 100)),
+            supervisor_timeout: Duration::from_millis(ms(ENV_SUPERVISOR_TIMEOUT_MS, 3000)),
+        }
+    }
+}
+
 /// Directory under which per-run root paths are created when none is given.
 pub const DEFAULT_ROOT_BASE: &str = "/tmp/uuv-iox2";
 /// Directory holding POSIX shared memory on Linux.
@@ -101,7 +133,7 @@ pub enum IpcError {
     #[error("cannot list iceoryx2 nodes: {0}")]
     NodeList(String),
     /// A `--fault` specification could not be parsed.
-    #[error("invalid fault {0:?}: expected hang-at-cycle=N or exit-at-cycle=N")]
+    #[error("invalid fault {0:?}: expected hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N")]
     InvalidFault(String),
 }
 
@@ -506,7 +538,12 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> TopicServices<T> {
         } else {
             None
         };
-        Ok(Inbox { topic: self.topic, subscriber, listener, dead_notifiers: 0 })
+        Ok(Inbox {
+            topic: self.topic,
+            subscriber,
+            listener,
+            dead_notifiers: core::cell::Cell::new(0),
+        })
     }
 }
 
@@ -559,7 +596,7 @@ pub struct Inbox<T: core::fmt::Debug + ZeroCopySend + 'static> {
     topic: Topic,
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Option<Listener<ipc::Service>>,
-    dead_notifiers: u64,
+    dead_notifiers: core::cell::Cell<u64>,
 }
 
 impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
@@ -570,7 +607,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 
     /// Consumes pending notifications (the WaitSet is level-triggered: this must run on every
     /// wake). Returns how many notifications said a publisher of the topic died.
-    pub fn clear_events(&mut self) -> u64 {
+    pub fn clear_events(&self) -> u64 {
         let mut dead = 0;
         if let Some(l) = &self.listener {
             let _ = l.try_wait(|a| {
@@ -579,12 +616,12 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 }
             });
         }
-        self.dead_notifiers += dead;
+        self.dead_notifiers.set(self.dead_notifiers.get() + dead);
         dead
     }
 
     /// Calls `f` on every pending sample, oldest first; returns how many there were.
-    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, IpcError> {
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, IpcError> {
         let mut n = 0;
         loop {
             match self.subscriber.receive() {
@@ -605,14 +642,14 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// Clears events, then drains samples (the order every service uses on a wake).
-    pub fn take(&mut self, f: impl FnMut(&T)) -> Result<usize, IpcError> {
+    pub fn take(&self, f: impl FnMut(&T)) -> Result<usize, IpcError> {
         self.clear_events();
         self.drain(f)
     }
 
     /// Dead-publisher notifications seen so far.
     pub fn dead_notifiers(&self) -> u64 {
-        self.dead_notifiers
+        self.dead_notifiers.get()
     }
 }
 
@@ -727,12 +764,15 @@ impl Default for SupervisorWatch {
 pub enum Fault {
     /// Stop responding (sleep forever, no health reports) when cycle N starts.
     HangAtCycle(u64),
-    /// Exit abruptly with code 101 (as a crash would) when cycle N starts.
+    /// Exit abruptly with code 101 (no destructors: iceoryx2 resources stay stale, as after
+    /// a crash) when cycle N starts.
     ExitAtCycle(u64),
+    /// Abort (SIGABRT, no cleanup at all, as if killed) when cycle N starts.
+    KillAtCycle(u64),
 }
 
 impl Fault {
-    /// Parses `hang-at-cycle=N` or `exit-at-cycle=N`.
+    /// Parses `hang-at-cycle=N`, `exit-at-cycle=N` or `kill-at-cycle=N`.
     pub fn parse(text: &str) -> Result<Self, IpcError> {
         let bad = || IpcError::InvalidFault(text.to_string());
         let (kind, n) = text.split_once('=').ok_or_else(bad)?;
@@ -740,6 +780,7 @@ impl Fault {
         match kind.trim() {
             "hang-at-cycle" => Ok(Fault::HangAtCycle(n)),
             "exit-at-cycle" => Ok(Fault::ExitAtCycle(n)),
+            "kill-at-cycle" => Ok(Fault::KillAtCycle(n)),
             _ => Err(bad()),
         }
     }
@@ -768,9 +809,59 @@ impl Fault {
                 tracing::warn!(cycle, "fault injection: exiting abruptly (test-only)");
                 std::process::exit(101);
             }
+            Fault::KillAtCycle(n) if n == cycle => {
+                tracing::warn!(cycle, "fault injection: aborting (test-only)");
+                std::process::abort();
+            }
             _ => {}
         }
     }
+}
+
+/// Encodes a vehicle state exactly (f64 bit patterns) for `uuv-dynamics --resume`.
+pub fn encode_resume(s: &crate::VehicleState) -> String {
+    format!(
+        "{}:{:016x}:{:016x}:{:016x}:{:016x}:{:016x}:{:016x}",
+        s.cycle,
+        s.x_m.to_bits(),
+        s.y_m.to_bits(),
+        s.psi_rad.to_bits(),
+        s.u_mps.to_bits(),
+        s.v_mps.to_bits(),
+        s.r_radps.to_bits()
+    )
+}
+
+/// Decodes [`encode_resume`]'s text: the state at the start of its cycle (tick 0).
+pub fn decode_resume(text: &str) -> Result<crate::VehicleState, String> {
+    let f: Vec<&str> = text.split(':').collect();
+    if f.len() != 7 {
+        return Err(format!(
+            "--resume {text:?}: expected cycle and 6 hex f64 fields separated by ':'"
+        ));
+    }
+    let cycle = f[0].parse::<u64>().map_err(|e| format!("--resume cycle {:?}: {e}", f[0]))?;
+    let mut v = [0f64; 6];
+    for i in 0..6 {
+        let bits = u64::from_str_radix(f[i + 1], 16)
+            .map_err(|e| format!("--resume field {} {:?}: {e}", i + 1, f[i + 1]))?;
+        v[i] = f64::from_bits(bits);
+        if !v[i].is_finite() {
+            return Err(format!("--resume field {} is not finite", i + 1));
+        }
+    }
+    Ok(crate::VehicleState {
+        cycle,
+        tick: 0,
+        _pad: 0,
+        sim_time_s: decision_time_s(cycle),
+        x_m: v[0],
+        y_m: v[1],
+        psi_rad: v[2],
+        u_mps: v[3],
+        v_mps: v[4],
+        r_radps: v[5],
+    })
 }
 
 /// Simulated time of decision `cycle`, seconds: the same expression as the in-process
@@ -828,6 +919,26 @@ mod tests {
     }
 
     #[test]
+    fn resume_text_is_exact() {
+        let s = crate::VehicleState {
+            cycle: 9,
+            x_m: 0.1 + 0.2,
+            y_m: -1.0 / 3.0,
+            psi_rad: 1e-300,
+            u_mps: 2.0,
+            v_mps: -0.0,
+            r_radps: 5.5,
+            ..Default::default()
+        };
+        let back = decode_resume(&encode_resume(&s)).expect("decode");
+        assert_eq!(back.cycle, 9);
+        assert_eq!(back.x_m.to_bits(), s.x_m.to_bits());
+        assert_eq!(back.y_m.to_bits(), s.y_m.to_bits());
+        assert_eq!(back.v_mps.to_bits(), s.v_mps.to_bits());
+        assert!(decode_resume("1:2").is_err());
+    }
+
+    #[test]
     fn tick_times_start_at_the_decision_time() {
         assert_eq!(tick_time_s(7, 0).to_bits(), 7.0f64.to_bits());
         assert!((tick_time_s(7, 10) - 8.0).abs() < 1e-12);
@@ -851,7 +962,7 @@ mod tests {
                 Open::Create { deadline: Some(Duration::from_secs(1)) },
             )
             .expect("guidance");
-            let mut inbox = clock.inbox(8, true).expect("inbox");
+            let inbox = clock.inbox(8, true).expect("inbox");
             let mut outbox = clock.outbox().expect("outbox");
             let _g = guidance.outbox().expect("guidance outbox");
             for k in 0..3 {

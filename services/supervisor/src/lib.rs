@@ -1,2 +1,30 @@
 //! The supervisor: starts the process set, drives the cycle clock, enforces deadlines,
 //! restarts failed children and records the run.
+//!
+//! - [`config`]: `config/runtime.toml` (every key and its default).
+//! - [`runner`]: one supervised mission ([`runner::run`]) and its [`runner::Summary`].
+//! - [`restart`]: the restart decision (policy, window, doubling backoff).
+//! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queue, drops counted).
+//! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
+//! - [`stats`]: p50 / p99 / max.
+//!
+//! The message flow of one decision cycle `k` (lockstep and real time alike):
+//!
+//! ```text
+//! supervisor --ClockTick(k)--> dynamics --VehicleState(k,0)--> sonar --WorldStatus, SonarFrame(k)--> inference
+//! inference --Guidance(k)--> control                       (or control's fail-safe after the budget)
+//! for j in 0..10: control --Actuation(k,j)--> dynamics --VehicleState(k,j+1)--> control, sonar (WorldStatus)
+//! sonar --WorldStatus(end of k)--> supervisor              (lockstep: the next tick goes out now)
+//! ```
+//!
+//! Exit codes of `uuv-supervisor run`: 0 mission finished (reached, collision, out of map,
+//! timeout), 2 interrupted by a signal, 3 aborted (a child failed beyond the restart policy),
+//! 1 configuration or startup error.
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod recorder;
+pub mod restart;
+pub mod runner;
+pub mod stats;
+pub mod trace;

@@ -1,0 +1,198 @@
+//! `uuv-supervisor`: runs the multi-process mission (see `uuv-supervisor run --help`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use shared_types::ProcessRole;
+use uuv_supervisor::config::{ClockModeConfig, DEFAULT_RUNTIME_PATH, RuntimeConfig};
+use uuv_supervisor::runner::{self, Outcome, RunOptions};
+
+/// Supervisor of the UUV runtime: starts sonar, dynamics, inference and control as processes
+/// over iceoryx2, drives the 1 Hz decision clock, enforces deadlines, restarts failed
+/// services and records the run.
+#[derive(Debug, Parser)]
+#[command(name = "uuv-supervisor", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run one mission with the process set; leaves recording, trace, logs and figures in a
+    /// run folder (default runs/<UTC timestamp>/).
+    Run(RunArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Scenario file (default: mission.scenario of the config).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Model file (default: mission.model of the config).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Policy of uuv-inference: cnn or a classical policy name.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Real-time clock scaled by this factor (simulated seconds per wall second).
+    #[arg(long, conflicts_with = "lockstep")]
+    time_scale: Option<f64>,
+    /// Lockstep clock: each cycle starts when the previous one is complete.
+    #[arg(long)]
+    lockstep: bool,
+    /// MCAP recording file (default: <run dir>/recording.mcap).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Runtime configuration.
+    #[arg(long, default_value = DEFAULT_RUNTIME_PATH)]
+    config: PathBuf,
+    /// Run folder (default: <mission.runs_dir>/<UTC timestamp>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Seed of the sonar noise (default: mission.sonar_seed of the config).
+    #[arg(long)]
+    sonar_seed: Option<u64>,
+    /// Do not build the service binaries with cargo first.
+    #[arg(long)]
+    no_build: bool,
+    /// Do not draw the figures after the mission.
+    #[arg(long)]
+    no_figures: bool,
+    /// TEST ONLY: inject a fault into a service at its first start, ROLE:SPEC with ROLE one
+    /// of sonar, dynamics, inference, control and SPEC hang-at-cycle=N, exit-at-cycle=N or
+    /// kill-at-cycle=N.
+    #[arg(long, hide = true)]
+    fault: Vec<String>,
+}
+
+fn parse_fault(s: &str) -> anyhow::Result<(ProcessRole, String)> {
+    let (role, spec) =
+        s.split_once(':').with_context(|| format!("--fault {s:?}: expected ROLE:SPEC"))?;
+    let role = match role {
+        "sonar" => ProcessRole::Sonar,
+        "dynamics" => ProcessRole::Dynamics,
+        "inference" => ProcessRole::Inference,
+        "control" => ProcessRole::Control,
+        other => anyhow::bail!("--fault {s:?}: unknown role {other:?}"),
+    };
+    shared_types::ipc::Fault::parse(spec)?;
+    Ok((role, spec.to_string()))
+}
+
+fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
+    let mut cfg =
+        if a.config.exists() || a.config.as_path() != std::path::Path::new(DEFAULT_RUNTIME_PATH) {
+            RuntimeConfig::load(&a.config)?
+        } else {
+            RuntimeConfig::default()
+        };
+    if let Some(s) = a.scenario {
+        cfg.mission.scenario = s;
+    }
+    if let Some(m) = a.model {
+        cfg.mission.model = m;
+    }
+    if let Some(p) = a.policy {
+        cfg.mission.policy = p;
+    }
+    if let Some(s) = a.sonar_seed {
+        cfg.mission.sonar_seed = s;
+    }
+    if let Some(x) = a.time_scale {
+        anyhow::ensure!(
+            x.is_finite() && x > 0.0,
+            "--time-scale must be a positive number, got {x}"
+        );
+        cfg.clock.time_scale = x;
+        cfg.clock.mode = ClockModeConfig::Realtime;
+    }
+    let lockstep =
+        a.lockstep || (a.time_scale.is_none() && cfg.clock.mode == ClockModeConfig::Lockstep);
+    anyhow::ensure!(
+        cfg.mission.scenario.exists(),
+        "scenario {} not found",
+        cfg.mission.scenario.display()
+    );
+    if cfg.mission.policy == "cnn" {
+        anyhow::ensure!(
+            cfg.mission.model.exists(),
+            "model {} not found (train one with uuv-lab train, or pass --model / --policy)",
+            cfg.mission.model.display()
+        );
+    }
+    let faults = a.fault.iter().map(|f| parse_fault(f)).collect::<anyhow::Result<Vec<_>>>()?;
+    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
+        tracing::info!("service binaries built with cargo");
+    }
+    let bin_dir = runner::binary_dir(&cfg);
+    let opts = RunOptions {
+        config: cfg,
+        lockstep,
+        record: a.record,
+        run_dir: a.run_dir,
+        faults,
+        progress: true,
+        build: !a.no_build,
+    };
+    let summary = runner::run(opts).context("running the mission")?;
+    print!("{}", runner::summary_text(&summary));
+    if !a.no_figures
+        && let Some(rec) = &summary.recording
+    {
+        {
+            let lab = bin_dir.join("uuv-lab");
+            if lab.exists() {
+                let st = std::process::Command::new(&lab)
+                    .args(["plot", "--recording"])
+                    .arg(rec)
+                    .arg("--out")
+                    .arg(&summary.run_dir)
+                    .status();
+                match st {
+                    Ok(s) if s.success() => {
+                        println!("figures:          {}", summary.run_dir.display())
+                    }
+                    _ => eprintln!("warning: uuv-lab plot failed; the recording is complete"),
+                }
+            } else {
+                println!(
+                    "figures:          uuv-lab plot --recording {} --out {}",
+                    rec.display(),
+                    summary.run_dir.display()
+                );
+            }
+        }
+    }
+    if !summary.leftovers.is_empty() {
+        eprintln!("warning: files of the run left behind: {:?}", summary.leftovers);
+    }
+    Ok(match summary.outcome {
+        Outcome::Interrupted => ExitCode::from(2),
+        Outcome::Aborted(_) => ExitCode::from(3),
+        _ => ExitCode::SUCCESS,
+    })
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Cmd::Run(a) => run(a),
+    };
+    match r {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -595,10 +595,78 @@ fn cm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_column_major_slice_mut(&mut s[..rows * cols], rows, cols)
 }
 
+/// Copies `N` floats (compile-time length: inlined vector moves instead of a `memcpy` call).
+#[inline(always)]
+fn copy_n<const N: usize>(d: &mut [f32], s: &[f32]) {
+    let d: &mut [f32; N] = (&mut d[..N]).try_into().expect("length N");
+    let s: &[f32; N] = s[..N].try_into().expect("length N");
+    *d = *s;
+}
+
+/// Adds `N` floats of `s` into `d`.
+#[inline(always)]
+fn add_n<const N: usize>(d: &mut [f32], s: &[f32]) {
+    let d: &mut [f32; N] = (&mut d[..N]).try_into().expect("length N");
+    let s: &[f32; N] = s[..N].try_into().expect("length N");
+    for i in 0..N {
+        d[i] += s[i];
+    }
+}
+
+#[inline(always)]
+fn copy_dyn(d: &mut [f32], s: &[f32], len: usize) {
+    d[..len].copy_from_slice(&s[..len]);
+}
+
+#[inline(always)]
+fn add_dyn(d: &mut [f32], s: &[f32], len: usize) {
+    for (a, b) in d[..len].iter_mut().zip(&s[..len]) {
+        *a += b;
+    }
+}
+
 /// im2col for `n` samples of a channels-last `[s][h][w][cin]` activation: column
 /// `(s, y, x)` holds the 3x3 neighbourhood, row `tap * cin + c` with `tap = dy * 3 + dx`,
-/// zeros outside the image (same padding).
+/// zeros outside the image (same padding). Specialised for the usual channel counts so the
+/// per-tap copies are inlined.
+#[inline(never)]
 fn im2col(a: &[f32], n: usize, h: usize, w: usize, cin: usize, col: &mut [f32]) {
+    macro_rules! go {
+        ($c:literal) => {
+            im2col_impl(a, n, h, w, $c, col, copy_n::<{ 3 * $c }>, copy_n::<$c>)
+        };
+    }
+    match cin {
+        1 => go!(1),
+        4 => go!(4),
+        8 => go!(8),
+        16 => go!(16),
+        32 => go!(32),
+        64 => go!(64),
+        _ => im2col_impl(
+            a,
+            n,
+            h,
+            w,
+            cin,
+            col,
+            |d, s| copy_dyn(d, s, 3 * cin),
+            |d, s| copy_dyn(d, s, cin),
+        ),
+    }
+}
+
+#[inline(always)]
+fn im2col_impl(
+    a: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    cin: usize,
+    col: &mut [f32],
+    copy_row: impl Fn(&mut [f32], &[f32]),
+    copy_px: impl Fn(&mut [f32], &[f32]),
+) {
     let k = 9 * cin;
     let row = 3 * cin;
     for s in 0..n {
@@ -615,8 +683,7 @@ fn im2col(a: &[f32], n: usize, h: usize, w: usize, cin: usize, col: &mut [f32]) 
                     }
                     let sy = sy - 1;
                     if x >= 1 && x + 1 < w {
-                        let src = (sy * w + x - 1) * cin;
-                        d.copy_from_slice(&img[src..src + row]);
+                        copy_row(d, &img[(sy * w + x - 1) * cin..]);
                     } else {
                         for dx in 0..3 {
                             let sx = x + dx;
@@ -624,8 +691,7 @@ fn im2col(a: &[f32], n: usize, h: usize, w: usize, cin: usize, col: &mut [f32]) 
                             if sx == 0 || sx > w {
                                 dd.fill(0.0);
                             } else {
-                                let src = (sy * w + sx - 1) * cin;
-                                dd.copy_from_slice(&img[src..src + cin]);
+                                copy_px(dd, &img[(sy * w + sx - 1) * cin..]);
                             }
                         }
                     }
@@ -636,7 +702,44 @@ fn im2col(a: &[f32], n: usize, h: usize, w: usize, cin: usize, col: &mut [f32]) 
 }
 
 /// Adjoint of [`im2col`]: scatter-adds the columns back into `da` (`[s][h][w][cin]`).
+#[inline(never)]
 fn col2im_add(col: &[f32], n: usize, h: usize, w: usize, cin: usize, da: &mut [f32]) {
+    macro_rules! go {
+        ($c:literal) => {
+            col2im_impl(col, n, h, w, $c, da, add_n::<{ 3 * $c }>, add_n::<$c>)
+        };
+    }
+    match cin {
+        1 => go!(1),
+        4 => go!(4),
+        8 => go!(8),
+        16 => go!(16),
+        32 => go!(32),
+        64 => go!(64),
+        _ => col2im_impl(
+            col,
+            n,
+            h,
+            w,
+            cin,
+            da,
+            |d, s| add_dyn(d, s, 3 * cin),
+            |d, s| add_dyn(d, s, cin),
+        ),
+    }
+}
+
+#[inline(always)]
+fn col2im_impl(
+    col: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    cin: usize,
+    da: &mut [f32],
+    add_row: impl Fn(&mut [f32], &[f32]),
+    add_px: impl Fn(&mut [f32], &[f32]),
+) {
     let k = 9 * cin;
     let row = 3 * cin;
     for s in 0..n {
@@ -652,22 +755,14 @@ fn col2im_add(col: &[f32], n: usize, h: usize, w: usize, cin: usize, da: &mut [f
                     let sy = sy - 1;
                     let srow = &src[dy * row..(dy + 1) * row];
                     if x >= 1 && x + 1 < w {
-                        let dst = (sy * w + x - 1) * cin;
-                        for (d, v) in img[dst..dst + row].iter_mut().zip(srow) {
-                            *d += v;
-                        }
+                        add_row(&mut img[(sy * w + x - 1) * cin..], srow);
                     } else {
                         for dx in 0..3 {
                             let sx = x + dx;
                             if sx == 0 || sx > w {
                                 continue;
                             }
-                            let dst = (sx - 1 + sy * w) * cin;
-                            for (d, v) in
-                                img[dst..dst + cin].iter_mut().zip(&srow[dx * cin..(dx + 1) * cin])
-                            {
-                                *d += v;
-                            }
+                            add_px(&mut img[(sy * w + sx - 1) * cin..], &srow[dx * cin..]);
                         }
                     }
                 }
@@ -688,6 +783,7 @@ fn bias_relu(z: &mut [f32], b: &[f32], pixels: usize) {
 }
 
 /// Fused bias + ReLU + max pool for `n` samples: `r = relu(z + b)` in place, `a = pool(r)`.
+#[inline(never)]
 fn bias_relu_pool(r: &mut [f32], b: &[f32], l: &ConvShape, n: usize, a: &mut [f32]) {
     let c = l.cout;
     let (ph, pw) = l.pool.window();
@@ -697,18 +793,19 @@ fn bias_relu_pool(r: &mut [f32], b: &[f32], l: &ConvShape, n: usize, a: &mut [f3
         let as_ = &mut a[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
         for oy in 0..l.ho {
             for ox in 0..l.wo {
-                let dst = &mut as_[(oy * l.wo + ox) * c..][..c];
+                let q = (oy * l.wo + ox) * c;
+                let dst = &mut as_[q..q + c];
                 let p0 = ((oy * ph) * l.w + ox * pw) * c;
-                dst.copy_from_slice(&rs[p0..p0 + c]);
-                for dy in 0..ph {
-                    for dx in 0..pw {
-                        if dy == 0 && dx == 0 {
-                            continue;
-                        }
-                        let p = ((oy * ph + dy) * l.w + ox * pw + dx) * c;
-                        for (d, &v) in dst.iter_mut().zip(&rs[p..p + c]) {
-                            *d = d.max(v);
-                        }
+                let p1 = p0 + l.w * c; // next row (beam)
+                let (r0, r1) = (&rs[p0..p0 + c], &rs[p1..p1 + c]);
+                if pw == 2 {
+                    let (r2, r3) = (&rs[p0 + c..p0 + 2 * c], &rs[p1 + c..p1 + 2 * c]);
+                    for k in 0..c {
+                        dst[k] = r0[k].max(r2[k]).max(r1[k].max(r3[k]));
+                    }
+                } else {
+                    for k in 0..c {
+                        dst[k] = r0[k].max(r1[k]);
                     }
                 }
             }
@@ -716,8 +813,10 @@ fn bias_relu_pool(r: &mut [f32], b: &[f32], l: &ConvShape, n: usize, a: &mut [f3
     }
 }
 
-/// Backward of pool + ReLU for `n` samples starting at sample `s0` of the chunk buffers:
-/// routes `da` to the first maximum of each window (only where the output is > 0).
+/// Backward of pool + ReLU for `n` samples: routes `da` to the first maximum of each window
+/// (window order: (0,0), (0,1), (1,0), (1,1)); nothing where the output is 0 (the ReLU's
+/// subgradient at 0 is 0).
+#[inline(never)]
 fn pool_relu_backward(r: &[f32], a: &[f32], da: &[f32], l: &ConvShape, n: usize, dz: &mut [f32]) {
     let c = l.cout;
     let (ph, pw) = l.pool.window();
@@ -727,27 +826,53 @@ fn pool_relu_backward(r: &[f32], a: &[f32], da: &[f32], l: &ConvShape, n: usize,
         }
         return;
     }
-    dz[..n * l.pixels() * c].fill(0.0);
+    if l.ho * ph != l.h || l.wo * pw != l.w {
+        dz[..n * l.pixels() * c].fill(0.0); // floor: uncovered rows/columns get no gradient
+    }
+    // Branch-free (bit masks): which window element is the maximum is data-dependent and
+    // unpredictable, and a branch per element cost more than the whole layer's GEMM.
+    #[inline(always)]
+    fn route(m: f32, v: f32, g: &mut u32) -> f32 {
+        let mask = 0u32.wrapping_sub((v == m) as u32);
+        let out = f32::from_bits(*g & mask);
+        *g &= !mask;
+        out
+    }
+    #[inline(always)]
+    fn active(m: f32, g: f32) -> u32 {
+        g.to_bits() & 0u32.wrapping_sub((m > 0.0) as u32)
+    }
     for s in 0..n {
         let rs = &r[s * l.pixels() * c..(s + 1) * l.pixels() * c];
-        let base_a = s * l.out_pixels() * c;
+        let as_ = &a[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
+        let das = &da[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
         let dzs = &mut dz[s * l.pixels() * c..(s + 1) * l.pixels() * c];
         for oy in 0..l.ho {
             for ox in 0..l.wo {
-                let q = base_a + (oy * l.wo + ox) * c;
-                for ch in 0..c {
-                    let m = a[q + ch];
-                    if m <= 0.0 {
-                        continue;
+                let q = (oy * l.wo + ox) * c;
+                let (m, g) = (&as_[q..q + c], &das[q..q + c]);
+                let p0 = ((oy * ph) * l.w + ox * pw) * c;
+                let p1 = p0 + l.w * c;
+                let (top, bottom) = dzs.split_at_mut(p1);
+                if pw == 2 {
+                    let (d0, d2) = top[p0..p0 + 2 * c].split_at_mut(c);
+                    let (d1, d3) = bottom[..2 * c].split_at_mut(c);
+                    let (r0, r2) = (&rs[p0..p0 + c], &rs[p0 + c..p0 + 2 * c]);
+                    let (r1, r3) = (&rs[p1..p1 + c], &rs[p1 + c..p1 + 2 * c]);
+                    for k in 0..c {
+                        let mut gk = active(m[k], g[k]);
+                        d0[k] = route(m[k], r0[k], &mut gk);
+                        d2[k] = route(m[k], r2[k], &mut gk);
+                        d1[k] = route(m[k], r1[k], &mut gk);
+                        d3[k] = route(m[k], r3[k], &mut gk);
                     }
-                    'win: for dy in 0..ph {
-                        for dx in 0..pw {
-                            let p = ((oy * ph + dy) * l.w + ox * pw + dx) * c + ch;
-                            if rs[p] == m {
-                                dzs[p] += da[q + ch];
-                                break 'win;
-                            }
-                        }
+                } else {
+                    let (d0, d1) = (&mut top[p0..p0 + c], &mut bottom[..c]);
+                    let (r0, r1) = (&rs[p0..p0 + c], &rs[p1..p1 + c]);
+                    for k in 0..c {
+                        let mut gk = active(m[k], g[k]);
+                        d0[k] = route(m[k], r0[k], &mut gk);
+                        d1[k] = route(m[k], r1[k], &mut gk);
                     }
                 }
             }

@@ -11,7 +11,8 @@
 //! as a steady turn followed by a critically damped capture instead of a saturated overshoot.
 //!
 //! The speed loop is a PI on the speed error with the steady-state feedforward `d11 u_sp`.
-//! Both integrators stop while their actuator is saturated (anti-windup).
+//! Both integrators run only near their setpoint and stop while their actuator is saturated
+//! (anti-windup); with the model's own feedforward they only trim residual error.
 //!
 //! [`HeadingSpeedController::update`] allocates nothing and never returns a command outside
 //! the actuator limits or a NaN, whatever its input.
@@ -83,12 +84,18 @@ pub struct ControllerConfig {
     /// Cap on the yaw-rate reference as a fraction of the steady turn rate the vehicle
     /// reaches at its moment limit (at the current speed), leaving moment for the capture.
     pub turn_rate_fraction: f64,
+    /// The same fraction for a vehicle whose sway-yaw dynamics are open-loop unstable at the
+    /// current speed: its steady turn needs counter-moment, and stopping the turn needs more
+    /// of it, so it gets a larger reserve.
+    pub unstable_turn_rate_fraction: f64,
     /// Speed-error gain (acceleration per m/s of error), 1/s.
     pub speed_gain_per_s: f64,
     /// Speed-error integral gain, 1/s^2.
     pub speed_integral_gain_per_s2: f64,
     /// Bound on the speed integral (an acceleration), m/s^2.
     pub speed_integral_limit_mps2: f64,
+    /// The speed integral runs only while `|speed error|` is below this, m/s.
+    pub speed_integral_zone_mps: f64,
     /// Fail-safe speed as a fraction of the vehicle's cruise speed.
     pub fail_safe_speed_fraction: f64,
 }
@@ -103,9 +110,11 @@ impl Default for ControllerConfig {
             yaw_rate_gain_per_s: 2.0,
             max_turn_rate_rad_s: 0.3,
             turn_rate_fraction: 0.8,
+            unstable_turn_rate_fraction: 0.5,
             speed_gain_per_s: 0.5,
             speed_integral_gain_per_s2: 0.05,
             speed_integral_limit_mps2: 0.05,
+            speed_integral_zone_mps: 0.1,
             fail_safe_speed_fraction: 0.5,
         }
     }
@@ -143,6 +152,7 @@ impl ControllerConfig {
             ("max_turn_rate_rad_s", self.max_turn_rate_rad_s),
             ("speed_gain_per_s", self.speed_gain_per_s),
             ("speed_integral_limit_mps2", self.speed_integral_limit_mps2),
+            ("speed_integral_zone_mps", self.speed_integral_zone_mps),
         ];
         for (field, value) in positive {
             if !value.is_finite() || value <= 0.0 {
@@ -160,6 +170,7 @@ impl ControllerConfig {
         }
         let fractions = [
             ("turn_rate_fraction", self.turn_rate_fraction),
+            ("unstable_turn_rate_fraction", self.unstable_turn_rate_fraction),
             ("fail_safe_speed_fraction", self.fail_safe_speed_fraction),
         ];
         for (field, value) in fractions {
@@ -224,11 +235,20 @@ impl HeadingSpeedController {
         &self.cfg
     }
 
-    /// The yaw-rate reference limit at surge speed `u`, rad/s.
+    /// The yaw-rate reference limit at surge speed `u`, rad/s: the smaller of the configured
+    /// cap and `turn_rate_fraction` times the rate of the steady turn the moment limit can
+    /// hold (for an open-loop unstable vehicle that turn is an unstable equilibrium, the
+    /// fraction is `unstable_turn_rate_fraction`, and the margin is what the loop keeps for
+    /// stabilising and stopping it).
     pub fn turn_rate_limit(&self, u: f64) -> f64 {
         let cap = self.cfg.max_turn_rate_rad_s;
+        let fraction = if self.vehicle.sway_yaw_is_stable(u) {
+            self.cfg.turn_rate_fraction
+        } else {
+            self.cfg.unstable_turn_rate_fraction
+        };
         match self.vehicle.steady_turn_rate(u, self.vehicle.tau_r_max_nm) {
-            Some(r) if r.is_finite() && r > 0.0 => cap.min(self.cfg.turn_rate_fraction * r),
+            Some(r) if r.is_finite() && r != 0.0 => cap.min(fraction * r.abs()),
             _ => cap,
         }
     }
@@ -276,7 +296,7 @@ impl HeadingSpeedController {
         let tau_u = tau_u_raw.clamp(-p.tau_u_max_n, p.tau_u_max_n);
         let pushing_further =
             (tau_u_raw > tau_u && speed_error > 0.0) || (tau_u_raw < tau_u && speed_error < 0.0);
-        if !pushing_further {
+        if !pushing_further && speed_error.abs() < self.cfg.speed_integral_zone_mps {
             let lim = self.cfg.speed_integral_limit_mps2;
             self.speed_integral = (self.speed_integral
                 + self.cfg.speed_integral_gain_per_s2 * speed_error * dt)

@@ -280,18 +280,28 @@ impl VehicleParams {
         (f, g)
     }
 
-    /// Steady yaw rate (rad/s) reached under a constant moment `tau_r` at constant surge speed
-    /// `u`, or `None` if the sway-yaw system at `u` has no stable steady turn.
+    /// True when the sway-yaw system at surge speed `u` is open-loop stable (both eigenvalues
+    /// of `F` in the open left half-plane: `det F > 0` and `trace F < 0`).
+    pub fn sway_yaw_is_stable(&self, u: f64) -> bool {
+        let (f, _) = self.sway_yaw_system(u);
+        let det_f = f[0][0] * f[1][1] - f[0][1] * f[1][0];
+        det_f > 0.0 && f[0][0] + f[1][1] < 0.0
+    }
+
+    /// The yaw rate (rad/s) of the steady turn (equilibrium of the sway-yaw system) under a
+    /// constant moment `tau_r` at constant surge speed `u`, or `None` if `F` is singular.
+    ///
+    /// If the system is open-loop unstable ([`Self::sway_yaw_is_stable`] false) the
+    /// equilibrium exists but is unstable: only a feedback controller can hold it, and its
+    /// yaw rate may have the opposite sign of `tau_r` (counter-rudder to hold a turn).
     pub fn steady_turn_rate(&self, u: f64, tau_r: f64) -> Option<f64> {
         let (f, g) = self.sway_yaw_system(u);
         let det_f = f[0][0] * f[1][1] - f[0][1] * f[1][0];
-        let trace = f[0][0] + f[1][1];
-        if det_f <= 0.0 || trace >= 0.0 {
+        if det_f == 0.0 || !det_f.is_finite() {
             return None;
         }
         // 0 = F x + g tau  =>  x = -F^-1 g tau ; r component:
-        let r = -(-f[1][0] * g[0] + f[0][0] * g[1]) / det_f * tau_r;
-        Some(r)
+        Some(-(-f[1][0] * g[0] + f[0][0] * g[1]) / det_f * tau_r)
     }
 }
 

@@ -118,6 +118,8 @@ where
     chart
         .configure_mesh()
         .x_desc("y east (m)")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .y_desc("x north (m)")
         .label_style((FONT, 13))
         .axis_desc_style((FONT, 15))
@@ -303,5 +305,310 @@ pub fn check_output(path: &Path) -> Result<(), FigureError> {
             reason: format!("folder {} does not exist", p.display()),
         });
     }
+    Ok(())
+}
+
+/// One mission drawn by [`mission_png`]: its track and its yaw-change curve.
+#[derive(Debug, Clone)]
+pub struct MissionSeries {
+    /// Legend label (e.g. the policy name).
+    pub label: String,
+    /// Colour of the track and the yaw curve.
+    pub color: RGBColor,
+    /// Track points `(x north, y east)`, metres.
+    pub track: Vec<(f64, f64)>,
+    /// Yaw change per decision `(time s, yaw change deg)`.
+    pub yaw_deg: Vec<(f64, f64)>,
+}
+
+/// The paper's Figures 5-7 layout: the map (obstacles at the world's current time, usually
+/// t = 0, with velocity arrows) with each mission's track on the left, and the commanded yaw
+/// change per decision against time on the right.
+pub fn mission_png(
+    path: &Path,
+    world: &World,
+    series: &[MissionSeries],
+    caption: &str,
+) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let (map_w, map_h) = map_png_size(world.map(), 520);
+    let yaw_w = 620;
+    let root = BitMapBackend::new(path, (map_w + yaw_w, map_h)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let (left, right) = root.split_horizontally(map_w);
+    {
+        let mut chart = map_chart(&left, world.map(), &format!("{caption}: track"))?;
+        draw_map(&mut chart, world)?;
+        for s in series {
+            draw_track(&mut chart, &s.track, s.color, &s.label)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font((FONT, 12))
+            .draw()
+            .map_err(draw_err)?;
+    }
+    {
+        let t_max =
+            series.iter().flat_map(|s| s.yaw_deg.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+        let y_abs =
+            series.iter().flat_map(|s| s.yaw_deg.iter().map(|p| p.1.abs())).fold(5.0f64, f64::max)
+                * 1.1;
+        let mut chart = ChartBuilder::on(&right)
+            .caption(format!("{caption}: yaw change"), (FONT, 20))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_max, -y_abs..y_abs)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("commanded yaw change (deg)")
+            .label_style((FONT, 13))
+            .axis_desc_style((FONT, 15))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .draw()
+            .map_err(draw_err)?;
+        for s in series {
+            let c = s.color;
+            chart
+                .draw_series(LineSeries::new(s.yaw_deg.iter().copied(), c.stroke_width(2)))
+                .map_err(draw_err)?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font((FONT, 12))
+            .draw()
+            .map_err(draw_err)?;
+    }
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(())
+}
+
+// ---- Training and evaluation figures (training / evaluation engineer) ----
+
+/// The loss curves of a training run, like the paper's Figure 3: (a) training-batch MSE and
+/// (b) test-set MSE against the iteration, log scale. `rows` are
+/// `(iteration, train_mse, test_mse)`; non-finite or non-positive values are skipped.
+pub fn training_curves_png(
+    path: &Path,
+    rows: &[(u64, f64, f64)],
+    caption: &str,
+) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let (left, right) = root.split_horizontally(600);
+    let max_it = rows.iter().map(|r| r.0).max().unwrap_or(1).max(1) as f64;
+    type Get = fn(&(u64, f64, f64)) -> f64;
+    let panels: [(&DrawingArea<_, Shift>, &str, RGBColor, Get); 2] = [
+        (&left, "(a) training MSE (batch, dropout on)", RGBColor(30, 90, 200), |r| r.1),
+        (&right, "(b) test MSE (whole test split)", RGBColor(200, 40, 40), |r| r.2),
+    ];
+    for (area, title, color, get) in panels {
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .map(|r| (r.0 as f64, get(r)))
+            .filter(|p| p.1.is_finite() && p.1 > 0.0)
+            .collect();
+        let lo = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+        let hi = pts.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = if pts.is_empty() { (1e-3, 1.0) } else { (lo * 0.8, hi * 1.25) };
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{title} - {caption}"), (FONT, 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..max_it, (lo..hi).log_scale())
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("iteration")
+            .y_desc("MSE (normalised outputs)")
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .label_style((FONT, 12))
+            .axis_desc_style((FONT, 14))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(draw_err)?;
+        chart
+            .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+            .map_err(draw_err)?;
+    }
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(())
+}
+
+/// One group of an evaluation as the bar figure shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalBar {
+    /// Label under the bars (e.g. `30 obstacles`).
+    pub label: String,
+    /// Success, percent.
+    pub success_pct: f64,
+    /// Mean path cost of the successful missions, metres.
+    pub path_cost_m: Option<f64>,
+    /// The paper's success for the same obstacle count, percent.
+    pub paper_success_pct: Option<f64>,
+    /// The paper's path cost for the same obstacle count, metres.
+    pub paper_path_cost_m: Option<f64>,
+}
+
+/// Bars of success and of path cost per group (measured: filled; the paper: outlined, when
+/// known), side by side.
+pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let (left, right) = root.split_horizontally(600);
+    let n = bars.len().max(1);
+    let measured = RGBColor(30, 90, 200);
+    let paper = RGBColor(120, 120, 120);
+    let costs: Vec<f64> = bars
+        .iter()
+        .flat_map(|b| [b.path_cost_m, b.paper_path_cost_m])
+        .flatten()
+        .collect();
+    let cmin = costs.iter().copied().fold(f64::INFINITY, f64::min);
+    let cmax = costs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (cmin, cmax) = if costs.is_empty() {
+        (900.0, 1100.0)
+    } else {
+        ((cmin - 20.0).max(0.0), cmax + 20.0)
+    };
+    type Get = fn(&EvalBar) -> (Option<f64>, Option<f64>);
+    let panels: [(&DrawingArea<_, Shift>, String, std::ops::Range<f64>, Get); 2] = [
+        (&left, format!("success (%) - {caption}"), 0.0..105.0, |b| {
+            (Some(b.success_pct), b.paper_success_pct)
+        }),
+        (&right, "mean path cost of successes (m)".to_string(), cmin..cmax, |b| {
+            (b.path_cost_m, b.paper_path_cost_m)
+        }),
+    ];
+    for (area, title, yr, get) in panels {
+        let y0 = yr.start;
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, (FONT, 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..n as f64, yr)
+            .map_err(draw_err)?;
+        let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                if (x - i as f64 - 0.5).abs() < 0.26 && i < labels.len() {
+                    labels[i].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .label_style((FONT, 12))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(draw_err)?;
+        for (i, b) in bars.iter().enumerate() {
+            let (m, p) = get(b);
+            let x = i as f64;
+            if let Some(v) = m {
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x + 0.15, y0), (x + 0.48, v)],
+                        measured.filled(),
+                    )))
+                    .map_err(draw_err)?;
+            }
+            if let Some(v) = p {
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x + 0.52, y0), (x + 0.85, v)],
+                        paper.stroke_width(2),
+                    )))
+                    .map_err(draw_err)?;
+            }
+        }
+        chart
+            .draw_series(std::iter::once(Rectangle::new([(0.0, y0), (0.0, y0)], measured.filled())))
+            .map_err(draw_err)?
+            .label("measured")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], measured.filled()));
+        chart
+            .draw_series(std::iter::once(Rectangle::new([(0.0, y0), (0.0, y0)], paper.stroke_width(2))))
+            .map_err(draw_err)?
+            .label("paper (Table 1)")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], paper.stroke_width(2)));
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 12))
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(draw_err)?;
+    }
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(())
+}
+
+/// One panel of [`tracks_grid_png`]: a map with one track.
+#[derive(Debug, Clone)]
+pub struct TrackPanel {
+    /// The scenario the track ran in (drawn at time 0).
+    pub scenario: uuv_sonar::scenario::Scenario,
+    /// The track as `(x north, y east)` points.
+    pub track: Vec<(f64, f64)>,
+    /// Panel caption (scenario and outcome).
+    pub caption: String,
+}
+
+/// Up to `columns` maps per row, each with its track (used for the failures of an evaluation
+/// and for the tracks of a scenario folder).
+pub fn tracks_grid_png(path: &Path, panels: &[TrackPanel], columns: usize) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let columns = columns.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(columns).max(1);
+    let (pw, ph) = (420u32, 600u32);
+    let root = BitMapBackend::new(path, (pw * columns as u32, ph * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let areas = root.split_evenly((rows, columns));
+    for (p, area) in panels.iter().zip(areas.iter()) {
+        let world = World::new(&p.scenario);
+        let mut chart = map_chart(area, &p.scenario.map, &p.caption)?;
+        draw_map(&mut chart, &world)?;
+        draw_track(&mut chart, &p.track, TRACK_COLOR, "track")?;
+    }
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     Ok(())
 }

@@ -73,7 +73,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let sonar = Sonar::new(cfg, args.seed);
     let mut ranges = [0.0f32; BEAM_COUNT];
     sonar.scan(&world, pose, args.cycle, &mut ranges);
-    let out = serde_json::json!({ "ranges_m": ranges.to_vec() });
-    println!("{out}");
+    // Serialised from f32, so each range prints as its shortest f32 form (e.g. 25.002142).
+    #[derive(serde::Serialize)]
+    struct Output<'a> {
+        ranges_m: &'a [f32],
+    }
+    println!("{}", serde_json::to_string(&Output { ranges_m: &ranges })?);
     Ok(())
 }

@@ -701,6 +701,79 @@ impl HealthReporter {
     }
 }
 
+/// Exit code of a service that lost its supervisor and went to its safe state.
+pub const EXIT_SUPERVISOR_LOST: u8 = 4;
+
+/// What every service process holds: its run, node, timing, health reporter, supervisor
+/// watch and optional test fault.
+#[derive(Debug)]
+pub struct ServiceCore {
+    /// Role of the process.
+    pub role: ProcessRole,
+    /// The run it belongs to.
+    pub run: RunIpc,
+    /// Its iceoryx2 node (handles SIGINT/SIGTERM).
+    pub node: Node<ipc::Service>,
+    /// Heartbeat and supervisor-loss timing.
+    pub timing: ServiceTiming,
+    /// Health reports.
+    pub health: HealthReporter,
+    /// Lost-supervisor detection.
+    pub watch: SupervisorWatch,
+    /// Test-only fault to play.
+    pub fault: Option<Fault>,
+}
+
+impl ServiceCore {
+    /// Joins the run from the environment, creates the node and reports `Starting`.
+    pub fn start(role: ProcessRole, fault_arg: Option<&str>) -> Result<Self, IpcError> {
+        let watch = SupervisorWatch::new();
+        let fault = Fault::from_arg_or_env(fault_arg)?;
+        let run = RunIpc::from_env()?;
+        let timing = ServiceTiming::from_env();
+        let node = run.node(node_name(role), true)?;
+        let mut health =
+            HealthReporter::new(&node, role, Open::Existing { timeout: Duration::from_secs(10) })?;
+        health.set_state(HealthState::Starting)?;
+        Ok(Self { role, run, node, timing, health, watch, fault })
+    }
+
+    /// Opens an existing topic of the run.
+    pub fn open<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: Topic,
+    ) -> Result<TopicServices<T>, IpcError> {
+        TopicServices::open(&self.node, topic, Open::Existing { timeout: Duration::from_secs(10) })
+    }
+
+    /// Sends a heartbeat; returns true when the supervisor is lost.
+    pub fn heartbeat(&mut self) -> Result<bool, IpcError> {
+        self.health.beat()?;
+        Ok(self.watch.lost(&self.run))
+    }
+
+    /// After a silent clock: removes dead nodes' resources; returns true when the supervisor
+    /// is lost.
+    pub fn clock_silent(&mut self) -> bool {
+        let _ = self.run.cleanup_dead_nodes();
+        self.watch.lost(&self.run)
+    }
+
+    /// Plays the test fault if `cycle` triggers it.
+    pub fn fault_at(&self, cycle: u64) {
+        if let Some(f) = self.fault {
+            f.trigger(cycle);
+        }
+    }
+
+    /// Reports the safe state and removes the dead supervisor's stale resources.
+    pub fn enter_safe_state(&mut self) {
+        tracing::error!(role = role_name(self.role), "supervisor lost: safe state, exiting");
+        let _ = self.health.set_state(HealthState::Safe);
+        let _ = self.run.cleanup_dead_nodes();
+    }
+}
+
 /// How a service's wait ended, from [`iceoryx2::waitset::WaitSetRunResult`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {

@@ -43,6 +43,7 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match run(Args::parse()) {
         Ok(code) => code,
@@ -59,7 +60,8 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
     // Loading may be slow: the supervisor counts liveness only after "ready".
     let mut policy: Box<dyn Policy> = if a.policy == "cnn" {
-        let model = Model::load(&a.model).with_context(|| format!("loading model {}", a.model.display()))?;
+        let model = Model::load(&a.model)
+            .with_context(|| format!("loading model {}", a.model.display()))?;
         Box::new(CnnPolicy::new(model).with_context(|| format!("model {}", a.model.display()))?)
     } else {
         let vehicle = uuv_dynamics::VehicleParams::load(&a.vehicle)
@@ -80,7 +82,10 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut guid_out = guid_s.outbox()?;
 
     let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>()?;
-    let g_clock = ws.attach_deadline(clock_in.listener().context("clock listener")?, core.timing.supervisor_timeout)?;
+    let g_clock = ws.attach_deadline(
+        clock_in.listener().context("clock listener")?,
+        core.timing.supervisor_timeout,
+    )?;
     let _g_frame = ws.attach_notification(frame_in.listener().context("frame listener")?)?;
     let g_hb = ws.attach_interval(core.timing.heartbeat)?;
     core.health.set_state(HealthState::Ready)?;

@@ -1,2 +1,150 @@
-//! Placeholder: the cnn benchmark is being written.
-fn main() {}
+//! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks),
+//! batched forward throughput, and one training step (forward + backward + Adam) at batch
+//! 256 and 5000 on 1 and 2 threads. After each group a summary line prints the achieved
+//! GFLOP/s next to the FLOP count (criterion's mean per iteration is used).
+//!
+//! Run: `cargo bench -p uuv-bench --bench cnn` (about 1-2 minutes); a subset with e.g.
+//! `cargo bench -p uuv-bench --bench cnn -- forward_b1`.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use uuv_inference::engine::{Network, NetworkConfig};
+use uuv_inference::model::{CommandLimits, Model, Normalization};
+use uuv_inference::train::{TrainOptions, Trainer};
+
+/// Peak f32 FMA throughput measured on this machine (shared/MEASURED.md), GFLOP/s.
+const PEAK_1_CORE: f64 = 149.0;
+const PEAK_2_CORES: f64 = 262.0;
+
+fn data(net: &Network, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut s = seed;
+    let mut next = move || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((s >> 40) as f32) / (1u64 << 24) as f32
+    };
+    let grid = (0..n * net.grid_len()).map(|_| 120.0 * next()).collect();
+    let side = (0..n * net.side_len()).map(|_| next()).collect();
+    let y = (0..n * net.outputs()).map(|_| next() - 0.5).collect();
+    (grid, side, y)
+}
+
+/// Median wall time of `reps` calls of `f` (for the summary lines).
+fn median_time(reps: usize, mut f: impl FnMut()) -> Duration {
+    let mut t: Vec<Duration> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed()
+        })
+        .collect();
+    t.sort();
+    t[reps / 2]
+}
+
+fn summary(what: &str, flops_per_iter: f64, time: Duration, peak: f64) {
+    let gf = flops_per_iter / time.as_secs_f64() / 1e9;
+    eprintln!(
+        "SUMMARY {what}: {:.1} MFLOP/iter, median {:.1} us/iter, {gf:.1} GFLOP/s = {:.0}% of {peak:.0} GFLOP/s peak",
+        flops_per_iter / 1e6,
+        time.as_secs_f64() * 1e6,
+        100.0 * gf / peak
+    );
+}
+
+fn forward_b1(c: &mut Criterion) {
+    let mut g = c.benchmark_group("forward_b1");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    for (name, config) in [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())] {
+        let model = Model::random(config, 1).unwrap();
+        let net = model.network().clone();
+        let (grid, side, _) = data(&net, 1, 2);
+        let mut ws = model.workspace();
+        let mut out = [0.0f32; 2];
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                model.forward(&mut ws, black_box(&grid), black_box(&side), &mut out);
+                black_box(out)
+            })
+        });
+        let t = median_time(2001, || model.forward(&mut ws, &grid, &side, &mut out));
+        summary(&format!("forward batch-1 {name} (1 thread)"), net.forward_flops() as f64, t, PEAK_1_CORE);
+    }
+    g.finish();
+}
+
+fn forward_batched(c: &mut Criterion) {
+    let mut g = c.benchmark_group("forward_batched");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(10);
+    let n = 2048;
+    for (name, config) in [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())] {
+        let net = Network::new(config.clone()).unwrap();
+        let (grid, side, _) = data(&net, n, 3);
+        for threads in [1usize, 2] {
+            let norm = Normalization::standard(&config, CommandLimits::default());
+            let options = TrainOptions { threads, ..TrainOptions::default() };
+            let mut tr = Trainer::new(config.clone(), norm, options, 1).unwrap();
+            let mut out = vec![0.0f32; n * 2];
+            g.throughput(Throughput::Elements(n as u64));
+            g.bench_with_input(BenchmarkId::new(name, format!("{threads}t")), &threads, |b, _| {
+                b.iter(|| tr.predict(&grid, &side, n, &mut out).unwrap())
+            });
+            let t = median_time(5, || tr.predict(&grid, &side, n, &mut out).unwrap());
+            let peak = if threads == 1 { PEAK_1_CORE } else { PEAK_2_CORES };
+            summary(
+                &format!(
+                    "forward batch {n} {name} ({threads} threads, {:.0} samples/s)",
+                    n as f64 / t.as_secs_f64()
+                ),
+                (net.forward_flops() * n as u64) as f64,
+                t,
+                peak,
+            );
+        }
+    }
+    g.finish();
+}
+
+fn train_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("train_step");
+    g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_millis(500)).sample_size(10);
+    let configs = [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())];
+    for (name, config) in configs {
+        let net = Network::new(config.clone()).unwrap();
+        for batch in [256usize, 5000] {
+            if name == "paper_sized" && batch == 5000 {
+                continue; // ~1 s per step: the batch-256 figure says enough
+            }
+            let (grid, side, y) = data(&net, batch, 4);
+            for threads in [1usize, 2] {
+                let norm = Normalization::standard(&config, CommandLimits::default());
+                let options = TrainOptions { threads, learning_rate: 1e-4, ..TrainOptions::default() };
+                let mut tr = Trainer::new(config.clone(), norm, options, 1).unwrap();
+                g.throughput(Throughput::Elements(batch as u64));
+                g.bench_with_input(BenchmarkId::new(format!("{name}_b{batch}"), format!("{threads}t")), &(), |b, _| {
+                    b.iter(|| tr.train_step(&grid, &side, &y, batch).unwrap())
+                });
+                let t = median_time(5, || {
+                    tr.train_step(&grid, &side, &y, batch).unwrap();
+                });
+                let peak = if threads == 1 { PEAK_1_CORE } else { PEAK_2_CORES };
+                let per_sample = t.as_secs_f64() / batch as f64;
+                summary(
+                    &format!(
+                        "train step {name} batch {batch} ({threads} threads, {:.1} us/sample, 5e6 sample-steps = {:.1} min)",
+                        per_sample * 1e6,
+                        per_sample * 5e6 / 60.0
+                    ),
+                    (net.train_flops() * batch as u64) as f64,
+                    t,
+                    peak,
+                );
+            }
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, forward_b1, forward_batched, train_step);
+criterion_main!(benches);

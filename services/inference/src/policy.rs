@@ -366,3 +366,19 @@ pub fn classical_by_name(
         _ => Err(PolicyError::Unknown { name: name.to_string(), known: CLASSICAL_POLICIES }),
     }
 }
+
+/// A boxed policy is a policy (so `classical_by_name`'s result can be wrapped and passed on).
+impl<P: Policy + ?Sized> Policy for Box<P> {
+    fn kind(&self) -> PolicyKind {
+        (**self).kind()
+    }
+    fn reset(&mut self) {
+        (**self).reset()
+    }
+    fn decide(&mut self, obs: &Observation<'_>) -> Command {
+        (**self).decide(obs)
+    }
+    fn rejected_inputs(&self) -> u64 {
+        (**self).rejected_inputs()
+    }
+}

@@ -495,11 +495,11 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
     let (cmin, cmax) = if costs.is_empty() {
         (900.0, 1100.0)
     } else {
-        ((cmin - 20.0).max(0.0), cmax + 20.0)
+        ((cmin - 20.0).max(0.0), cmax + 20.0 + 0.3 * (cmax - cmin))
     };
     type Get = fn(&EvalBar) -> (Option<f64>, Option<f64>);
     let panels: [(&DrawingArea<_, Shift>, String, std::ops::Range<f64>, Get); 2] = [
-        (&left, format!("success (%) - {caption}"), 0.0..105.0, |b| {
+        (&left, format!("success (%) - {caption}"), 0.0..125.0, |b| {
             (Some(b.success_pct), b.paper_success_pct)
         }),
         (&right, "mean path cost of successes (m)".to_string(), cmin..cmax, |b| {
@@ -567,7 +567,7 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font((FONT, 12))
-            .position(SeriesLabelPosition::LowerRight)
+            .position(SeriesLabelPosition::UpperRight)
             .draw()
             .map_err(draw_err)?;
     }

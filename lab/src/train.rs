@@ -1,13 +1,31 @@
-//! Training driver: the paper's recipe (Section 4.1) over the CNN engine's trainer.
+//! Training driver: the paper's recipe (Section 4.1) over the CNN engine's
+//! [`uuv_inference::Trainer`].
 //!
-//! Placeholder until the engine's `Trainer` lands; the sampler and the loss log are final.
+//! Recipe (defaults of [`TrainConfig`]): MSE loss, Adam, dropout keep 0.6 on the hidden dense
+//! layer, Min-Max normalisation fitted on the *training split only* (the test split never
+//! influences the model), seeded mini-batches drawn without replacement, and the MSE of the
+//! whole test split every `test_every` = 20 iterations. The paper's batch of 5000 for 10 000
+//! iterations (5e7 sample-steps) does not fit a session on two cores; the default is batch 512
+//! for 4000 iterations (see `docs/training.md`), and both are flags.
+//!
+//! Everything a run writes goes into one output folder ([`OUTPUT_FILES`]): the final model
+//! (safetensors, with the normalisation and a JSON provenance string), a checkpoint (weights +
+//! Adam moments + step) every `checkpoint_every` iterations, the loss log CSV, its figure
+//! (the paper's Figure 3) and the configuration. Resuming from the checkpoint continues bit
+//! for bit: the batch of iteration `i` is a pure function of `(seed, i)` ([`BatchSampler`]),
+//! dropout masks are a function of `(seed, step, sample)` inside the engine, and the
+//! checkpoint holds the complete optimiser state.
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use uuv_inference::model::{CommandLimits, Normalization};
+use uuv_inference::{Model, NetworkConfig, TrainOptions, Trainer};
 
 /// One row of the loss log (`loss.csv`): written every `test_every` iterations.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,6 +158,466 @@ impl BatchSampler {
     }
 }
 
+/// Files a training run writes into its output folder.
+pub const OUTPUT_FILES: [&str; 6] =
+    [MODEL_FILE, CHECKPOINT_FILE, LOSS_CSV_FILE, LOSS_PNG_FILE, CONFIG_FILE, SUMMARY_FILE];
+/// The trained model.
+pub const MODEL_FILE: &str = "model.safetensors";
+/// The latest checkpoint (loads as a model too).
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// The loss log.
+pub const LOSS_CSV_FILE: &str = "training.csv";
+/// The figure of the loss log.
+pub const LOSS_PNG_FILE: &str = "training.png";
+/// The configuration the run used (read back by `--resume`).
+pub const CONFIG_FILE: &str = "train-config.json";
+/// Final figures of the run.
+pub const SUMMARY_FILE: &str = "train-summary.json";
+
+/// Settings of a training run; a TOML file given with `--config` may set any of them
+/// (unknown keys are an error), command-line flags override the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Optimiser steps in total (the paper: 10 000).
+    pub iterations: u64,
+    /// Samples per mini-batch (the paper: 5000).
+    pub batch: usize,
+    /// Seed of the initialisation, the split, the batches and the dropout masks.
+    pub seed: u64,
+    /// The test MSE is measured every this many iterations (the paper: 20).
+    pub test_every: u64,
+    /// Samples held out as the test split (the paper: 1000).
+    pub test_samples: usize,
+    /// A checkpoint is written every this many iterations (rounded up to a multiple of
+    /// `test_every`) and at the end.
+    pub checkpoint_every: u64,
+    /// Adam step size.
+    pub learning_rate: f32,
+    /// The step size decays linearly from `learning_rate` to `learning_rate *
+    /// final_lr_fraction` over the run (1.0 = constant, the paper does not say).
+    pub final_lr_fraction: f32,
+    /// Threads of the trainer (the batch is split between them); part of the result: the
+    /// per-thread gradients are summed in thread order.
+    pub threads: usize,
+    /// The architecture (default: the engine's documented default, dropout keep 0.6).
+    pub network: NetworkConfig,
+    /// Command limits, the output normalisation range.
+    pub limits: CommandLimits,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 4000,
+            batch: 512,
+            seed: 1,
+            test_every: 20,
+            test_samples: 1000,
+            checkpoint_every: 500,
+            learning_rate: 1e-3,
+            final_lr_fraction: 0.1,
+            threads: 2,
+            network: NetworkConfig::default(),
+            limits: CommandLimits::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Reads a TOML configuration file.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
+        let cfg: TrainConfig = toml::from_str(&text)
+            .map_err(|e| TrainError::Config { path: path.to_path_buf(), reason: e.to_string() })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Checks the numbers; `origin` names the source in errors.
+    pub fn validate(&self, origin: &Path) -> Result<(), TrainError> {
+        let bad = |field: &str, why: &str| TrainError::Config {
+            path: origin.to_path_buf(),
+            reason: format!("field `{field}` {why}"),
+        };
+        if self.batch == 0 {
+            return Err(bad("batch", "must be > 0"));
+        }
+        if self.test_every == 0 {
+            return Err(bad("test_every", "must be > 0"));
+        }
+        if self.test_samples == 0 {
+            return Err(bad("test_samples", "must be > 0"));
+        }
+        if self.checkpoint_every == 0 {
+            return Err(bad("checkpoint_every", "must be > 0"));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(bad("learning_rate", "must be a positive number"));
+        }
+        if !(self.final_lr_fraction.is_finite()
+            && self.final_lr_fraction > 0.0
+            && self.final_lr_fraction <= 1.0)
+        {
+            return Err(bad("final_lr_fraction", "must be in (0, 1]"));
+        }
+        if self.threads == 0 {
+            return Err(bad("threads", "must be > 0"));
+        }
+        Ok(())
+    }
+
+    /// Step size at iteration `it` (linear decay to `final_lr_fraction`).
+    pub fn learning_rate_at(&self, it: u64) -> f32 {
+        let frac = if self.iterations == 0 { 0.0 } else { it as f64 / self.iterations as f64 };
+        let f = 1.0 - (1.0 - self.final_lr_fraction as f64) * frac.min(1.0);
+        (self.learning_rate as f64 * f) as f32
+    }
+
+    fn checkpoint_period(&self) -> u64 {
+        self.checkpoint_every.div_ceil(self.test_every) * self.test_every
+    }
+}
+
+/// Training samples in the engine's raw layout: per sample `grid` H*W values
+/// (`[beam][scan]`, oldest scan first), `side` the side inputs, `y` the target command
+/// (yaw change rad, speed m/s).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainingData {
+    /// Grids, `n * grid_len` values.
+    pub grid: Vec<f32>,
+    /// Side vectors, `n * side_len` values.
+    pub side: Vec<f32>,
+    /// Labels, `n * outputs` values.
+    pub y: Vec<f32>,
+    /// Grid values per sample.
+    pub grid_len: usize,
+    /// Side values per sample.
+    pub side_len: usize,
+    /// Outputs per sample.
+    pub outputs: usize,
+    /// Where the data came from (recorded in the model's provenance).
+    pub origin: String,
+}
+
+impl TrainingData {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.grid.len().checked_div(self.grid_len).unwrap_or(0)
+    }
+
+    /// Whether there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Checks sizes and finiteness against a network configuration.
+    pub fn check(&self, net: &NetworkConfig) -> Result<(), TrainError> {
+        let bad = |reason: String| TrainError::Data { origin: self.origin.clone(), reason };
+        let n = self.len();
+        if self.grid_len != net.input_height * net.input_width
+            || self.side_len != net.side_inputs
+            || self.outputs != net.outputs
+        {
+            return Err(bad(format!(
+                "samples have grid {} / side {} / outputs {}, the network needs {} / {} / {}",
+                self.grid_len,
+                self.side_len,
+                self.outputs,
+                net.input_height * net.input_width,
+                net.side_inputs,
+                net.outputs
+            )));
+        }
+        if self.grid.len() != n * self.grid_len
+            || self.side.len() != n * self.side_len
+            || self.y.len() != n * self.outputs
+        {
+            return Err(bad("grid, side and label arrays hold different sample counts".into()));
+        }
+        for (name, v, per) in [
+            ("grid", &self.grid, self.grid_len),
+            ("side", &self.side, self.side_len),
+            ("label", &self.y, self.outputs),
+        ] {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!("{name} of sample {} is not finite", i / per)));
+            }
+        }
+        Ok(())
+    }
+
+    /// Copies the samples at `idx` into the three buffers (cleared first).
+    pub fn gather(
+        &self,
+        idx: &[usize],
+        grid: &mut Vec<f32>,
+        side: &mut Vec<f32>,
+        y: &mut Vec<f32>,
+    ) {
+        grid.clear();
+        side.clear();
+        y.clear();
+        for &i in idx {
+            grid.extend_from_slice(&self.grid[i * self.grid_len..(i + 1) * self.grid_len]);
+            side.extend_from_slice(&self.side[i * self.side_len..(i + 1) * self.side_len]);
+            y.extend_from_slice(&self.y[i * self.outputs..(i + 1) * self.outputs]);
+        }
+    }
+}
+
+/// Min-Max normalisation fitted on the samples at `idx` only (the training split): the
+/// grid's global range and each side feature's range; outputs keep the command limits (see
+/// [`Normalization::fit`]).
+pub fn fit_normalization(
+    data: &TrainingData,
+    idx: &[usize],
+    net: &NetworkConfig,
+    limits: CommandLimits,
+) -> Normalization {
+    let mut n = Normalization::standard(net, limits);
+    if idx.is_empty() {
+        return n;
+    }
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    let mut slo = vec![f32::INFINITY; data.side_len];
+    let mut shi = vec![f32::NEG_INFINITY; data.side_len];
+    for &i in idx {
+        for &v in &data.grid[i * data.grid_len..(i + 1) * data.grid_len] {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        for (k, &v) in data.side[i * data.side_len..(i + 1) * data.side_len].iter().enumerate() {
+            slo[k] = slo[k].min(v);
+            shi[k] = shi[k].max(v);
+        }
+    }
+    n.grid_min = lo;
+    n.grid_max = hi;
+    n.side_min = slo;
+    n.side_max = shi;
+    n
+}
+
+/// What a finished run reports (also written to [`SUMMARY_FILE`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Iterations completed.
+    pub iterations: u64,
+    /// Samples in the training split.
+    pub train_samples: usize,
+    /// Samples in the test split.
+    pub test_samples: usize,
+    /// Test MSE before the first update.
+    pub initial_test_mse: f64,
+    /// Test MSE at the end.
+    pub final_test_mse: f64,
+    /// Mean training-batch MSE over the last `test_every` iterations.
+    pub final_train_mse: f64,
+    /// Wall-clock seconds of training (summed over resumed runs).
+    pub elapsed_s: f64,
+    /// Parameters of the network.
+    pub parameters: usize,
+    /// The model file written.
+    pub model: PathBuf,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.to_path_buf(), source }
+}
+
+/// Starts a fresh training run into `out_dir` (overwriting an earlier run there); see the
+/// module docs. `progress` is advanced once per iteration (its length is set to the total).
+pub fn train(
+    data: &TrainingData,
+    config: &TrainConfig,
+    out_dir: &Path,
+    progress: &indicatif::ProgressBar,
+) -> Result<TrainSummary, TrainError> {
+    run(data, config.clone(), out_dir, false, None, progress)
+}
+
+/// Like [`train`], but stops (with a checkpoint and all outputs written) once `stop_after`
+/// iterations are done, as an interrupted run would; [`resume`] continues it.
+pub fn train_until(
+    data: &TrainingData,
+    config: &TrainConfig,
+    out_dir: &Path,
+    stop_after: u64,
+    progress: &indicatif::ProgressBar,
+) -> Result<TrainSummary, TrainError> {
+    run(data, config.clone(), out_dir, false, Some(stop_after), progress)
+}
+
+/// Continues the run saved in `out_dir` from its checkpoint with the run's own configuration,
+/// optionally raising the total to `iterations`. The result is bit-identical to a run that
+/// was never interrupted.
+pub fn resume(
+    data: &TrainingData,
+    out_dir: &Path,
+    iterations: Option<u64>,
+    progress: &indicatif::ProgressBar,
+) -> Result<TrainSummary, TrainError> {
+    let config_path = out_dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&config_path).map_err(io_err(&config_path))?;
+    let mut cfg: TrainConfig = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Config { path: config_path.clone(), reason: e.to_string() })?;
+    if let Some(it) = iterations {
+        cfg.iterations = it;
+    }
+    run(data, cfg, out_dir, true, None, progress)
+}
+
+fn run(
+    data: &TrainingData,
+    cfg: TrainConfig,
+    out_dir: &Path,
+    resume: bool,
+    stop_after: Option<u64>,
+    progress: &indicatif::ProgressBar,
+) -> Result<TrainSummary, TrainError> {
+    std::fs::create_dir_all(out_dir).map_err(io_err(out_dir))?;
+    let config_path = out_dir.join(CONFIG_FILE);
+    let ckpt_path = out_dir.join(CHECKPOINT_FILE);
+    let csv_path = out_dir.join(LOSS_CSV_FILE);
+    cfg.validate(&config_path)?;
+    data.check(&cfg.network)?;
+    let n = data.len();
+    if n < 2 {
+        return Err(TrainError::Data {
+            origin: data.origin.clone(),
+            reason: format!("{n} samples; training needs at least 2"),
+        });
+    }
+    let (train_idx, test_idx) = split_indices(n, cfg.test_samples, cfg.seed);
+    let (mut tg, mut ts, mut ty) = (Vec::new(), Vec::new(), Vec::new());
+    data.gather(&test_idx, &mut tg, &mut ts, &mut ty);
+    let options = TrainOptions {
+        learning_rate: cfg.learning_rate,
+        threads: cfg.threads,
+        ..Default::default()
+    };
+
+    let (mut trainer, mut rows) = if resume {
+        let t = Trainer::load_checkpoint(&ckpt_path, Some(options))
+            .map_err(|e| TrainError::Model(e.to_string()))?;
+        let mut rows = read_loss_csv(&csv_path)?;
+        rows.retain(|r| r.iteration <= t.step());
+        if rows.last().map(|r| r.iteration) != Some(t.step()) {
+            return Err(TrainError::LossLog {
+                path: csv_path.clone(),
+                line: rows.len() + 1,
+                reason: format!("no row for the checkpoint's iteration {}", t.step()),
+            });
+        }
+        (t, rows)
+    } else {
+        let norm = fit_normalization(data, &train_idx, &cfg.network, cfg.limits);
+        let t = Trainer::new(cfg.network.clone(), norm, options, cfg.seed)
+            .map_err(|e| TrainError::Model(e.to_string()))?;
+        (t, Vec::new())
+    };
+    let json = serde_json::to_string_pretty(&cfg).expect("config serialises");
+    std::fs::write(&config_path, json + "\n").map_err(io_err(&config_path))?;
+
+    let started = Instant::now();
+    let elapsed_before = rows.last().map_or(0.0, |r| r.elapsed_s);
+    let elapsed = || elapsed_before + started.elapsed().as_secs_f64();
+    let test_mse = |t: &mut Trainer| -> Result<f64, TrainError> {
+        t.evaluate(&tg, &ts, &ty, test_idx.len())
+            .map(f64::from)
+            .map_err(|e| TrainError::Model(e.to_string()))
+    };
+    if rows.is_empty() {
+        let m = test_mse(&mut trainer)?;
+        rows.push(LossRow { iteration: 0, train_mse: f64::NAN, test_mse: m, elapsed_s: 0.0 });
+    }
+    let mut sampler = BatchSampler::new(train_idx.len(), cfg.batch, cfg.seed);
+    let (mut pos, mut idx) = (Vec::with_capacity(cfg.batch), Vec::with_capacity(cfg.batch));
+    let (mut bg, mut bs, mut by) = (Vec::new(), Vec::new(), Vec::new());
+    let mut loss_sum = 0.0f64;
+    let mut loss_count = 0u64;
+    progress.set_length(cfg.iterations);
+    progress.set_position(trainer.step());
+    let period = cfg.checkpoint_period();
+    let provenance = |cfg: &TrainConfig, it: u64, test: f64| {
+        serde_json::json!({
+            "trainer": "uuv-lab train",
+            "data": data.origin,
+            "train_samples": train_idx.len(),
+            "test_samples": test_idx.len(),
+            "iterations": it,
+            "batch": cfg.batch,
+            "seed": cfg.seed,
+            "learning_rate": cfg.learning_rate,
+            "final_lr_fraction": cfg.final_lr_fraction,
+            "test_mse": test,
+            "normalization": "min-max fitted on the training split",
+        })
+        .to_string()
+    };
+    let end = stop_after.map_or(cfg.iterations, |s| s.min(cfg.iterations));
+    while trainer.step() < end {
+        let it = trainer.step();
+        sampler.batch(it, &mut pos);
+        idx.clear();
+        idx.extend(pos.iter().map(|&p| train_idx[p]));
+        data.gather(&idx, &mut bg, &mut bs, &mut by);
+        trainer.set_learning_rate(cfg.learning_rate_at(it));
+        let loss = trainer
+            .train_step(&bg, &bs, &by, cfg.batch)
+            .map_err(|e| TrainError::Model(e.to_string()))?;
+        loss_sum += loss as f64;
+        loss_count += 1;
+        progress.inc(1);
+        let done = trainer.step();
+        if done % cfg.test_every == 0 || done == end {
+            let m = test_mse(&mut trainer)?;
+            rows.push(LossRow {
+                iteration: done,
+                train_mse: loss_sum / loss_count as f64,
+                test_mse: m,
+                elapsed_s: elapsed(),
+            });
+            loss_sum = 0.0;
+            loss_count = 0;
+            progress.set_message(format!("test MSE {m:.5}"));
+            if done % period == 0 || done == end {
+                trainer
+                    .save_checkpoint(&ckpt_path, &provenance(&cfg, done, m))
+                    .map_err(|e| TrainError::Model(e.to_string()))?;
+                write_loss_csv(&rows, &csv_path).map_err(io_err(&csv_path))?;
+            }
+        }
+    }
+    let last = *rows.last().expect("row 0 exists");
+    let model_path = out_dir.join(MODEL_FILE);
+    let model: Model = trainer.to_model(provenance(&cfg, last.iteration, last.test_mse));
+    model.save(&model_path).map_err(|e| TrainError::Model(e.to_string()))?;
+    write_loss_csv(&rows, &csv_path).map_err(io_err(&csv_path))?;
+    let png = out_dir.join(LOSS_PNG_FILE);
+    let pts: Vec<(u64, f64, f64)> =
+        rows.iter().map(|r| (r.iteration, r.train_mse, r.test_mse)).collect();
+    crate::figures::training_curves_png(&png, &pts, &format!("batch {}", cfg.batch))
+        .map_err(|e| TrainError::Figure { path: png.clone(), reason: e.to_string() })?;
+    let summary = TrainSummary {
+        iterations: last.iteration,
+        train_samples: train_idx.len(),
+        test_samples: test_idx.len(),
+        initial_test_mse: rows[0].test_mse,
+        final_test_mse: last.test_mse,
+        final_train_mse: last.train_mse,
+        elapsed_s: last.elapsed_s,
+        parameters: model.params().len(),
+        model: model_path,
+    };
+    let sp = out_dir.join(SUMMARY_FILE);
+    let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
+    std::fs::write(&sp, json + "\n").map_err(io_err(&sp))?;
+    Ok(summary)
+}
+
 /// Errors of the training driver.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -159,6 +637,33 @@ pub enum TrainError {
         /// 1-based line number.
         line: usize,
         /// What is wrong.
+        reason: String,
+    },
+    /// The configuration is invalid.
+    #[error("{path}: {reason}")]
+    Config {
+        /// The configuration file (or the run's saved configuration).
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The samples do not fit the network or hold NaN/Inf.
+    #[error("{origin}: {reason}")]
+    Data {
+        /// Where the samples came from.
+        origin: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The engine refused the model, a step or a checkpoint.
+    #[error("{0}")]
+    Model(String),
+    /// The loss figure could not be drawn.
+    #[error("{path}: {reason}")]
+    Figure {
+        /// The PNG.
+        path: PathBuf,
+        /// What failed.
         reason: String,
     },
 }

@@ -322,6 +322,16 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
+/// The last table header (`[x]` or `[[x]]`) at or above 1-based `line`.
+fn enclosing_table(text: &str, line: usize) -> Option<String> {
+    text.lines()
+        .take(line)
+        .map(str::trim)
+        .filter(|l| l.starts_with('['))
+        .last()
+        .map(|l| l.split('#').next().unwrap_or(l).trim().to_string())
+}
+
 impl Scenario {
     /// Reads, parses and validates (with hull radius 0) a scenario file.
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
@@ -342,12 +352,11 @@ impl Scenario {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         let s: Scenario = toml::from_str(text).map_err(|e| {
             let (line, column) = e.span().map(|r| line_col(text, r.start)).unwrap_or((1, 1));
-            ScenarioError::Parse {
-                origin: origin.to_string(),
-                line,
-                column,
-                message: e.message().trim().replace('\n', " "),
+            let mut message = e.message().trim().replace('\n', " ");
+            if let Some(table) = enclosing_table(text, line) {
+                message.push_str(&format!(" (in {table})"));
             }
+            ScenarioError::Parse { origin: origin.to_string(), line, column, message }
         })?;
         s.validate_in(0.0, origin)?;
         Ok(s)
@@ -610,8 +619,8 @@ vertices = [[600.0, 300.0], [640.0, 300.0], [640.0, 340.0]]
     #[test]
     fn unknown_keys_are_rejected_with_their_name_and_line() {
         let e = err("colour = 3\n");
-        assert!(e.starts_with("test.toml:"), "{e}");
-        assert!(e.contains("colour"), "{e}");
+        assert!(e.starts_with("test.toml:9:1: unknown field `colour`"), "{e}");
+        assert!(e.ends_with("(in [target])"), "{e}");
         let e = err(
             "[[obstacles]]\nshape = \"rectangle\"\ncenter = [1.0, 1.0]\nsize = [1.0, 1.0]\nspin = 2.0\n",
         );

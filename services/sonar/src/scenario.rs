@@ -5,6 +5,8 @@
 //! Parsing ([`Scenario::from_toml_str`]) rejects unknown keys; [`Scenario::load`] also runs
 //! [`Scenario::validate`] with a point vehicle (hull radius 0), so a loaded scenario is always
 //! geometrically sound; call `validate(hull_radius_m)` again to check the start against a real hull.
+//! A [`Scenario`] serialises back to the same schema with `toml::to_string` (round-trip tested),
+//! e.g. to save a learning map as a file.
 
 use std::path::Path;
 
@@ -247,8 +249,9 @@ fn default_clear_zone() -> f64 {
 }
 
 impl RandomSpec {
-    /// Draws the rectangles for a map with the given start and target points. Stops early
-    /// (returns fewer) only if `1000 * count` consecutive-free draws all fell in a clear zone.
+    /// Draws the rectangles for a map with the given start and target points. Returns fewer
+    /// than `count` only if `1000 * count + 1000` draws in total did not suffice (clear zones
+    /// covering most of the map) or a side does not fit the map.
     pub fn generate(&self, map: &MapSpec, start: Point, target: Point) -> Vec<Obstacle> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let mut out = Vec::with_capacity(self.count.min(MAX_RANDOM_COUNT));
@@ -719,5 +722,13 @@ vertices = [[600.0, 300.0], [640.0, 300.0], [640.0, 340.0]]
             )
             .count();
         assert_eq!(rotated, 12);
+    }
+
+    #[test]
+    fn learning_map_round_trips_through_toml() {
+        let m = learning_map(30, 4);
+        let text = toml::to_string(&m).unwrap();
+        let back = Scenario::from_toml_str(&text, "round-trip").unwrap();
+        assert_eq!(back, m);
     }
 }

@@ -1,1 +1,388 @@
-//! Helpers for the end-to-end tests in `tests/tests/` that spawn the real process set.
+//! Helpers for the end-to-end tests in `tests/tests/` that spawn the real process set:
+//! building the binaries once, fixtures (scenarios, a seeded random model, a runtime config
+//! with short timeouts), starting `uuv-supervisor` and waiting for it under a watchdog.
+//!
+//! No test asserts a duration: every wait is bounded by a watchdog that kills the process set
+//! and fails the test with the logs, so a hang cannot stall CI.
+#![warn(missing_docs)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::sync::{Mutex, Once};
+use std::time::{Duration, Instant};
+
+/// The repository root.
+pub fn workspace_root() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .canonicalize()
+        .expect("workspace root")
+}
+
+/// A fixture file of this crate.
+pub fn fixture(name: &str) -> PathBuf {
+    workspace_root().join("tests/fixtures").join(name)
+}
+
+/// Directory of the binaries of the profile the tests were built with.
+pub fn bin_dir() -> PathBuf {
+    // target/<profile>/deps/uuv_e2e-<hash> -> target/<profile>
+    let exe = std::env::current_exe().expect("test executable");
+    let deps = exe.parent().expect("deps dir");
+    deps.parent().expect("profile dir").to_path_buf()
+}
+
+static BUILD: Once = Once::new();
+
+/// Builds the supervisor and the four services (same profile as the tests) once per test
+/// binary, so plain `cargo test --workspace` works on a fresh clone.
+pub fn ensure_binaries() {
+    BUILD.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let profile_dir = bin_dir();
+        let release = profile_dir.file_name().is_some_and(|n| n == "release");
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(workspace_root()).arg("build").arg("--bins");
+        if release {
+            cmd.arg("--release");
+        }
+        for p in ["uuv-supervisor", "uuv-sonar", "uuv-dynamics", "uuv-inference", "uuv-control"] {
+            cmd.arg("-p").arg(p);
+        }
+        let status = cmd.status().expect("running cargo build for the service binaries");
+        assert!(status.success(), "cargo build of the service binaries failed: {status}");
+    });
+}
+
+static MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
+
+/// A seeded random CNN written once per test binary (any valid model serves the runtime).
+pub fn random_model() -> PathBuf {
+    let mut guard = MODEL.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(p) = guard.as_ref() {
+        return p.clone();
+    }
+    let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("model dir");
+    let path = dir.join("random.safetensors");
+    let model =
+        uuv_inference::model::Model::random(uuv_inference::engine::NetworkConfig::default(), 7)
+            .expect("random model");
+    model.save(&path).expect("saving the random model");
+    *guard = Some(path.clone());
+    path
+}
+
+/// What a supervisor run printed and how it ended.
+#[derive(Debug)]
+pub struct Finished {
+    /// Exit status.
+    pub status: ExitStatus,
+    /// Everything printed on stdout.
+    pub stdout: String,
+    /// The run folder.
+    pub run_dir: PathBuf,
+}
+
+impl Finished {
+    /// The run's `summary.json`.
+    pub fn summary(&self) -> serde_json::Value {
+        let p = self.run_dir.join("summary.json");
+        let text = std::fs::read_to_string(&p)
+            .unwrap_or_else(|e| panic!("{}: {e}\n{}", p.display(), self.stdout));
+        serde_json::from_str(&text).expect("summary.json")
+    }
+
+    /// Restarts of one role from the summary.
+    pub fn restarts(&self, role: &str) -> u64 {
+        let s = self.summary();
+        s["restarts"]
+            .as_array()
+            .and_then(|a| a.iter().find(|e| e[0] == role))
+            .and_then(|e| e[1].as_u64())
+            .unwrap_or_else(|| panic!("no restart count for {role}: {s}"))
+    }
+
+    /// The outcome name in the summary (`"Reached"`, `"Collision"`, ... or `{"Aborted": ..}`).
+    pub fn outcome(&self) -> serde_json::Value {
+        self.summary()["outcome"].clone()
+    }
+}
+
+/// A running `uuv-supervisor` with its stdout lines streamed to the test.
+#[derive(Debug)]
+pub struct Supervisor {
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+    /// The run folder.
+    pub run_dir: PathBuf,
+}
+
+impl Supervisor {
+    /// Starts `uuv-supervisor run` with `args` (plus `--run-dir`, `--no-build`, `--no-figures`)
+    /// from the repository root.
+    pub fn start(run_dir: &Path, args: &[&str]) -> Supervisor {
+        ensure_binaries();
+        std::fs::create_dir_all(run_dir).expect("run dir");
+        let log = std::fs::File::create(run_dir.join("supervisor.log")).expect("supervisor.log");
+        let mut child = Command::new(bin_dir().join("uuv-supervisor"))
+            .current_dir(workspace_root())
+            .arg("run")
+            .args(args)
+            .arg("--run-dir")
+            .arg(run_dir)
+            .args(["--no-build", "--no-figures"])
+            .env_remove("CARGO")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .expect("starting uuv-supervisor");
+        let out = child.stdout.take().expect("stdout");
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Supervisor { child, lines: rx, seen: Vec::new(), run_dir: run_dir.to_path_buf() }
+    }
+
+    /// The supervisor's pid.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Waits (watchdog `limit`) for a stdout line containing `needle`; returns it.
+    pub fn wait_for_line(&mut self, needle: &str, limit: Duration) -> String {
+        let end = Instant::now() + limit;
+        loop {
+            if let Some(l) = self.seen.iter().find(|l| l.contains(needle)) {
+                return l.clone();
+            }
+            let left = end.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left.min(Duration::from_millis(200))) {
+                Ok(l) => self.seen.push(l),
+                Err(_) if Instant::now() >= end => {
+                    let _ = self.child.kill();
+                    panic!(
+                        "watchdog: no line with {needle:?} within {limit:?}; output so far:\n{}\n{}",
+                        self.seen.join("\n"),
+                        self.logs()
+                    );
+                }
+                Err(_) => {}
+            }
+        }
+    }
+
+    /// Child pids announced on stdout (`started <role> pid=<n>`), by role.
+    pub fn child_pids(&self) -> Vec<(String, u32)> {
+        self.seen
+            .iter()
+            .filter_map(|l| {
+                let rest = l.strip_prefix("started ")?;
+                let (role, pid) = rest.split_once(" pid=")?;
+                let pid: u32 = pid.split_whitespace().next()?.parse().ok()?;
+                Some((role.to_string(), pid))
+            })
+            .collect()
+    }
+
+    /// The run's iceoryx2 prefix and root, from the first stdout line.
+    pub fn ipc_files(&mut self) -> (String, PathBuf) {
+        let l = self.wait_for_line(" prefix ", Duration::from_secs(30));
+        let root =
+            l.split(" ipc root ").nth(1).and_then(|r| r.split(" prefix ").next()).expect("root");
+        let prefix = l.rsplit(" prefix ").next().expect("prefix");
+        (prefix.to_string(), PathBuf::from(root))
+    }
+
+    /// Sends `sig` to the supervisor.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on the pid of a child this test started and has not reaped.
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
+
+    /// Waits for the supervisor to exit, under a watchdog of `limit`.
+    pub fn finish(mut self, limit: Duration) -> Finished {
+        let end = Instant::now() + limit;
+        loop {
+            while let Ok(l) = self.lines.try_recv() {
+                self.seen.push(l);
+            }
+            match self.child.try_wait().expect("try_wait") {
+                Some(status) => {
+                    // Drain what is left of stdout.
+                    while let Ok(l) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                        self.seen.push(l);
+                    }
+                    return Finished {
+                        status,
+                        stdout: self.seen.join("\n"),
+                        run_dir: self.run_dir.clone(),
+                    };
+                }
+                None if Instant::now() >= end => {
+                    let _ = self.child.kill();
+                    panic!(
+                        "watchdog: supervisor still running after {limit:?}; output:\n{}\n{}",
+                        self.seen.join("\n"),
+                        self.logs()
+                    );
+                }
+                None => std::thread::sleep(Duration::from_millis(20)),
+            }
+        }
+    }
+
+    fn logs(&self) -> String {
+        collect_logs(&self.run_dir)
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The children's log files of a run, concatenated (for failure messages).
+pub fn collect_logs(run_dir: &Path) -> String {
+    let mut s = String::new();
+    if let Ok(entries) = std::fs::read_dir(run_dir.join("logs")) {
+        for e in entries.flatten() {
+            s += &format!(
+                "--- {}\n{}\n",
+                e.path().display(),
+                std::fs::read_to_string(e.path()).unwrap_or_default()
+            );
+        }
+    }
+    let sup = run_dir.join("supervisor.log");
+    s += &format!("--- {}\n{}\n", sup.display(), std::fs::read_to_string(&sup).unwrap_or_default());
+    s
+}
+
+/// Whether a process exists and is not a zombie.
+pub fn process_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            // state is the field after the parenthesised command name
+            let state = stat.rsplit(')').next().and_then(|r| r.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        }
+        Err(_) => false,
+    }
+}
+
+/// Waits (watchdog `limit`) until none of `pids` is alive.
+pub fn wait_until_gone(pids: &[u32], limit: Duration, context: &str) {
+    let end = Instant::now() + limit;
+    while pids.iter().any(|&p| process_alive(p)) {
+        if Instant::now() >= end {
+            let alive: Vec<u32> = pids.iter().copied().filter(|&p| process_alive(p)).collect();
+            for p in &alive {
+                // SAFETY: kill(2) of a leftover test process; the test fails anyway.
+                unsafe { libc::kill(*p as i32, libc::SIGKILL) };
+            }
+            panic!("watchdog: processes {alive:?} still alive after {limit:?}\n{context}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Files of a run still present: `/dev/shm/<prefix>*` and anything under the root.
+pub fn run_files(prefix: &str, root: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(e.path());
+            }
+        }
+    }
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        if let Ok(entries) = std::fs::read_dir(d) {
+            for e in entries.flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    walk(&p, out);
+                } else {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    walk(root, &mut out);
+    out
+}
+
+/// The in-process mission (`uuv_lab::mission::run_mission`) of a scenario with the CNN of
+/// `model`, the default vehicle, controller and noise-free sonar with seed 1: what a lockstep
+/// run of the process set must reproduce.
+pub fn in_process_mission(scenario: &Path, model: &Path) -> uuv_lab::mission::MissionResult {
+    let root = workspace_root();
+    let setup = uuv_lab::mission::MissionSetup {
+        scenario: uuv_sonar::Scenario::load(scenario).expect("scenario"),
+        vehicle: uuv_dynamics::VehicleParams::load(&root.join("config/vehicles/npsauv.toml"))
+            .expect("vehicle"),
+        control: uuv_control::ControllerConfig::load(&root.join("config/control.toml"))
+            .expect("control"),
+        sonar: uuv_sonar::SonarConfig::default(),
+        sonar_seed: 1,
+    };
+    let model = uuv_inference::model::Model::load(model).expect("model");
+    let mut policy =
+        uuv_lab::mission::SensorOnly(uuv_inference::policy::CnnPolicy::new(model).expect("cnn"));
+    uuv_lab::mission::run_mission(&setup, &mut policy)
+}
+
+/// Asserts that a run's `trace.csv` equals an in-process mission bit for bit: same number of
+/// decisions, same state at each decision, same command.
+pub fn assert_same_trace(run_dir: &Path, expected: &uuv_lab::mission::MissionResult) {
+    let rows = uuv_supervisor::trace::read_trace(&run_dir.join("trace.csv")).expect("trace.csv");
+    assert_eq!(
+        rows.len(),
+        expected.steps.len(),
+        "number of decisions differs\n{}",
+        collect_logs(run_dir)
+    );
+    for (r, s) in rows.iter().zip(&expected.steps) {
+        assert_eq!(r.cycle, s.cycle);
+        let want = [s.state.x, s.state.y, s.state.psi, s.state.u, s.state.v, s.state.r];
+        for (i, (a, b)) in r.state.iter().zip(want.iter()).enumerate() {
+            assert_eq!(
+                a.to_bits(),
+                b.to_bits(),
+                "cycle {} state component {i}: {a} vs {b}",
+                r.cycle
+            );
+        }
+        assert_eq!(
+            r.yaw_delta_rad.to_bits(),
+            s.command.yaw_delta_rad.to_bits(),
+            "cycle {} yaw",
+            r.cycle
+        );
+        assert_eq!(r.speed_mps.to_bits(), s.command.speed_mps.to_bits(), "cycle {} speed", r.cycle);
+        assert!(!r.fail_safe, "cycle {} used the fail-safe", r.cycle);
+    }
+}
+
+/// The summary outcome name an in-process outcome corresponds to.
+pub fn outcome_name(o: uuv_lab::mission::Outcome) -> &'static str {
+    match o {
+        uuv_lab::mission::Outcome::Reached => "Reached",
+        uuv_lab::mission::Outcome::Collision => "Collision",
+        uuv_lab::mission::Outcome::OutOfMap => "OutOfMap",
+        uuv_lab::mission::Outcome::Timeout => "Timeout",
+    }
+}

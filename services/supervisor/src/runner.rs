@@ -780,6 +780,15 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
     // A previous run with the same id cannot exist (pid + second), but a crashed earlier
     // supervisor may have left this root: start clean.
     run.remove_leftovers();
+    if opts.progress {
+        println!(
+            "run {} folder {} ipc root {} prefix {}",
+            run_id,
+            run_dir.display(),
+            run.root().display(),
+            run.prefix()
+        );
+    }
     let started = Instant::now();
     let result = run_inner(&opts, &run, &run_dir);
     let leftovers_removed = run.remove_leftovers();

@@ -1,0 +1,167 @@
+//! End-to-end tests: each spawns `uuv-supervisor` with the real four services.
+//!
+//! Fixtures (tests/fixtures/): `short.toml` (a 40 s mission), `long.toml` (open water, does not
+//! end while the test runs), `runtime-fast.toml` (short budget and liveness windows). Faulty
+//! services are the real binaries with the test-only `--fault` hook, passed by the supervisor
+//! at a child's first start: `kill-at-cycle=N` aborts (no cleanup, as if killed),
+//! `hang-at-cycle=N` stops responding.
+
+use std::time::Duration;
+
+use uuv_e2e::{
+    Supervisor, assert_same_trace, collect_logs, fixture, in_process_mission, outcome_name,
+    random_model, run_files, wait_until_gone,
+};
+
+fn s(p: &std::path::Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn lockstep_run_equals_in_process_mission() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_model();
+    let scenario = fixture("short.toml");
+    let expected = in_process_mission(&scenario, &model);
+    assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
+
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-fast.toml")));
+    let mut sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--model", &mo, "--config", &cfg, "--lockstep"],
+    );
+    let (prefix, root) = sup.ipc_files();
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert_eq!(done.outcome(), outcome_name(expected.outcome), "{}", done.stdout);
+    assert_same_trace(&done.run_dir, &expected);
+    assert_eq!(done.summary()["deadline_misses"], 0);
+    assert!(dir.path().join("recording.mcap").is_file());
+    // A finished run leaves nothing in shared memory or under its iceoryx2 root.
+    assert_eq!(run_files(&prefix, &root), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn killed_child_is_restarted_and_the_mission_completes() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_model();
+    let scenario = fixture("short.toml");
+    let expected = in_process_mission(&scenario, &model);
+    assert!(expected.steps.len() > 6, "fixture too short for a kill at cycle 5");
+
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-fast.toml")));
+    let sup = Supervisor::start(
+        dir.path(),
+        &[
+            "--scenario",
+            &sc,
+            "--model",
+            &mo,
+            "--config",
+            &cfg,
+            "--lockstep",
+            "--fault",
+            "dynamics:kill-at-cycle=5",
+        ],
+    );
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert!(
+        done.stdout.contains("started dynamics") && done.stdout.contains("(restart)"),
+        "{}",
+        done.stdout
+    );
+    assert_eq!(done.restarts("dynamics"), 1, "{}", done.stdout);
+    // Dynamics resumed from the supervisor's last state and the cycle was replayed: the
+    // mission is still the in-process one, bit for bit.
+    assert_eq!(done.outcome(), outcome_name(expected.outcome), "{}", done.stdout);
+    assert_same_trace(&done.run_dir, &expected);
+}
+
+#[test]
+fn hung_child_is_killed_and_restarted() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_model();
+    let (sc, mo, cfg) = (s(&fixture("short.toml")), s(&model), s(&fixture("runtime-fast.toml")));
+    let sup = Supervisor::start(
+        dir.path(),
+        &[
+            "--scenario",
+            &sc,
+            "--model",
+            &mo,
+            "--config",
+            &cfg,
+            "--lockstep",
+            "--fault",
+            "inference:hang-at-cycle=3",
+        ],
+    );
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert_eq!(done.restarts("inference"), 1, "{}", done.stdout);
+    assert!(done.stdout.contains("Hung"), "{}", done.stdout);
+    // The controller held the deadline without guidance: fail-safe commands, counted.
+    let misses = done.summary()["deadline_misses"].as_u64().expect("misses");
+    assert!(misses >= 1, "{}", done.stdout);
+    let rows = uuv_supervisor::trace::read_trace(&dir.path().join("trace.csv")).expect("trace");
+    let fail_safe: Vec<u64> = rows.iter().filter(|r| r.fail_safe).map(|r| r.cycle).collect();
+    assert!(fail_safe.contains(&3), "cycle 3 had no guidance: {fail_safe:?}");
+    assert!(rows.iter().any(|r| r.cycle > 3 && !r.fail_safe), "guidance never came back");
+    assert!(done.outcome().is_string(), "mission not completed: {}", done.outcome());
+}
+
+#[test]
+fn sigterm_stops_everything_and_leaves_no_files() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_model();
+    let (sc, mo, cfg) = (s(&fixture("long.toml")), s(&model), s(&fixture("runtime-fast.toml")));
+    let mut sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--model", &mo, "--config", &cfg, "--time-scale", "5"],
+    );
+    let (prefix, root) = sup.ipc_files();
+    sup.wait_for_line("clock starts", Duration::from_secs(60));
+    sup.wait_for_line("cycle   10", Duration::from_secs(60));
+    let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
+    assert_eq!(pids.len(), 4);
+    sup.signal(libc::SIGTERM);
+    let done = sup.finish(Duration::from_secs(30));
+    assert_eq!(done.status.code(), Some(2), "{}", done.stdout);
+    assert_eq!(done.outcome(), "Interrupted");
+    wait_until_gone(&pids, Duration::from_secs(10), &done.stdout);
+    assert_eq!(run_files(&prefix, &root), Vec::<std::path::PathBuf>::new());
+    assert!(dir.path().join("trace.csv").is_file() && dir.path().join("recording.mcap").is_file());
+}
+
+#[test]
+fn killed_supervisor_children_go_safe_and_exit() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_model();
+    let (sc, mo, cfg) = (s(&fixture("long.toml")), s(&model), s(&fixture("runtime-fast.toml")));
+    let mut sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--model", &mo, "--config", &cfg, "--time-scale", "2"],
+    );
+    let (prefix, root) = sup.ipc_files();
+    sup.wait_for_line("clock starts", Duration::from_secs(60));
+    let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
+    assert_eq!(pids.len(), 4);
+    sup.signal(libc::SIGKILL);
+    let done = sup.finish(Duration::from_secs(10));
+    assert!(!done.status.success());
+    wait_until_gone(&pids, Duration::from_secs(20), &collect_logs(dir.path()));
+    let logs = collect_logs(dir.path());
+    assert!(logs.contains("supervisor lost"), "{logs}");
+    // The controller's safe state is zero thrust; all four went safe before exiting.
+    assert_eq!(logs.matches("supervisor lost").count(), 4, "{logs}");
+    // The children removed the dead supervisor's shared memory and their own; only
+    // iceoryx2's 16-byte global management file stays (nobody is left to know it is unused).
+    let left: Vec<_> =
+        run_files(&prefix, &root).into_iter().filter(|p| p.starts_with("/dev/shm")).collect();
+    assert!(left.iter().all(|p| p.to_string_lossy().ends_with(".global_mgmt")), "{left:?}");
+    for p in left {
+        let _ = std::fs::remove_file(p);
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -1,0 +1,75 @@
+//! The per-cycle path allocates nothing: batch-1 forward and `CnnPolicy::decide`, counted
+//! with a counting global allocator (this test binary only, one test so no other thread
+//! allocates meanwhile).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use shared_types::Pose;
+use uuv_inference::engine::NetworkConfig;
+use uuv_inference::model::Model;
+use uuv_inference::policy::{CnnPolicy, Observation, Policy};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: delegates every call unchanged to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn batch1_forward_and_cnn_decide_allocate_nothing() {
+    for config in [NetworkConfig::default(), NetworkConfig::paper_sized()] {
+        let model = Model::random(config, 5).unwrap();
+        let mut ws = model.workspace();
+        let grid = vec![37.0f32; 800];
+        let side = vec![0.1f32; 22];
+        let mut out = [0.0f32; 2];
+        let before = ALLOCS.load(Ordering::SeqCst);
+        for _ in 0..50 {
+            model.forward(&mut ws, &grid, &side, &mut out);
+        }
+        let n = ALLOCS.load(Ordering::SeqCst) - before;
+        assert_eq!(n, 0, "batch-1 forward allocated {n} times");
+        assert!(out[0].is_finite());
+
+        let mut policy = CnnPolicy::new(model).unwrap();
+        let mut ranges = [120.0f32; 80];
+        let before = ALLOCS.load(Ordering::SeqCst);
+        for k in 0..30u64 {
+            ranges[(k % 80) as usize] = 20.0 + k as f32;
+            ranges[3] = if k % 7 == 0 { f32::NAN } else { 50.0 };
+            let obs = Observation {
+                cycle: k,
+                time_s: k as f64,
+                pose: Pose { x_m: 10.0, y_m: 400.0 + k as f64, psi_rad: 0.1 },
+                speed_mps: 4.0,
+                ranges_m: &ranges,
+                target_x_m: 1100.0,
+                target_y_m: 400.0,
+            };
+            let c = policy.decide(&obs);
+            assert!(c.yaw_delta_rad.is_finite());
+        }
+        let n = ALLOCS.load(Ordering::SeqCst) - before;
+        assert_eq!(n, 0, "CnnPolicy::decide allocated {n} times");
+        assert_eq!(policy.rejected_inputs(), 5); // k = 0, 7, 14, 21, 28
+    }
+}

@@ -173,7 +173,7 @@ impl VehicleParams {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, DynamicsError> {
         let p: VehicleParams = toml::from_str(text).map_err(|e| DynamicsError::Parse {
             origin: origin.to_string(),
-            message: e.to_string().trim().replace('\n', " "),
+            message: toml_message(text, &e),
         })?;
         p.validate(origin)?;
         Ok(p)
@@ -364,4 +364,18 @@ pub fn integrate(p: &VehicleParams, s: &State, t: Thrust, duration: f64) -> Stat
         state = rk4_step(p, &state, t, h);
     }
     state
+}
+
+/// One-line form of a TOML decoding error: `line N (`<that line>`): <message>`, so the key is
+/// named even when the decoder's message (e.g. a type mismatch) does not name it.
+fn toml_message(text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) if span.start > 0 || span.end < text.len() => {
+            let start = span.start.min(text.len());
+            let line = text[..start].matches('\n').count() + 1;
+            let source = text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("line {line} (`{source}`): {}", e.message())
+        }
+        _ => e.message().to_string(),
+    }
 }

@@ -76,8 +76,14 @@ fn now_ns() -> u64 {
 }
 
 impl Recorder {
-    /// Starts the recorder thread writing `path`, with a queue of `capacity` messages.
-    pub fn start(path: &Path, capacity: usize) -> Result<Self, String> {
+    /// Starts the recorder thread writing `path`, with a queue of `capacity` messages;
+    /// `metadata` records (name, key-values) go first (the supervisor stores the scenario
+    /// text under `scenario`, so `uuv-lab plot` can draw the map).
+    pub fn start(
+        path: &Path,
+        capacity: usize,
+        metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
+    ) -> Result<Self, String> {
         let file =
             File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
         let (tx, rx) = bounded(capacity);
@@ -88,7 +94,8 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("uuv-recorder".into())
             .spawn(move || {
-                write_loop(BufWriter::new(file), rx, w).map_err(|e| format!("{shown}: {e}"))
+                write_loop(BufWriter::new(file), rx, w, metadata)
+                    .map_err(|e| format!("{shown}: {e}"))
             })
             .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
         Ok(Self { tx: Some(tx), dropped, written, thread: Some(thread), path: path.to_path_buf() })
@@ -303,8 +310,12 @@ fn write_loop(
     out: BufWriter<File>,
     rx: Receiver<Record>,
     written: Arc<AtomicU64>,
+    metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
 ) -> Result<(), String> {
     let mut w = mcap::Writer::new(out).map_err(|e| e.to_string())?;
+    for (name, metadata) in metadata {
+        w.write_metadata(&mcap::records::Metadata { name, metadata }).map_err(|e| e.to_string())?;
+    }
     let mut channels = [0u16; 7];
     for (i, (name, data)) in schemas().iter().enumerate() {
         let sid = w.add_schema(name, "jsonschema", data).map_err(|e| e.to_string())?;
@@ -340,7 +351,11 @@ mod tests {
     fn recording_has_every_message_with_schemas() {
         let dir = tempfile::tempdir().expect("tmp");
         let p = dir.path().join("r.mcap");
-        let mut r = Recorder::start(&p, 16).expect("start");
+        let meta = vec![(
+            "scenario".to_string(),
+            [("toml".to_string(), "name = \"x\"".to_string())].into(),
+        )];
+        let mut r = Recorder::start(&p, 16, meta).expect("start");
         r.record(Msg::State(VehicleState { cycle: 3, x_m: 12.5, ..Default::default() }));
         r.record(Msg::Guidance(Guidance {
             cycle: 3,

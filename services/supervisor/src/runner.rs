@@ -849,9 +849,21 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     } else {
         None
     };
+    let scenario_text = std::fs::read_to_string(&cfg.mission.scenario)
+        .map_err(|e| file_err(&cfg.mission.scenario, e))?;
+    let meta = vec![(
+        "scenario".to_string(),
+        [
+            ("path".to_string(), cfg.mission.scenario.display().to_string()),
+            ("toml".to_string(), scenario_text),
+        ]
+        .into(),
+    )];
     let mut recorder = match &recording {
-        Some(p) => Recorder::start(p, cfg.recording.queue_capacity).map_err(|e| file_err(p, e))?,
-        None => Recorder::start(Path::new("/dev/null"), 1)
+        Some(p) => {
+            Recorder::start(p, cfg.recording.queue_capacity, meta).map_err(|e| file_err(p, e))?
+        }
+        None => Recorder::start(Path::new("/dev/null"), 1, Vec::new())
             .map_err(|e| file_err(Path::new("/dev/null"), e))?,
     };
 

@@ -347,18 +347,20 @@ impl Expert {
     /// Clearance of the hull at `p`, `tau` seconds ahead, to the tracked obstacles (moved by
     /// their velocities) and to the map edges.
     fn clearance(&self, p: Point, tau: f64, map: [f64; 2]) -> f64 {
-        let mut c = p[0].min(map[0] - p[0]).min(p[1]).min(map[1] - p[1]);
+        // Distances beyond the soft-penalty band change no cost: cap them, which lets the
+        // bounding circles reject most obstacles.
+        let cap = self.cfg.soft_clearance_m.max(self.cfg.hard_margin_m) + self.hull_radius_m + 1.0;
+        let mut c = p[0].min(map[0] - p[0]).min(p[1]).min(map[1] - p[1]).min(cap);
         for t in &self.tracked {
-            let off = [t.velocity[0] * tau, t.velocity[1] * tau];
-            let q = [p[0] - off[0], p[1] - off[1]];
+            let q = [p[0] - t.velocity[0] * tau, p[1] - t.velocity[1] * tau];
             let dc = geometry::norm(geometry::sub(q, t.center));
             if dc - t.radius >= c {
                 continue;
             }
             let v = &self.verts[t.start..t.end];
             let d = geometry::boundary_distance(q, v);
-            let d = if geometry::point_in_polygon(q, v) { -d } else { d };
-            c = c.min(d);
+            let inside = dc <= t.radius && geometry::point_in_polygon(q, v);
+            c = c.min(if inside { -d } else { d });
         }
         c - self.hull_radius_m
     }

@@ -1,10 +1,110 @@
-//! `uuv-lab dataset` (not built yet: placeholder so the command table compiles).
+//! `uuv-lab dataset`: imitation samples on seeded learning maps, expert labels, DAgger rounds.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use uuv_control::ControllerConfig;
+use uuv_dynamics::VehicleParams;
+use uuv_lab::dataset::{DEFAULT_SHARD_SAMPLES, GenerateEnv, RoundConfig, generate_round};
+use uuv_lab::expert::ExpertConfig;
+use uuv_sonar::fls::SonarConfig;
 
 /// Arguments of `uuv-lab dataset`.
+///
+/// Generates `--rounds` rounds of `--samples` samples each into `--out` (format:
+/// docs/dataset-format.md). In a new folder the first round is round 0, driven by the expert;
+/// every further round (in this call or a later call on the same folder, which appends) is
+/// driven by the student `--model` (the expert still labels every state; with `--beta` p the
+/// expert drives each decision with probability p). Without `--model` all rounds are
+/// expert-driven. Learning-map seeds come from `uuv_lab::seeds` (never evaluation seeds).
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset folder (created if missing; an existing dataset gets the new rounds appended).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Samples per round.
+    #[arg(long)]
+    pub samples: usize,
+    /// Rounds to generate in this call.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: u32,
+    /// Student model driving the rounds after round 0.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Probability that the expert drives a decision in a student round.
+    #[arg(long, default_value_t = 0.0)]
+    pub beta: f64,
+    /// Generator seed (selects the block of learning-map seeds).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Obstacles per learning map.
+    #[arg(long, default_value_t = 30)]
+    pub obstacles: usize,
+    /// Samples per shard file.
+    #[arg(long, default_value_t = DEFAULT_SHARD_SAMPLES)]
+    pub shard_samples: usize,
+    /// Expert configuration TOML (keys of `ExpertConfig`, docs/expert.md); default: built in.
+    #[arg(long)]
+    pub expert_config: Option<PathBuf>,
+    /// Vehicle TOML file.
+    #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
+    pub vehicle: PathBuf,
+    /// Controller TOML file.
+    #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
+    pub control: PathBuf,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
 /// Runs the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("uuv-lab dataset is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.rounds == 0 {
+        bail!("--rounds must be at least 1");
+    }
+    let vehicle = VehicleParams::load(&args.vehicle)
+        .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
+    let control = ControllerConfig::load(&args.control)
+        .with_context(|| format!("loading controller config {}", args.control.display()))?;
+    let expert = match &args.expert_config {
+        None => ExpertConfig::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading expert config {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("expert config {}", p.display()))?
+        }
+    };
+    let env =
+        GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: !args.quiet };
+    let existing = args.out.join(uuv_lab::dataset::MANIFEST_FILE).exists();
+    for r in 0..args.rounds {
+        let first_of_dataset = !existing && r == 0;
+        let cfg = RoundConfig {
+            samples: args.samples,
+            obstacles: args.obstacles,
+            seed: args.seed,
+            beta: args.beta,
+            model: if first_of_dataset { None } else { args.model.clone() },
+            shard_samples: args.shard_samples,
+            expert: expert.clone(),
+            ..RoundConfig::default()
+        };
+        let e = generate_round(&args.out, &cfg, &env)
+            .with_context(|| format!("generating a round into {}", args.out.display()))?;
+        let mut outcomes: Vec<_> = e.outcomes.iter().collect();
+        outcomes.sort();
+        println!(
+            "round {} ({}): {} samples from {} maps (seeds {}..={}) in {:.1} s = {:.0} samples/s; outcomes {:?}",
+            e.round,
+            e.driver,
+            e.samples,
+            e.episodes,
+            e.first_map_seed,
+            e.last_map_seed,
+            e.wall_s,
+            e.samples as f64 / e.wall_s.max(1e-9),
+            outcomes
+        );
+    }
+    Ok(())
 }

@@ -1,0 +1,161 @@
+//! Dataset generation and the shard format: round trip, manifest, DAgger append, errors.
+
+use std::path::Path;
+
+use uuv_control::ControllerConfig;
+use uuv_dynamics::VehicleParams;
+use uuv_inference::policy_input::{GRID_LEN, SIDE_LEN};
+use uuv_lab::dataset::{
+    DatasetError, GenerateEnv, Manifest, RoundConfig, generate_round, load_dataset, read_shard,
+};
+use uuv_lab::seeds;
+use uuv_sonar::fls::SonarConfig;
+
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+fn env() -> GenerateEnv {
+    let vehicle = VehicleParams::load(&Path::new(ROOT).join(uuv_dynamics::DEFAULT_VEHICLE_PATH))
+        .expect("vehicle preset");
+    let control = ControllerConfig::load(&Path::new(ROOT).join(uuv_control::DEFAULT_CONTROL_PATH))
+        .expect("controller config");
+    GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: false }
+}
+
+fn small(samples: usize) -> RoundConfig {
+    RoundConfig { samples, shard_samples: 300, chunk_episodes: 2, ..RoundConfig::default() }
+}
+
+#[test]
+fn expert_round_round_trips_through_shards_and_manifest() {
+    let dir = tempfile::tempdir().unwrap();
+    let env = env();
+    let entry = generate_round(dir.path(), &small(700), &env).unwrap();
+    assert_eq!(entry.round, 0);
+    assert_eq!(entry.driver, "expert");
+    assert_eq!(entry.samples, 700);
+    // ~245 decisions per learning map: 700 samples need 3 maps, the last one cut short.
+    assert_eq!(entry.episodes, 3);
+    assert_eq!(entry.first_map_seed, seeds::learning_seed(0, 0, 0).unwrap());
+    assert!(!seeds::is_eval_seed(entry.first_map_seed));
+    // Outcomes count whole episodes (the third ran to its end; its tail was not stored).
+    assert_eq!(entry.outcomes.get("reached"), Some(&3));
+
+    let m = Manifest::load(dir.path()).unwrap();
+    assert_eq!(m.samples, 700);
+    assert_eq!(m.shards.iter().map(|s| s.samples).collect::<Vec<_>>(), vec![300, 300, 100]);
+    assert_eq!((m.beams, m.history, m.side_len, m.label_len), (80, 10, 22, 2));
+
+    let d = load_dataset(dir.path()).unwrap();
+    assert_eq!(d.len(), 700);
+    assert_eq!(d.grid.len(), 700 * GRID_LEN);
+    assert_eq!(d.side.len(), 700 * SIDE_LEN);
+    // Sample 0 is the first decision of map 0: a full-range start, zero feedback, the target
+    // 1000 m dead ahead.
+    assert_eq!(d.cycle[0], 0);
+    assert_eq!(d.side[0], 0.0);
+    assert!((d.side[1] - 1000.0).abs() < 1e-3);
+    for t in 0..10 {
+        assert_eq!(d.side[2 + 2 * t], 0.0);
+        assert!((d.side[3 + 2 * t] - 4.115).abs() < 1e-3);
+    }
+    // The feedback of sample k+1 is sample k's label shifted in (the expert drove round 0).
+    for k in 0..50 {
+        let (a, b) = (k * SIDE_LEN, (k + 1) * SIDE_LEN);
+        assert_eq!(d.side[b + 2 + 2 * 9], d.label[2 * k], "yaw feedback at {k}");
+        assert_eq!(d.side[b + 3 + 2 * 9], d.label[2 * k + 1], "speed feedback at {k}");
+        assert_eq!(&d.side[b + 2..b + 20], &d.side[a + 4..a + 22], "history shift at {k}");
+        // The grid's newest column is the next scan; the older ones shift left.
+        for beam in 0..80 {
+            let g = |i: usize, t: usize| d.grid[i * GRID_LEN + beam * 10 + t];
+            for t in 0..9 {
+                assert_eq!(g(k + 1, t), g(k, t + 1));
+            }
+        }
+    }
+    assert!(d.label.chunks(2).all(|l| l[0].abs() <= std::f32::consts::PI && l[1] > 0.0));
+
+    // Split: whole episodes in the test set, exactly the count asked for, disjoint seeds.
+    let (train, test) = d.clone().split(100, 1);
+    assert_eq!(test.len(), 100);
+    let test_seed = test.map_seed[0];
+    assert!(test.map_seed.iter().all(|&s| s == test_seed));
+    assert!(train.map_seed.iter().all(|&s| s != test_seed));
+    let kept = d.map_seed.iter().filter(|&&s| s != test_seed).count();
+    assert_eq!(train.len(), kept);
+
+    // Same inputs, same dataset (independent of thread scheduling).
+    let dir2 = tempfile::tempdir().unwrap();
+    generate_round(dir2.path(), &small(700), &env).unwrap();
+    let d2 = load_dataset(dir2.path()).unwrap();
+    assert!(d2 == d);
+}
+
+#[test]
+fn rounds_append_with_new_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let env = env();
+    generate_round(dir.path(), &small(120), &env).unwrap();
+    let e = generate_round(dir.path(), &small(80), &env).unwrap();
+    assert_eq!(e.round, 1);
+    assert_eq!(e.first_map_seed, seeds::learning_seed(0, 1, 0).unwrap());
+    let m = Manifest::load(dir.path()).unwrap();
+    assert_eq!(m.rounds.len(), 2);
+    assert_eq!(m.samples, 200);
+    let d = load_dataset(dir.path()).unwrap();
+    assert_eq!(d.round.iter().filter(|&&r| r == 1).count(), 80);
+    assert!(d.map_seed[..120].iter().all(|&s| s == seeds::learning_seed(0, 0, 0).unwrap()));
+}
+
+#[test]
+fn malformed_inputs_give_errors_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let env = env();
+    // A model for round 0 is refused.
+    let cfg = RoundConfig { model: Some("models/none.safetensors".into()), ..small(10) };
+    let e = generate_round(dir.path(), &cfg, &env).unwrap_err();
+    assert!(matches!(e, DatasetError::Config { ref field, .. } if field == "model"), "{e}");
+
+    generate_round(dir.path(), &small(50), &env).unwrap();
+    let m = Manifest::load(dir.path()).unwrap();
+    let shard = dir.path().join(&m.shards[0].file);
+
+    // Wrong sample count in the manifest -> a shape error naming the shard and tensor.
+    let e = read_shard(&shard, 49).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains(&m.shards[0].file) && msg.contains("grid"), "{msg}");
+
+    // A NaN in a label -> NonFinite with its position.
+    let bytes = std::fs::read(&shard).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let label = st.tensor("label").unwrap();
+    let header = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let offset = label.data().as_ptr() as usize - bytes.as_ptr() as usize;
+    assert!(offset >= header);
+    let mut bad = bytes.clone();
+    let at = offset + 4 * (2 * 7 + 1); // sample 7, element 1
+    bad[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&shard, &bad).unwrap();
+    match load_dataset(dir.path()).unwrap_err() {
+        DatasetError::NonFinite { tensor, sample, element, .. } => {
+            assert_eq!((tensor.as_str(), sample, element), ("label", 7, 1));
+        }
+        other => panic!("expected NonFinite, got {other}"),
+    }
+
+    // A truncated shard is not safetensors.
+    std::fs::write(&shard, &bytes[..bytes.len() / 2]).unwrap();
+    let e = load_dataset(dir.path()).unwrap_err();
+    assert!(matches!(e, DatasetError::Shard { ref tensor, .. } if tensor == "header"), "{e}");
+
+    // A manifest whose counts disagree with its shards.
+    std::fs::write(&shard, &bytes).unwrap();
+    let text = std::fs::read_to_string(dir.path().join("manifest.json")).unwrap();
+    let broken = text.replacen("\"samples\": 50", "\"samples\": 51", 1);
+    std::fs::write(dir.path().join("manifest.json"), broken).unwrap();
+    let e = load_dataset(dir.path()).unwrap_err();
+    assert!(matches!(e, DatasetError::Manifest { ref field, .. } if field == "samples"), "{e}");
+
+    // A missing directory.
+    let e = load_dataset(&dir.path().join("nope")).unwrap_err();
+    assert!(e.to_string().contains("manifest.json"), "{e}");
+}

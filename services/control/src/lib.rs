@@ -10,6 +10,9 @@
 //! the rate reference inside what the moment limit can hold, so large heading steps are flown
 //! as a steady turn followed by a critically damped capture instead of a saturated overshoot.
 //!
+//! The heading integral only runs while a disturbance holds the error (the vehicle is not
+//! closing it), so steps are flown without overshoot.
+//!
 //! The speed loop is a PI on the speed error with the steady-state feedforward `d11 u_sp`.
 //! Both integrators run only near their setpoint and stop while their actuator is saturated
 //! (anti-windup); with the model's own feedforward they only trim residual error.
@@ -278,9 +281,14 @@ impl HeadingSpeedController {
         let tau_r_raw = b_needed - (p.d32 - s.u * p.c32) * s.v + p.d33 * s.r;
         let tau_r = tau_r_raw.clamp(-p.tau_r_max_nm, p.tau_r_max_nm);
 
-        // Heading integral: near the setpoint only, and frozen while saturated.
+        // Heading integral: near the setpoint only, frozen while saturated, and only while the
+        // vehicle is not already closing the error at half the proportional rate or more
+        // (a nominal capture closes faster than that, so the integral only acts on an error a
+        // disturbance holds, and adds no overshoot to a step).
         let saturated = tau_r != tau_r_raw || r_ref != r_unclamped;
-        if error.abs() < self.cfg.heading_integral_zone_rad && !saturated {
+        let closing_rate = s.r * error.signum();
+        let closing = closing_rate >= 0.5 * self.cfg.heading_gain_per_s * error.abs();
+        if error.abs() < self.cfg.heading_integral_zone_rad && !saturated && !closing {
             let lim = self.cfg.heading_integral_limit_rad_s;
             self.heading_integral = (self.heading_integral
                 + self.cfg.heading_integral_gain_per_s2 * error * dt)

@@ -97,7 +97,7 @@ fn heading_step(p: &VehicleParams, step_rad: f64, seconds: f64) -> StepMetrics {
 fn assert_step(p: &VehicleParams, deg: f64, seconds: f64, max_settle_s: f64) {
     let m = heading_step(p, deg.to_radians(), seconds);
     let what = format!("{} step {deg} deg", p.name);
-    assert!(m.overshoot_frac < 0.02, "{what}: overshoot {:.4}", m.overshoot_frac);
+    assert!(m.overshoot_frac < 0.005, "{what}: overshoot {:.4}", m.overshoot_frac);
     assert!(m.settle_s < max_settle_s, "{what}: settles (2 %) at {} s", m.settle_s);
     assert!(m.final_err_rad < 0.002 * deg.to_radians().abs(), "{what}: final {}", m.final_err_rad);
     assert!(
@@ -363,4 +363,38 @@ fn a_30_deg_command_clears_a_25_m_obstacle_first_seen_120_m_ahead() {
     let doc = std::fs::read_to_string(root().join("docs/vehicle-model.md")).unwrap();
     let written = format!("{y:.1} m");
     assert!(doc.contains(&written), "doc lacks the simulated offset {written}");
+}
+
+/// Flies with a constant yaw-moment disturbance added to the controller's output.
+fn fly_disturbed(cfg: &ControllerConfig, p: &VehicleParams, bias_nm: f64, seconds: f64) -> State {
+    let mut c = HeadingSpeedController::new(cfg, p);
+    let u = p.cruise_speed_mps;
+    let sp = Setpoint { heading_rad: 0.0, speed_mps: u };
+    let mut s = State { u, ..State::default() };
+    for _ in 0..(seconds / CONTROL_DT_S).round() as usize {
+        let mut th = c.update(&s, &sp);
+        th.tau_r += bias_nm;
+        s = integrate(p, &s, th, CONTROL_DT_S);
+    }
+    s
+}
+
+#[test]
+fn the_heading_integral_removes_a_constant_disturbance() {
+    let p = npsauv();
+    let bias = 300.0;
+    let mut no_integral = ControllerConfig::default();
+    no_integral.heading_integral_gain_per_s2 = 0.0;
+    // proportional only: a standing error of about bias / (det/m22 k_r k_psi) = 0.83 deg
+    let s = fly_disturbed(&no_integral, &p, bias, 200.0);
+    let det = p.m22 * p.m33 - p.m23 * p.m23;
+    let expected = -bias / (det / p.m22 * 2.0 * 0.5);
+    assert!(
+        (wrap_angle(-s.psi) - expected).abs() < 0.05 * expected.abs(),
+        "{} vs {expected}",
+        -s.psi
+    );
+    // with the integral the error goes
+    let s = fly_disturbed(&ControllerConfig::default(), &p, bias, 400.0);
+    assert!(s.psi.abs() < 0.02 * expected.abs(), "residual {}", s.psi);
 }

@@ -43,6 +43,13 @@ fn median_time(reps: usize, mut f: impl FnMut()) -> Duration {
     t[reps / 2]
 }
 
+/// Whether a criterion name filter given on the command line selects `group` (the summary
+/// measurements run only for selected groups).
+fn selected(group: &str) -> bool {
+    let filters: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    filters.is_empty() || filters.iter().any(|f| group.contains(f.as_str()) || f.contains(group))
+}
+
 fn summary(what: &str, flops_per_iter: f64, time: Duration, peak: f64) {
     let gf = flops_per_iter / time.as_secs_f64() / 1e9;
     eprintln!(
@@ -54,6 +61,9 @@ fn summary(what: &str, flops_per_iter: f64, time: Duration, peak: f64) {
 }
 
 fn forward_b1(c: &mut Criterion) {
+    if !selected("forward_b1") {
+        return;
+    }
     let mut g = c.benchmark_group("forward_b1");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
     for (name, config) in [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())] {
@@ -75,6 +85,9 @@ fn forward_b1(c: &mut Criterion) {
 }
 
 fn forward_batched(c: &mut Criterion) {
+    if !selected("forward_batched") {
+        return;
+    }
     let mut g = c.benchmark_group("forward_batched");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(10);
     let n = 2048;
@@ -107,6 +120,9 @@ fn forward_batched(c: &mut Criterion) {
 }
 
 fn train_step(c: &mut Criterion) {
+    if !selected("train_step") {
+        return;
+    }
     let mut g = c.benchmark_group("train_step");
     g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_millis(500)).sample_size(10);
     let configs = [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())];

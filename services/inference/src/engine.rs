@@ -320,6 +320,10 @@ impl Network {
     pub fn flatten_len(&self) -> usize {
         self.flatten_len
     }
+    /// Samples that run through all conv layers together (the largest GEMM group).
+    fn super_group(&self) -> usize {
+        self.conv.iter().map(|l| l.group).max().unwrap_or(1)
+    }
     /// Number of f32 parameters.
     pub fn param_count(&self) -> usize {
         self.param_count
@@ -900,40 +904,47 @@ pub fn forward<'w>(
     for (d, &x) in ws.x0[..n * gl].iter_mut().zip(&grid[..n * gl]) {
         *d = (x - scaling.grid_offset) * scaling.grid_scale;
     }
-    // Convolutions, in groups of samples.
-    for (li, l) in net.conv.iter().enumerate() {
-        let (prev, rest) = ws.conv_a.split_at_mut(li);
-        let input: &[f32] = if li == 0 { &ws.x0 } else { &prev[li - 1] };
-        let out = &mut rest[0];
-        let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
-        let b = &params[l.b_off..l.b_off + l.cout];
-        let mut s0 = 0;
-        while s0 < n {
-            let g = l.group.min(n - s0);
-            let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
-            im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
-            let cols = g * l.pixels();
-            let gemm = |z: &mut [f32], col: &[f32]| {
-                matmul(
-                    cm_mut(z, l.cout, cols),
-                    Accum::Replace,
-                    cm(wt, l.k(), l.cout).transpose(),
-                    cm(col, l.k(), cols),
-                    1.0f32,
-                    Par::Seq,
-                )
-            };
-            if l.pool == Pool::None {
-                let z = &mut out[s0 * l.pixels() * l.cout..];
-                gemm(z, &ws.col);
-                bias_relu(z, b, cols);
-            } else {
-                let z = &mut ws.conv_r[li][s0 * l.pixels() * l.cout..];
-                gemm(z, &ws.col);
-                bias_relu_pool(z, b, l, g, &mut out[s0 * l.out_pixels() * l.cout..]);
+    // Convolutions, depth-first over super-groups of samples (all layers of a few samples
+    // while their activations are in L2), each layer in GEMM groups of `l.group` samples.
+    let sg = net.super_group();
+    let mut base = 0;
+    while base < n {
+        let end = (base + sg).min(n);
+        for (li, l) in net.conv.iter().enumerate() {
+            let (prev, rest) = ws.conv_a.split_at_mut(li);
+            let input: &[f32] = if li == 0 { &ws.x0 } else { &prev[li - 1] };
+            let out = &mut rest[0];
+            let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
+            let b = &params[l.b_off..l.b_off + l.cout];
+            let mut s0 = base;
+            while s0 < end {
+                let g = l.group.min(end - s0);
+                let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
+                im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
+                let cols = g * l.pixels();
+                let gemm = |z: &mut [f32], col: &[f32]| {
+                    matmul(
+                        cm_mut(z, l.cout, cols),
+                        Accum::Replace,
+                        cm(wt, l.k(), l.cout).transpose(),
+                        cm(col, l.k(), cols),
+                        1.0f32,
+                        Par::Seq,
+                    )
+                };
+                if l.pool == Pool::None {
+                    let z = &mut out[s0 * l.pixels() * l.cout..];
+                    gemm(z, &ws.col);
+                    bias_relu(z, b, cols);
+                } else {
+                    let z = &mut ws.conv_r[li][s0 * l.pixels() * l.cout..];
+                    gemm(z, &ws.col);
+                    bias_relu_pool(z, b, l, g, &mut out[s0 * l.out_pixels() * l.cout..]);
+                }
+                s0 += g;
             }
-            s0 += g;
         }
+        base = end;
     }
     // Flatten (C, H, W order) + side.
     let last = net.conv.last().expect("validated: >= 1 conv layer");
@@ -1101,55 +1112,65 @@ pub fn backward(
             }
         }
     }
-    // Convolutions, last to first.
-    for li in (0..nc).rev() {
-        let l = &net.conv[li];
-        let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
-        if li > 0 {
-            ws.conv_da[li - 1][..n * l.pixels() * l.cin].fill(0.0);
-        }
-        let mut s0 = 0;
-        while s0 < n {
-            let g = l.group.min(n - s0);
-            let cols = g * l.pixels();
-            let a = &ws.conv_a[li][s0 * l.out_pixels() * l.cout..];
-            let r: &[f32] =
-                if l.pool == Pool::None { a } else { &ws.conv_r[li][s0 * l.pixels() * l.cout..] };
-            let da = &ws.conv_da[li][s0 * l.out_pixels() * l.cout..];
-            pool_relu_backward(r, a, da, l, g, &mut ws.dz);
-            let gb = &mut grad[l.b_off..l.b_off + l.cout];
-            for px in ws.dz[..cols * l.cout].chunks_exact(l.cout) {
-                for (g, &v) in gb.iter_mut().zip(px) {
-                    *g += v;
-                }
-            }
-            let input: &[f32] = if li == 0 { &ws.x0 } else { &ws.conv_a[li - 1] };
-            let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
-            im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
-            // dW (cout x k) += dz (cout x cols) * col^T (cols x k)
-            matmul(
-                cm_mut(&mut grad[l.w_off..l.w_off + l.cout * l.k()], l.k(), l.cout).transpose_mut(),
-                Accum::Add,
-                cm(&ws.dz, l.cout, cols),
-                cm(&ws.col, l.k(), cols).transpose(),
-                1.0f32,
-                Par::Seq,
-            );
+    // Convolutions, last to first, depth-first over the same super-groups as the forward.
+    let sg = net.super_group();
+    let mut base = 0;
+    while base < n {
+        let end = (base + sg).min(n);
+        for li in (0..nc).rev() {
+            let l = &net.conv[li];
+            let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
             if li > 0 {
-                // dcol (k x cols) = W^T (k x cout) * dz
+                ws.conv_da[li - 1][base * l.pixels() * l.cin..end * l.pixels() * l.cin].fill(0.0);
+            }
+            let mut s0 = base;
+            while s0 < end {
+                let g = l.group.min(end - s0);
+                let cols = g * l.pixels();
+                let a = &ws.conv_a[li][s0 * l.out_pixels() * l.cout..];
+                let r: &[f32] = if l.pool == Pool::None {
+                    a
+                } else {
+                    &ws.conv_r[li][s0 * l.pixels() * l.cout..]
+                };
+                let da = &ws.conv_da[li][s0 * l.out_pixels() * l.cout..];
+                pool_relu_backward(r, a, da, l, g, &mut ws.dz);
+                let gb = &mut grad[l.b_off..l.b_off + l.cout];
+                for px in ws.dz[..cols * l.cout].chunks_exact(l.cout) {
+                    for (g, &v) in gb.iter_mut().zip(px) {
+                        *g += v;
+                    }
+                }
+                let input: &[f32] = if li == 0 { &ws.x0 } else { &ws.conv_a[li - 1] };
+                let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
+                im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
+                // dW (cout x k) += dz (cout x cols) * col^T (cols x k)
                 matmul(
-                    cm_mut(&mut ws.col, l.k(), cols),
-                    Accum::Replace,
-                    cm(wt, l.k(), l.cout),
+                    cm_mut(&mut grad[l.w_off..l.w_off + l.cout * l.k()], l.k(), l.cout)
+                        .transpose_mut(),
+                    Accum::Add,
                     cm(&ws.dz, l.cout, cols),
+                    cm(&ws.col, l.k(), cols).transpose(),
                     1.0f32,
                     Par::Seq,
                 );
-                let da_prev = &mut ws.conv_da[li - 1][s0 * l.pixels() * l.cin..];
-                col2im_add(&ws.col, g, l.h, l.w, l.cin, da_prev);
+                if li > 0 {
+                    // dcol (k x cols) = W^T (k x cout) * dz
+                    matmul(
+                        cm_mut(&mut ws.col, l.k(), cols),
+                        Accum::Replace,
+                        cm(wt, l.k(), l.cout),
+                        cm(&ws.dz, l.cout, cols),
+                        1.0f32,
+                        Par::Seq,
+                    );
+                    let da_prev = &mut ws.conv_da[li - 1][s0 * l.pixels() * l.cin..];
+                    col2im_add(&ws.col, g, l.h, l.w, l.cin, da_prev);
+                }
+                s0 += g;
             }
-            s0 += g;
         }
+        base = end;
     }
 }
 

@@ -153,6 +153,12 @@ impl CnnPolicy {
     pub fn history(&self) -> &PolicyHistory {
         &self.history
     }
+
+    /// Feeds back `command` instead of the policy's own last output (the command executed
+    /// when another driver overrode this decision, as in the lab's DAgger rounds).
+    pub fn replace_last_output(&mut self, command: &Command) {
+        self.history.replace_last_output(command.yaw_delta_rad as f32, command.speed_mps as f32);
+    }
 }
 
 impl Policy for CnnPolicy {

@@ -69,6 +69,13 @@ impl PolicyHistory {
         self.output_head = (self.output_head + 1) % HISTORY_T;
     }
 
+    /// Replaces the newest output (e.g. with the command actually executed when another
+    /// driver overrode the policy; used by the lab's DAgger rounds).
+    pub fn replace_last_output(&mut self, yaw_delta_rad: f32, speed_mps: f32) {
+        let newest = (self.output_head + HISTORY_T - 1) % HISTORY_T;
+        self.outputs[newest] = [yaw_delta_rad, speed_mps];
+    }
+
     /// Writes the network input: `grid` (`GRID_LEN` values) and `side` (`SIDE_LEN`).
     ///
     /// # Panics

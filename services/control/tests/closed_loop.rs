@@ -383,8 +383,8 @@ fn fly_disturbed(cfg: &ControllerConfig, p: &VehicleParams, bias_nm: f64, second
 fn the_heading_integral_removes_a_constant_disturbance() {
     let p = npsauv();
     let bias = 300.0;
-    let mut no_integral = ControllerConfig::default();
-    no_integral.heading_integral_gain_per_s2 = 0.0;
+    let no_integral =
+        ControllerConfig { heading_integral_gain_per_s2: 0.0, ..ControllerConfig::default() };
     // proportional only: a standing error of about bias / (det/m22 k_r k_psi) = 0.83 deg
     let s = fly_disturbed(&no_integral, &p, bias, 200.0);
     let det = p.m22 * p.m33 - p.m23 * p.m23;

@@ -1,2 +1,264 @@
-//! Placeholder: the ipc benchmark is being written.
-fn main() {}
+//! IPC latency over iceoryx2 with the runtime's own plumbing (`shared_types::ipc`): loaned
+//! samples, event notifications, WaitSet wake-ups, one node per thread (the same code path as
+//! between processes: shared memory + event fds).
+//!
+//! `cargo bench -p uuv-bench --bench ipc`
+//! - `ipc/round_trip_sonar_frame_guidance`: a SonarFrame out, a Guidance back.
+//! - `ipc/lockstep_cycle_no_compute`: the full message pattern of one lockstep decision cycle
+//!   (ClockTick -> VehicleState(k,0) -> SonarFrame -> Guidance -> 10 x (Actuation ->
+//!   VehicleState) -> WorldStatus), 25 hops across 5 threads with no compute: the runtime's
+//!   per-cycle IPC overhead (target < 1 ms).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use iceoryx2::prelude::*;
+use shared_types::ipc::{Inbox, Open, RunIpc, Topic, TopicServices};
+use shared_types::{
+    Actuation, CONTROL_TICKS_PER_DECISION, ClockTick, Guidance, SonarFrame, VehicleState,
+    WorldStatus,
+};
+
+type Ws = WaitSet<iceoryx2::service::ipc::Service>;
+
+fn run_ipc(tag: &str) -> RunIpc {
+    let id = format!("bench-{tag}-{}", std::process::id());
+    let run = RunIpc::with_default_root(&id).expect("run id");
+    run.remove_leftovers();
+    run
+}
+
+fn open<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<iceoryx2::service::ipc::Service>,
+    topic: Topic,
+) -> TopicServices<T> {
+    TopicServices::open(node, topic, Open::Create { deadline: None }).expect("service")
+}
+
+/// Waits on `ws` until woken (or 50 ms passed, to notice `stop`).
+fn wait(ws: &Ws) {
+    let _ = ws.wait_and_process_once_with_timeout(
+        |_| CallbackProgression::Continue,
+        Duration::from_millis(50),
+    );
+}
+
+fn spawn_stage(
+    run: &RunIpc,
+    name: &'static str,
+    stop: &Arc<AtomicBool>,
+    body: impl FnOnce(Node<iceoryx2::service::ipc::Service>, Arc<AtomicBool>) + Send + 'static,
+) -> JoinHandle<()> {
+    let run = run.clone();
+    let stop = stop.clone();
+    std::thread::spawn(move || {
+        let node = run.node(name, false).expect("node");
+        body(node, stop);
+    })
+}
+
+fn attach<'a, T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    ws: &'a Ws,
+    inbox: &'a Inbox<T>,
+) -> WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service> {
+    ws.attach_notification(inbox.listener().expect("listener")).expect("attach")
+}
+
+fn round_trip(c: &mut Criterion) {
+    let run = run_ipc("rt");
+    let stop = Arc::new(AtomicBool::new(false));
+    let echo = spawn_stage(&run, "echo", &stop, |node, stop| {
+        let frames = open::<SonarFrame>(&node, Topic::SonarFrame);
+        let guid = open::<Guidance>(&node, Topic::Guidance);
+        let inbox = frames.inbox(16, true).expect("inbox");
+        let mut out = guid.outbox().expect("outbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let _g = attach(&ws, &inbox);
+        while !stop.load(Ordering::Relaxed) {
+            wait(&ws);
+            let mut last = None;
+            inbox.take(|f| last = Some(f.cycle)).expect("take");
+            if let Some(k) = last {
+                out.publish(Guidance { cycle: k, ..Default::default() }).expect("publish");
+            }
+        }
+    });
+    {
+        let node = run.node("client", false).expect("node");
+        let frames = open::<SonarFrame>(&node, Topic::SonarFrame);
+        let guid = open::<Guidance>(&node, Topic::Guidance);
+        let mut out = frames.outbox().expect("outbox");
+        let inbox = guid.inbox(16, true).expect("inbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let _g = attach(&ws, &inbox);
+        std::thread::sleep(Duration::from_millis(100));
+        let mut k = 0u64;
+        let mut g = c.benchmark_group("ipc");
+        g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+        g.bench_function("round_trip_sonar_frame_guidance", |b| {
+            b.iter_custom(|iters| {
+                let start = Instant::now();
+                for _ in 0..iters {
+                    k += 1;
+                    out.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
+                    let mut got = false;
+                    while !got {
+                        wait(&ws);
+                        inbox.take(|r| got |= r.cycle == k).expect("take");
+                    }
+                }
+                start.elapsed()
+            })
+        });
+        g.finish();
+        stop.store(true, Ordering::Relaxed);
+        let _ = echo.join();
+    }
+    run.remove_leftovers();
+}
+
+fn lockstep_cycle(c: &mut Criterion) {
+    let run = run_ipc("ls");
+    let stop = Arc::new(AtomicBool::new(false));
+    let ticks = CONTROL_TICKS_PER_DECISION;
+    let mut threads = Vec::new();
+    // dynamics: clock -> VS(k,0); actuation (k,j) -> VS(k,j+1)
+    threads.push(spawn_stage(&run, "dyn", &stop, move |node, stop| {
+        let clock = open::<ClockTick>(&node, Topic::Clock).inbox(16, true).expect("inbox");
+        let act = open::<Actuation>(&node, Topic::Actuation).inbox(16, true).expect("inbox");
+        let mut vs = open::<VehicleState>(&node, Topic::VehicleState).outbox().expect("outbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let (_a, _b) = (attach(&ws, &clock), attach(&ws, &act));
+        while !stop.load(Ordering::Relaxed) {
+            wait(&ws);
+            let mut k = None;
+            clock.take(|t| k = Some(t.cycle)).expect("take");
+            if let Some(k) = k {
+                vs.publish(VehicleState { cycle: k, tick: 0, ..Default::default() })
+                    .expect("publish");
+            }
+            let mut acts = [(0u64, 0u32); 16];
+            let mut n = 0;
+            act.take(|a| {
+                acts[n] = (a.cycle, a.tick);
+                n += 1;
+            })
+            .expect("take");
+            for &(c, j) in &acts[..n] {
+                vs.publish(VehicleState { cycle: c, tick: j + 1, ..Default::default() })
+                    .expect("publish");
+            }
+        }
+    }));
+    // sonar: VS(k,0) -> SonarFrame(k); VS(k,10) -> WorldStatus (end of cycle)
+    threads.push(spawn_stage(&run, "sonar", &stop, move |node, stop| {
+        let vs = open::<VehicleState>(&node, Topic::VehicleState).inbox(32, true).expect("inbox");
+        let mut frame = open::<SonarFrame>(&node, Topic::SonarFrame).outbox().expect("outbox");
+        let mut world = open::<WorldStatus>(&node, Topic::WorldStatus).outbox().expect("outbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let _a = attach(&ws, &vs);
+        while !stop.load(Ordering::Relaxed) {
+            wait(&ws);
+            let mut got = [(0u64, 0u32); 32];
+            let mut n = 0;
+            vs.take(|v| {
+                got[n] = (v.cycle, v.tick);
+                n += 1;
+            })
+            .expect("take");
+            for &(k, j) in &got[..n] {
+                if j == 0 {
+                    frame.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
+                } else if j == ticks {
+                    world
+                        .publish(WorldStatus { cycle: k, sim_time_s: 1.0, ..Default::default() })
+                        .expect("publish");
+                } else {
+                    world
+                        .publish_quiet(WorldStatus { cycle: k, ..Default::default() })
+                        .expect("publish");
+                }
+            }
+        }
+    }));
+    // inference: SonarFrame(k) -> Guidance(k)
+    threads.push(spawn_stage(&run, "inference", &stop, move |node, stop| {
+        let frames = open::<SonarFrame>(&node, Topic::SonarFrame).inbox(16, true).expect("inbox");
+        let mut guid = open::<Guidance>(&node, Topic::Guidance).outbox().expect("outbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let _a = attach(&ws, &frames);
+        while !stop.load(Ordering::Relaxed) {
+            wait(&ws);
+            let mut k = None;
+            frames.take(|f| k = Some(f.cycle)).expect("take");
+            if let Some(k) = k {
+                guid.publish(Guidance { cycle: k, ..Default::default() }).expect("publish");
+            }
+        }
+    }));
+    // control: Guidance(k) + VS(k,j) -> Actuation(k,j), j < 10
+    threads.push(spawn_stage(&run, "control", &stop, move |node, stop| {
+        let guid = open::<Guidance>(&node, Topic::Guidance).inbox(16, true).expect("inbox");
+        let vs = open::<VehicleState>(&node, Topic::VehicleState).inbox(32, true).expect("inbox");
+        let mut act = open::<Actuation>(&node, Topic::Actuation).outbox().expect("outbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let (_a, _b) = (attach(&ws, &guid), attach(&ws, &vs));
+        let mut have_guidance: Option<u64> = None;
+        let mut pending: Option<(u64, u32)> = None;
+        while !stop.load(Ordering::Relaxed) {
+            wait(&ws);
+            vs.take(|v| {
+                if v.tick < ticks {
+                    pending = Some((v.cycle, v.tick));
+                }
+            })
+            .expect("take");
+            guid.take(|g| have_guidance = Some(g.cycle)).expect("take");
+            if let (Some(g), Some((k, j))) = (have_guidance, pending)
+                && g == k
+            {
+                pending = None;
+                act.publish(Actuation { cycle: k, tick: j, ..Default::default() })
+                    .expect("publish");
+            }
+        }
+    }));
+    {
+        let node = run.node("supervisor", false).expect("node");
+        let mut clock = open::<ClockTick>(&node, Topic::Clock).outbox().expect("outbox");
+        let world = open::<WorldStatus>(&node, Topic::WorldStatus).inbox(64, true).expect("inbox");
+        let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
+        let _g = attach(&ws, &world);
+        std::thread::sleep(Duration::from_millis(200));
+        let mut k = 0u64;
+        let mut g = c.benchmark_group("ipc");
+        g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_secs(1));
+        g.bench_function("lockstep_cycle_no_compute", |b| {
+            b.iter_custom(|iters| {
+                let start = Instant::now();
+                for _ in 0..iters {
+                    k += 1;
+                    clock.publish(ClockTick { cycle: k, ..Default::default() }).expect("publish");
+                    let mut done = false;
+                    while !done {
+                        wait(&ws);
+                        world.take(|w| done |= w.cycle == k && w.sim_time_s == 1.0).expect("take");
+                    }
+                }
+                start.elapsed()
+            })
+        });
+        g.finish();
+        stop.store(true, Ordering::Relaxed);
+        for t in threads {
+            let _ = t.join();
+        }
+    }
+    run.remove_leftovers();
+}
+
+criterion_group!(benches, round_trip, lockstep_cycle);
+criterion_main!(benches);

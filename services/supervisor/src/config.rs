@@ -7,7 +7,7 @@
 //! | `binaries.dir` | directory of `uuv-supervisor` | where the service binaries are |
 //! | `binaries.sonar` / `dynamics` / `inference` / `control` | `uuv-<role>` | file names |
 //! | `binaries.build_with_cargo` | `true` | under `cargo run`, build the service binaries first |
-//! | `mission.scenario` | `scenarios/default.toml` | scenario file |
+//! | `mission.scenario` | `scenarios/static-1.toml` | scenario file |
 //! | `mission.model` | `models/default.safetensors` | CNN model |
 //! | `mission.vehicle` | `config/vehicles/npsauv.toml` | vehicle parameters |
 //! | `mission.control` | `config/control.toml` | controller gains |
@@ -141,7 +141,7 @@ pub struct MissionFiles {
 impl Default for MissionFiles {
     fn default() -> Self {
         Self {
-            scenario: "scenarios/default.toml".into(),
+            scenario: "scenarios/static-1.toml".into(),
             model: "models/default.safetensors".into(),
             vehicle: "config/vehicles/npsauv.toml".into(),
             control: "config/control.toml".into(),

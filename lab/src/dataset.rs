@@ -576,6 +576,8 @@ impl MissionPolicy for StudentDriver {
         if let (Some(e), Some(s)) = (&mut self.expert, self.state) {
             if self.rng.random::<f64>() < self.beta {
                 cmd = e.label(obs, world, &s);
+                // The CNN's own feedback must be what was executed.
+                self.student.replace_last_output(&cmd);
             }
             e.set_previous_command(s.psi, &cmd);
         }

@@ -159,3 +159,38 @@ fn malformed_inputs_give_errors_naming_the_file() {
     let e = load_dataset(&dir.path().join("nope")).unwrap_err();
     assert!(e.to_string().contains("manifest.json"), "{e}");
 }
+
+#[test]
+fn student_round_is_driven_by_the_model_and_labelled_by_the_expert() {
+    use uuv_inference::engine::NetworkConfig;
+    use uuv_inference::model::Model;
+    let dir = tempfile::tempdir().unwrap();
+    let env = env();
+    generate_round(dir.path(), &small(100), &env).unwrap();
+    let model_path = dir.path().join("student.safetensors");
+    Model::random(NetworkConfig::default(), 3).unwrap().save(&model_path).unwrap();
+    let cfg = RoundConfig { model: Some(model_path.clone()), beta: 0.5, ..small(150) };
+    let e = generate_round(dir.path(), &cfg, &env).unwrap();
+    assert_eq!((e.round, e.driver.as_str(), e.samples), (1, "student", 150));
+    assert_eq!(e.model_fnv1a64.as_ref().map(|h| h.len()), Some(16));
+    let d = load_dataset(dir.path()).unwrap();
+    assert_eq!(d.len(), 250);
+    // In the student round the fed-back (executed) command and the expert's label of the
+    // previous decision differ somewhere: the untrained student drove part of the time.
+    let mut differ = 0;
+    for k in 100..249 {
+        if d.map_seed[k + 1] != d.map_seed[k] {
+            continue;
+        }
+        let fed = &d.side[(k + 1) * SIDE_LEN + 20..(k + 1) * SIDE_LEN + 22];
+        if fed != &d.label[2 * k..2 * k + 2] {
+            differ += 1;
+        }
+    }
+    assert!(differ > 10, "only {differ} student decisions");
+    // Re-running the same round configuration on a fresh copy gives the same samples.
+    let dir2 = tempfile::tempdir().unwrap();
+    generate_round(dir2.path(), &small(100), &env).unwrap();
+    generate_round(dir2.path(), &cfg, &env).unwrap();
+    assert!(load_dataset(dir2.path()).unwrap() == d);
+}

@@ -58,6 +58,9 @@ struct RunArgs {
     /// Do not build the service binaries with cargo first.
     #[arg(long)]
     no_build: bool,
+    /// The services are started by systemd units (deploy/): adopt them, do not spawn.
+    #[arg(long)]
+    external_services: bool,
     /// Do not draw the figures after the mission.
     #[arg(long)]
     no_figures: bool,
@@ -136,6 +139,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         faults,
         progress: true,
         build: !a.no_build,
+        external: a.external_services,
     };
     let summary = runner::run(opts).context("running the mission")?;
     print!("{}", runner::summary_text(&summary));

@@ -45,6 +45,9 @@ pub struct RunOptions {
     pub progress: bool,
     /// Build the service binaries with cargo first (when started by `cargo run`).
     pub build: bool,
+    /// The services are started by someone else (systemd units): adopt them by their health
+    /// reports instead of spawning; a hung one is killed and left to its unit's restart.
+    pub external: bool,
 }
 
 /// How the mission ended.
@@ -252,6 +255,8 @@ struct Children {
     faults: Vec<(ProcessRole, String)>,
     /// A restarted child became ready: the lockstep cycle in flight must be replayed.
     replay_needed: bool,
+    /// Services are external (systemd): adopt, do not spawn.
+    external: bool,
     progress: bool,
 }
 
@@ -303,6 +308,12 @@ impl Children {
     }
 
     fn spawn(&mut self, i: usize, resume: Option<&VehicleState>) -> Result<(), RunError> {
+        if self.external {
+            let slot = &mut self.slots[i];
+            slot.spawned_at = Instant::now();
+            slot.restart_at = None;
+            return Ok(());
+        }
         let role = self.slots[i].role;
         let first = self.slots[i].starts == 0;
         let path = self.bin_dir.join(binary_name(&self.cfg, role));
@@ -356,10 +367,23 @@ impl Children {
     }
 
     fn all_ready(&self) -> bool {
-        self.slots.iter().all(|s| s.ready && s.child.is_some())
+        self.slots.iter().all(|s| s.ready && (self.external || s.child.is_some()))
     }
 
     fn on_health(&mut self, rep: &HealthReport, now: Instant) {
+        if self.external
+            && let Some(slot) =
+                self.slots.iter_mut().find(|s| s.role as u32 == rep.role && s.pid != rep.pid)
+        {
+            // A (re)started external service: adopt its pid.
+            tracing::info!(role = role_name(slot.role), pid = rep.pid, "service joined");
+            if self.progress {
+                println!("joined {} pid={}", role_name(slot.role), rep.pid);
+            }
+            slot.pid = rep.pid;
+            slot.ready = false;
+            slot.starts += 1;
+        }
         let Some(slot) =
             self.slots.iter_mut().find(|s| s.role as u32 == rep.role && s.pid == rep.pid)
         else {
@@ -383,6 +407,31 @@ impl Children {
     fn check(&mut self, now: Instant, run: &RunIpc) -> Option<String> {
         let live = Duration::from_secs_f64(self.cfg.liveness.liveness_timeout_s);
         let ready_to = Duration::from_secs_f64(self.cfg.liveness.ready_timeout_s);
+        if self.external {
+            for slot in &mut self.slots {
+                let dead = run
+                    .node_liveness(ipc::node_name(slot.role))
+                    .is_ok_and(|l| l == ipc::NodeLiveness::Dead);
+                let hung = slot.ready && now.duration_since(slot.last_health) > live;
+                if slot.pid != 0 && (dead || hung) {
+                    tracing::warn!(
+                        role = role_name(slot.role),
+                        pid = slot.pid,
+                        dead,
+                        hung,
+                        "service lost; its unit restarts it"
+                    );
+                    if hung {
+                        // SAFETY: kill(2) of the pid the service reported; its unit restarts it.
+                        unsafe { libc::kill(slot.pid as i32, libc::SIGKILL) };
+                    }
+                    let _ = run.cleanup_dead_nodes();
+                    slot.ready = false;
+                    slot.pid = 0;
+                }
+            }
+            return None;
+        }
         for slot in &mut self.slots {
             let Some(child) = slot.child.as_mut() else { continue };
             let failure = match child.try_wait() {
@@ -524,6 +573,11 @@ struct Mission {
     end: Option<Outcome>,
     resume: Option<VehicleState>,
     last_state: Option<VehicleState>,
+    /// Every new state with the path length up to it (preallocated), to cut the summary at
+    /// the state where the mission ended: the services may integrate a few ticks more before
+    /// the stop tick reaches them.
+    track: Vec<(VehicleState, f64)>,
+    end_time_s: Option<f64>,
     last_key: (u64, u32),
     path_length_m: f64,
     rows: Vec<TraceRow>,
@@ -568,6 +622,9 @@ impl Mission {
             }
             self.last_key = key_n;
             self.last_state = Some(*v);
+            if self.track.len() < self.track.capacity() {
+                self.track.push((*v, self.path_length_m));
+            }
         }
         if v.tick == 0 && v.cycle == self.cycle {
             let row = self.row.get_or_insert_with(TraceRow::default);
@@ -775,8 +832,14 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
         None => opts.config.mission.runs_dir.join(&stamp),
     };
     std::fs::create_dir_all(run_dir.join("logs")).map_err(|e| file_err(&run_dir, e))?;
-    let run_id = format!("{}-{}", stamp, std::process::id());
-    let run = RunIpc::with_default_root(&run_id)?;
+    // External services (systemd) name the run in their environment; the supervisor joins
+    // it. Otherwise every run gets its own prefix and root.
+    let run = if opts.external {
+        RunIpc::from_env()?
+    } else {
+        RunIpc::with_default_root(&format!("{}-{}", stamp, std::process::id()))?
+    };
+    let run_id = run.run_id().to_string();
     // A previous run with the same id cannot exist (pid + second), but a crashed earlier
     // supervisor may have left this root: start clean.
     run.remove_leftovers();
@@ -914,6 +977,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         env,
         faults: opts.faults.clone(),
         replay_needed: false,
+        external: opts.external,
         progress: opts.progress,
     };
     for i in 0..children.slots.len() {
@@ -930,6 +994,10 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         end: None,
         resume: None,
         last_state: None,
+        track: Vec::with_capacity(
+            max_cycles * (shared_types::CONTROL_TICKS_PER_DECISION as usize + 1) + 16,
+        ),
+        end_time_s: None,
         last_key: (0, 0),
         path_length_m: 0.0,
         rows: Vec::with_capacity(max_cycles),
@@ -1092,13 +1160,26 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
 
     let trace_path = run_dir.join("trace.csv");
     write_trace(&trace_path, &m.rows).map_err(|e| file_err(&trace_path, e))?;
-    let fs = m.last_state.unwrap_or_default();
+    let end_time = match outcome {
+        Outcome::Timeout => Some(ipc::decision_time_s(m.cycle + 1)),
+        _ => m.end_time_s,
+    };
+    let (fs, path_length_m) = match end_time {
+        Some(t) => m
+            .track
+            .iter()
+            .rev()
+            .find(|(v, _)| v.sim_time_s <= t)
+            .copied()
+            .unwrap_or((m.last_state.unwrap_or_default(), m.path_length_m)),
+        None => (m.last_state.unwrap_or_default(), m.path_length_m),
+    };
     Ok(Summary {
         outcome,
         run_dir: run_dir.to_path_buf(),
         recording,
         cycles: if m.started { m.cycle + 1 } else { 0 },
-        path_length_m: m.path_length_m,
+        path_length_m,
         deadline_misses: m.misses,
         cycle_overruns: m.overruns,
         restarts: children

@@ -30,7 +30,7 @@ pub const INPUT_CHANNELS: usize = 1;
 
 /// Pixels (GEMM columns) a convolution group aims for: small layers process several samples
 /// per GEMM so the matrix product is not dominated by its edges.
-const TARGET_GEMM_COLUMNS: usize = 800;
+const TARGET_GEMM_COLUMNS: usize = 400;
 
 /// Default number of samples per chunk of the batched paths.
 pub const DEFAULT_CHUNK: usize = 32;

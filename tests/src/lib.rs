@@ -47,7 +47,14 @@ pub fn ensure_binaries() {
         if release {
             cmd.arg("--release");
         }
-        for p in ["uuv-supervisor", "uuv-sonar", "uuv-dynamics", "uuv-inference", "uuv-control"] {
+        for p in [
+            "uuv-supervisor",
+            "uuv-sonar",
+            "uuv-dynamics",
+            "uuv-inference",
+            "uuv-control",
+            "uuv-lab",
+        ] {
             cmd.arg("-p").arg(p);
         }
         let status = cmd.status().expect("running cargo build for the service binaries");

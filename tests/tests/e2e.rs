@@ -39,6 +39,20 @@ fn lockstep_run_equals_in_process_mission() {
     assert!(dir.path().join("recording.mcap").is_file());
     // A finished run leaves nothing in shared memory or under its iceoryx2 root.
     assert_eq!(run_files(&prefix, &root), Vec::<std::path::PathBuf>::new());
+    // The recording has what `uuv-lab plot` needs for the track and yaw figures.
+    let figs = dir.path().join("figures");
+    let st = std::process::Command::new(uuv_e2e::bin_dir().join("uuv-lab"))
+        .args(["plot", "--recording"])
+        .arg(dir.path().join("recording.mcap"))
+        .arg("--out")
+        .arg(&figs)
+        .output()
+        .expect("uuv-lab plot");
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    for f in ["mission.png", "yaw.png"] {
+        let len = std::fs::metadata(figs.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 10_000, "{f}: {len} bytes");
+    }
 }
 
 #[test]

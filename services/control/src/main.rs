@@ -120,6 +120,7 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut cycle_ns: u64 = 0;
     let mut total_misses: u64 = 0;
     let mut states = [VehicleState::default(); ipc::SUBSCRIBER_BUFFER];
+    let mut guidance = [Guidance::default(); ipc::SUBSCRIBER_BUFFER];
     loop {
         let waiting = cycle.is_some() && setpoint.is_none();
         let timeout = if waiting {
@@ -148,6 +149,23 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
             Ok(Wake::Signal) => break,
             Err(e) => anyhow::bail!("waitset: {e}"),
         }
+        // Data first, clock second: a state or guidance of cycle k is published only after
+        // tick k, so whatever data we hold, its tick is already in the clock queue (draining
+        // the clock first could miss a tick whose data then arrives in the same wake).
+        let mut ns = 0;
+        vs_in.take(|v| {
+            if ns < states.len() {
+                states[ns] = *v;
+                ns += 1;
+            }
+        })?;
+        let mut ng = 0;
+        guid_in.take(|g| {
+            if ng < guidance.len() {
+                guidance[ng] = *g;
+                ng += 1;
+            }
+        })?;
         let mut stop = false;
         let mut ticks = [ClockTick::default(); ipc::SUBSCRIBER_BUFFER];
         let mut nt = 0;
@@ -183,13 +201,6 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
             cycle_ns = 0;
             deadline_at = Instant::now() + Duration::from_nanos(t.budget_ns);
         }
-        let mut ns = 0;
-        vs_in.take(|v| {
-            if ns < states.len() {
-                states[ns] = *v;
-                ns += 1;
-            }
-        })?;
         for v in &states[..ns] {
             if Some(v.cycle) == cycle {
                 if v.tick == 0 {
@@ -200,11 +211,11 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        guid_in.take(|g| {
+        for g in &guidance[..ng] {
             if Some(g.cycle) == cycle && !g.is_fail_safe() && command.is_none() {
                 command = Some((g.yaw_delta_rad, g.speed_mps));
             }
-        })?;
+        }
         if guid_silent {
             tracing::debug!("guidance silent past the service deadline");
             let _ = core.run.cleanup_dead_nodes();

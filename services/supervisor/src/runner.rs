@@ -115,6 +115,8 @@ pub struct Summary {
     pub deadline_misses: u64,
     /// Real-time cycles not complete when the next tick was due.
     pub cycle_overruns: u64,
+    /// Lockstep cycles replayed by the stall watchdog (not after a restart).
+    pub cycle_replays: u64,
     /// Restarts per child role.
     pub restarts: Vec<(String, u32)>,
     /// Latency statistics.
@@ -585,6 +587,7 @@ struct Mission {
     row_has_cmd: bool,
     misses: u64,
     overruns: u64,
+    replays: u64,
     cycle_ns: Vec<u64>,
     stage_ns: Vec<[u64; 4]>,
     progress: bool,
@@ -875,6 +878,8 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     let budget = cfg.budget_wall(lockstep);
     let liveness = Duration::from_secs_f64(cfg.liveness.liveness_timeout_s);
     let monitor = Duration::from_secs_f64(cfg.liveness.monitor_interval_s);
+    // A lockstep cycle that has not completed this long after its tick is replayed.
+    let stall = budget + liveness;
     let time_limit_s = scenario_time_limit(&cfg.mission.scenario)?;
     let max_cycles = (time_limit_s / shared_types::DECISION_PERIOD_S).ceil() as usize + 2;
 
@@ -1005,6 +1010,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         row_has_cmd: false,
         misses: 0,
         overruns: 0,
+        replays: 0,
         cycle_ns: vec![0; max_cycles],
         stage_ns: vec![[0; 4]; max_cycles],
         progress: opts.progress,
@@ -1101,6 +1107,15 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
                     continue;
                 }
             }
+            if !m.cycle_complete && now.duration_since(m.tick_sent_at) > stall {
+                // Watchdog: nothing completed the cycle (no fault seen either). Replaying it is
+                // safe: every service treats a repeated tick as "restart this cycle".
+                m.replays += 1;
+                tracing::warn!(cycle = m.cycle, "cycle stalled: replaying it");
+                let k = m.cycle;
+                m.tick(&mut clock_out, &recorder, k)?;
+                continue;
+            }
             if m.cycle_complete {
                 let k = m.cycle + 1;
                 if ipc::decision_time_s(k) >= m.time_limit_s {
@@ -1182,6 +1197,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         path_length_m,
         deadline_misses: m.misses,
         cycle_overruns: m.overruns,
+        cycle_replays: m.replays,
         restarts: children
             .slots
             .iter()
@@ -1211,8 +1227,10 @@ pub fn summary_text(s: &Summary) -> String {
         s.cycles, s.sim_time_s, s.wall_s
     );
     t += &format!("path length:      {:.1} m\n", s.path_length_m);
-    t +=
-        &format!("deadline misses:  {} (cycle overruns {})\n", s.deadline_misses, s.cycle_overruns);
+    t += &format!(
+        "deadline misses:  {} (cycle overruns {}, stalled cycles replayed {})\n",
+        s.deadline_misses, s.cycle_overruns, s.cycle_replays
+    );
     let restarts: Vec<String> = s.restarts.iter().map(|(r, n)| format!("{r} {n}")).collect();
     t += &format!("restarts:         {}\n", restarts.join(", "));
     t += "latency (us)          p50      p99      max   n\n";

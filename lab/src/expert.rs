@@ -32,6 +32,11 @@ pub struct ExpertConfig {
     pub rollout_step_s: f64,
     /// Heading changes sampled, degrees, relative to the current heading.
     pub yaw_candidates_deg: Vec<f64>,
+    /// Largest commanded yaw change, degrees (the CNN's default command limit is 45 deg, so
+    /// every label stays learnable). Rollouts may hold a setpoint further round (a planned
+    /// 90 deg turn); the command is clamped, and re-issued each second it turns the vehicle
+    /// at the controller's rate limit just the same.
+    pub max_yaw_delta_deg: f64,
     /// Speed of the rollouts as a fraction of the cruise speed, tried in order: the next one
     /// only when every heading of the previous one breaks the hard clearance constraint.
     pub speed_fractions: Vec<f64>,
@@ -76,6 +81,7 @@ impl Default for ExpertConfig {
                 -90.0, -60.0, -45.0, -35.0, -25.0, -18.0, -12.0, -7.0, -3.0, 0.0, 3.0, 7.0, 12.0,
                 18.0, 25.0, 35.0, 45.0, 60.0, 90.0,
             ],
+            max_yaw_delta_deg: 45.0,
             speed_fractions: vec![1.0, 0.5],
             sensing_range_m: 120.0,
             sensing_half_angle_deg: 75.0,
@@ -125,8 +131,10 @@ pub struct Expert {
     hull_radius_m: f64,
     /// Full state given by [`MissionPolicy::observe_state`], if any, for the next decision.
     state: Option<State>,
-    /// Heading setpoint of the previous executed command.
+    /// Heading setpoint of the previous executed command (or the expert's plan behind it).
     prev_heading: Option<f64>,
+    /// The last label: (heading at decision, command, planned setpoint).
+    last_label: Option<(f64, Command, f64)>,
     /// Last decision each obstacle was seen at (`u64::MAX`: never).
     seen: Vec<u64>,
     verts: Vec<Point>,
@@ -153,6 +161,7 @@ impl Expert {
             cfg,
             state: None,
             prev_heading: None,
+            last_label: None,
             seen: Vec::new(),
             verts: Vec::with_capacity(1024),
             tracked: Vec::with_capacity(128),
@@ -167,7 +176,12 @@ impl Expert {
     /// Sets the heading setpoint of the command that was actually executed last (for labelling
     /// states a different driver visited: the smoothness term and the hysteresis refer to it).
     pub fn set_previous_command(&mut self, heading_at_decision_rad: f64, command: &Command) {
-        self.prev_heading = Some(heading_at_decision_rad + command.yaw_delta_rad);
+        // When the executed command is the expert's own last label, its plan (possibly a
+        // setpoint beyond the clamp) carries on; otherwise the executed setpoint is the plan.
+        self.prev_heading = match self.last_label.take() {
+            Some((psi, c, plan)) if psi == heading_at_decision_rad && c == *command => Some(plan),
+            _ => Some(heading_at_decision_rad + command.yaw_delta_rad),
+        };
     }
 
     /// The expert's command for this state without recording it as executed (use
@@ -184,6 +198,7 @@ impl Expert {
         let map = [world.scenario().map.height_m, world.scenario().map.width_m];
         let ctx = Ctx { t0: obs.time_s, target, target_radius, map };
 
+        let max_yaw = self.cfg.max_yaw_delta_deg.abs().to_radians();
         let mut best: Option<Rollout> = None;
         let mut keep: Option<Rollout> = None;
         let fractions = self.cfg.speed_fractions.clone();
@@ -191,14 +206,15 @@ impl Expert {
             let speed = cruise * frac;
             let n = self.cfg.yaw_candidates_deg.len();
             for c in 0..n + 1 {
-                let heading = if c < n {
-                    state.psi + self.cfg.yaw_candidates_deg[c].to_radians()
+                let delta = if c < n {
+                    self.cfg.yaw_candidates_deg[c].to_radians()
                 } else {
                     match self.prev_heading {
-                        Some(h) => state.psi + wrap(h - state.psi),
+                        Some(h) => wrap(h - state.psi),
                         None => continue,
                     }
                 };
+                let heading = state.psi + delta;
                 let r = self.rollout(state, heading, speed, &ctx);
                 if c == n && frac == fractions[0] {
                     keep = Some(r);
@@ -231,7 +247,10 @@ impl Expert {
         {
             chosen = k;
         }
-        Command { yaw_delta_rad: wrap(chosen.heading - state.psi), speed_mps: chosen.speed }
+        let yaw = wrap(chosen.heading - state.psi).clamp(-max_yaw, max_yaw);
+        let cmd = Command { yaw_delta_rad: yaw, speed_mps: chosen.speed };
+        self.last_label = Some((state.psi, cmd, chosen.heading));
+        cmd
     }
 
     /// Collects the obstacles to plan around into `tracked` / `verts`.
@@ -436,6 +455,7 @@ impl MissionPolicy for Expert {
     fn reset(&mut self) {
         self.state = None;
         self.prev_heading = None;
+        self.last_label = None;
         self.seen.clear();
         self.controller.reset();
     }

@@ -72,7 +72,9 @@ fn expert_round_round_trips_through_shards_and_manifest() {
             }
         }
     }
-    assert!(d.label.chunks(2).all(|l| l[0].abs() <= std::f32::consts::PI && l[1] > 0.0));
+    // Labels stay within the CNN's default command limit (45 deg) at cruise speed.
+    let limit = std::f32::consts::FRAC_PI_4 + 1e-6;
+    assert!(d.label.chunks(2).all(|l| l[0].abs() <= limit && (l[1] - 4.115).abs() < 0.01));
 
     // Split: whole episodes in the test set, exactly the count asked for, disjoint seeds.
     let (train, test) = d.clone().split(100, 1);

@@ -740,7 +740,8 @@ pub fn generate_round(
         .ok_or_else(|| cerr("seed", "outside the learning-seed layout (see uuv_lab::seeds)"))?;
     let mut last_seed = first_seed;
     let produced = AtomicU64::new(0);
-    let chunk = cfg.chunk_episodes.max(1) as u64;
+    let max_chunk = cfg.chunk_episodes.max(1) as u64;
+    let threads = rayon::current_num_threads().max(1) as u64;
     let mut flush =
         |pending: &mut Dataset, force: bool, manifest: &mut Manifest| -> Result<(), DatasetError> {
             while pending.len() >= cfg.shard_samples || (force && !pending.is_empty()) {
@@ -764,6 +765,17 @@ pub fn generate_round(
             Ok(())
         };
     while written + pending.len() < cfg.samples {
+        // Run about as many episodes as the remaining samples need (the average so far; two
+        // per thread to start), at least one per thread: few wasted episodes at the end.
+        // The dataset does not depend on this: episodes are consumed in seed order.
+        let done = (written + pending.len()) as u64;
+        let remaining = cfg.samples as u64 - done;
+        let chunk = if episode == 0 {
+            (2 * threads).min(max_chunk)
+        } else {
+            let per_episode = (done / episode).max(1);
+            remaining.div_ceil(per_episode).clamp(threads.min(max_chunk), max_chunk)
+        };
         let seeds_chunk: Vec<u64> = (episode..episode + chunk)
             .map(|e| seeds::learning_seed(cfg.seed, round as u64, e))
             .collect::<Option<Vec<_>>>()

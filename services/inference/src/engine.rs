@@ -884,6 +884,115 @@ fn pool_relu_backward(r: &[f32], a: &[f32], da: &[f32], l: &ConvShape, n: usize,
     }
 }
 
+/// Whether [`conv_cin1`] has a kernel for `cout` output channels on this CPU.
+fn conv_cin1_supported(cout: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        matches!(cout, 8 | 16)
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = cout;
+        false
+    }
+}
+
+/// Direct 3x3 convolution of a one-channel input (the first layer), zero-padded by
+/// [`pad_cin1`], into `z` (`[s][y][x][cout]`, no bias): no im2col, a pixel's output channels
+/// accumulate in registers. Only called when [`conv_cin1_supported`] says so.
+fn conv_cin1(a: &[f32], n: usize, h: usize, w: usize, wt: &[f32], cout: usize, z: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `conv_cin1_supported` checked at run time that this CPU has AVX2 and FMA; the
+    // callee only differs from portable code in the instructions the compiler may emit.
+    unsafe {
+        match cout {
+            8 => conv_cin1_avx2::<8>(a, n, h, w, wt, z),
+            16 => conv_cin1_avx2::<16>(a, n, h, w, wt, z),
+            _ => unreachable!("conv_cin1_supported admits only 8 and 16 channels"),
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (a, n, h, w, wt, cout, z);
+        unreachable!("conv_cin1_supported is false off x86_64");
+    }
+}
+
+/// Copies `n` one-channel `h x w` images into `pad` with a zero border of one pixel.
+fn pad_cin1(a: &[f32], n: usize, h: usize, w: usize, pad: &mut [f32]) {
+    let (hp, wp) = (h + 2, w + 2);
+    pad[..n * hp * wp].fill(0.0);
+    for s in 0..n {
+        for y in 0..h {
+            let src = &a[(s * h + y) * w..(s * h + y + 1) * w];
+            pad[(s * hp + y + 1) * wp + 1..(s * hp + y + 1) * wp + 1 + w].copy_from_slice(src);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn conv_cin1_avx2<const C: usize>(
+    pad: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    wt: &[f32],
+    z: &mut [f32],
+) {
+    use std::arch::x86_64::{
+        __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps,
+        _mm256_storeu_ps,
+    };
+    const { assert!(C.is_multiple_of(8) && C <= 16) };
+    let nv = C / 8;
+    // Weights as [tap][vector of 8 output channels].
+    let mut wv = [[_mm256_setzero_ps(); 2]; 9];
+    let mut tmp = [0.0f32; 16];
+    for (tap, row) in wv.iter_mut().enumerate() {
+        for o in 0..C {
+            tmp[o] = wt[o * 9 + tap];
+        }
+        for v in 0..nv {
+            // SAFETY: `tmp` has 16 floats and 8 * v + 8 <= C <= 16.
+            row[v] = unsafe { _mm256_loadu_ps(tmp.as_ptr().add(8 * v)) };
+        }
+    }
+    let (hp, wp) = (h + 2, w + 2);
+    let img_all = &pad[..n * hp * wp];
+    let z = &mut z[..n * h * w * C];
+    for s in 0..n {
+        let img = &img_all[s * hp * wp..(s + 1) * hp * wp];
+        for y in 0..h {
+            let rows = [
+                &img[y * wp..(y + 1) * wp],
+                &img[(y + 1) * wp..(y + 2) * wp],
+                &img[(y + 2) * wp..(y + 3) * wp],
+            ];
+            let zrow = &mut z[(s * h + y) * w * C..(s * h + y + 1) * w * C];
+            for x in 0..w {
+                let mut acc: [__m256; 2] = [_mm256_setzero_ps(); 2];
+                for dy in 0..3 {
+                    let r = &rows[dy][x..x + 3];
+                    for dx in 0..3 {
+                        let xv = _mm256_set1_ps(r[dx]);
+                        for v in 0..nv {
+                            acc[v] = _mm256_fmadd_ps(xv, wv[dy * 3 + dx][v], acc[v]);
+                        }
+                    }
+                }
+                let dst = &mut zrow[x * C..(x + 1) * C];
+                for v in 0..nv {
+                    // SAFETY: `dst` has C floats and 8 * v + 8 <= C.
+                    unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(8 * v), acc[v]) };
+                }
+            }
+        }
+    }
+}
+
 /// Forward pass of `n <= ws.capacity()` samples (raw, un-normalised inputs; `grid` is NCHW
 /// `[n, 1, H, W]`, `side` is `[n, side_len]`). Returns the normalised network outputs,
 /// `outputs` values per sample (column `s` = sample `s`). `dropout` enables training-mode
@@ -920,9 +1029,18 @@ pub fn forward<'w>(
             while s0 < end {
                 let g = l.group.min(end - s0);
                 let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
-                im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
+                let direct = l.cin == 1 && conv_cin1_supported(l.cout);
+                if direct {
+                    pad_cin1(in_g, g, l.h, l.w, &mut ws.col);
+                } else {
+                    im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
+                }
                 let cols = g * l.pixels();
                 let gemm = |z: &mut [f32], col: &[f32]| {
+                    if direct {
+                        conv_cin1(col, g, l.h, l.w, wt, l.cout, z);
+                        return;
+                    }
                     matmul(
                         cm_mut(z, l.cout, cols),
                         Accum::Replace,

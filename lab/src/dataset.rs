@@ -770,11 +770,9 @@ pub fn generate_round(
         // The dataset does not depend on this: episodes are consumed in seed order.
         let done = (written + pending.len()) as u64;
         let remaining = cfg.samples as u64 - done;
-        let chunk = if episode == 0 {
-            (2 * threads).min(max_chunk)
-        } else {
-            let per_episode = (done / episode).max(1);
-            remaining.div_ceil(per_episode).clamp(threads.min(max_chunk), max_chunk)
+        let chunk = match done.checked_div(episode) {
+            None => (2 * threads).min(max_chunk),
+            Some(avg) => remaining.div_ceil(avg.max(1)).clamp(threads.min(max_chunk), max_chunk),
         };
         let seeds_chunk: Vec<u64> = (episode..episode + chunk)
             .map(|e| seeds::learning_seed(cfg.seed, round as u64, e))

@@ -14,14 +14,21 @@
 //! - *path cost*: length of the travelled path, mean over the successful missions only;
 //! - *mean |yaw change|*: mean of `|yaw_delta_rad|` over all commands, degrees;
 //! - *yaw reversals per km*: sign changes between consecutive commands whose `|yaw_delta|` is at
-//!   least [`REVERSAL_DEADBAND_DEG`], summed over missions and divided by the kilometres travelled;
+//!   more than [`REVERSAL_DEADBAND_DEG`], summed over missions and divided by the kilometres travelled;
 //! - *closest approach*: the smallest hull-to-obstacle clearance seen (at every 10 Hz tick).
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
+use rayon::prelude::*;
 use serde::Serialize;
+use uuv_sonar::scenario::{Scenario, learning_map};
+use uuv_sonar::world::World;
 
-/// Commands with a smaller `|yaw_delta|` are ignored when counting reversals: a policy that
+use crate::figures::{EvalBar, TrackPanel};
+use crate::mission::{MissionPolicy, MissionResult, MissionSetup, Outcome, run_mission};
+
+/// Commands with a `|yaw_delta|` up to this are ignored when counting reversals: a policy that
 /// dithers by a fraction of a degree around straight ahead is not swinging.
 pub const REVERSAL_DEADBAND_DEG: f64 = 0.5;
 
@@ -44,6 +51,17 @@ pub enum EndReason {
     Timeout,
 }
 
+impl From<Outcome> for EndReason {
+    fn from(o: Outcome) -> Self {
+        match o {
+            Outcome::Reached => EndReason::Reached,
+            Outcome::Collision => EndReason::Collision,
+            Outcome::OutOfMap => EndReason::OutOfMap,
+            Outcome::Timeout => EndReason::Timeout,
+        }
+    }
+}
+
 impl EndReason {
     /// Lower-case label used in tables and file names.
     pub fn label(self) -> &'static str {
@@ -58,7 +76,7 @@ impl EndReason {
 
 /// What one mission contributes to the summary.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct MissionMetrics {
+pub struct MissionRecord {
     /// Group the mission belongs to (e.g. `30 obstacles` or the scenario folder name).
     pub group: String,
     /// Scenario name (map seed for random maps).
@@ -87,13 +105,13 @@ pub struct MissionMetrics {
     pub min_clearance_m: f64,
 }
 
-/// Counts sign changes between consecutive commands with `|yaw_delta| >= deadband`.
+/// Counts sign changes between consecutive commands with `|yaw_delta| > deadband`.
 pub fn count_reversals(yaw_deltas_rad: &[f64], deadband_deg: f64) -> usize {
     let deadband = deadband_deg.to_radians();
     let mut last_sign = 0.0_f64;
     let mut count = 0;
     for &d in yaw_deltas_rad {
-        if d.abs() < deadband || !d.is_finite() {
+        if d.abs() <= deadband || !d.is_finite() {
             continue;
         }
         let s = d.signum();
@@ -105,7 +123,7 @@ pub fn count_reversals(yaw_deltas_rad: &[f64], deadband_deg: f64) -> usize {
     count
 }
 
-impl MissionMetrics {
+impl MissionRecord {
     /// Builds the metrics of one mission from its per-decision commands and timings.
     pub fn from_parts(
         group: &str,
@@ -125,7 +143,7 @@ impl MissionMetrics {
         } else {
             decision_ns.iter().map(|&n| n as f64).sum::<f64>() / decision_ns.len() as f64
         };
-        MissionMetrics {
+        MissionRecord {
             group: group.to_string(),
             scenario: scenario.to_string(),
             obstacles,
@@ -179,7 +197,7 @@ pub struct GroupSummary {
 }
 
 /// Summarises the missions of one group.
-pub fn summarize(group: &str, missions: &[&MissionMetrics]) -> GroupSummary {
+pub fn summarize(group: &str, missions: &[&MissionRecord]) -> GroupSummary {
     let n = missions.len();
     let count = |r: EndReason| missions.iter().filter(|m| m.outcome == r).count();
     let reached = count(EndReason::Reached);
@@ -235,7 +253,7 @@ pub fn summarize(group: &str, missions: &[&MissionMetrics]) -> GroupSummary {
 }
 
 /// Groups missions by their `group` label (in order of first appearance) and summarises each.
-pub fn summarize_groups(missions: &[MissionMetrics]) -> Vec<GroupSummary> {
+pub fn summarize_groups(missions: &[MissionRecord]) -> Vec<GroupSummary> {
     let mut order: Vec<&str> = Vec::new();
     for m in missions {
         if !order.contains(&m.group.as_str()) {
@@ -245,7 +263,7 @@ pub fn summarize_groups(missions: &[MissionMetrics]) -> Vec<GroupSummary> {
     order
         .iter()
         .map(|g| {
-            let members: Vec<&MissionMetrics> = missions.iter().filter(|m| m.group == *g).collect();
+            let members: Vec<&MissionRecord> = missions.iter().filter(|m| m.group == *g).collect();
             summarize(g, &members)
         })
         .collect()
@@ -267,7 +285,7 @@ pub struct EvalReport {
     /// One summary per group.
     pub groups: Vec<GroupSummary>,
     /// Every mission's metrics.
-    pub missions: Vec<MissionMetrics>,
+    pub missions: Vec<MissionRecord>,
 }
 
 fn fmt_opt(v: Option<f64>, decimals: usize) -> String {
@@ -350,7 +368,7 @@ pub fn markdown_report(report: &EvalReport) -> String {
         s.push_str("\n## Against the paper's Table 1\n\n");
         s.push_str(&cmp);
     }
-    let failures: Vec<&MissionMetrics> =
+    let failures: Vec<&MissionRecord> =
         report.missions.iter().filter(|m| m.outcome != EndReason::Reached).collect();
     if !failures.is_empty() {
         s.push_str("\n## Failed missions\n\n| group | scenario | outcome | time | path |\n|---|---|---|---:|---:|\n");
@@ -403,9 +421,263 @@ pub fn text_table(groups: &[GroupSummary]) -> String {
     s
 }
 
-/// Errors of writing an evaluation's files.
+/// One mission to run: a scenario and the group it is reported in.
+#[derive(Debug, Clone)]
+pub struct EvalCase {
+    /// Group label (`30 obstacles`, or the scenario folder's name).
+    pub group: String,
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The seed of a random map.
+    pub map_seed: Option<u64>,
+}
+
+/// The paper's statistical experiment: for each obstacle count, `maps` random maps of the
+/// learning distribution ([`learning_map`]) with the evaluation seeds of [`crate::seeds`]
+/// (map `i` has seed `eval_seed(i)` for every count; never a learning seed).
+pub fn statistical_cases(obstacles: &[usize], maps: usize) -> Result<Vec<EvalCase>, EvalError> {
+    let mut cases = Vec::with_capacity(obstacles.len() * maps);
+    for &n in obstacles {
+        if n > uuv_sonar::scenario::MAX_RANDOM_COUNT {
+            return Err(EvalError::Arg(format!(
+                "--obstacles {n}: at most {} obstacles",
+                uuv_sonar::scenario::MAX_RANDOM_COUNT
+            )));
+        }
+        for i in 0..maps {
+            let seed = crate::seeds::eval_seed(i as u64).ok_or_else(|| {
+                EvalError::Arg(format!("--maps {maps}: more maps than evaluation seeds"))
+            })?;
+            let mut scenario = learning_map(n, seed);
+            scenario.name = format!("map{n}-{seed}");
+            cases.push(EvalCase {
+                group: format!("{n} obstacles"),
+                scenario,
+                map_seed: Some(seed),
+            });
+        }
+    }
+    Ok(cases)
+}
+
+/// Every `*.toml` scenario in `dir` (sorted by file name), validated for a hull of
+/// `hull_radius_m`; the group is the folder's name.
+pub fn scenario_cases(dir: &Path, hull_radius_m: f64) -> Result<Vec<EvalCase>, EvalError> {
+    let read = std::fs::read_dir(dir)
+        .map_err(|source| EvalError::Read { path: dir.to_path_buf(), source })?;
+    let mut files: Vec<PathBuf> = Vec::new();
+    for e in read {
+        let e = e.map_err(|source| EvalError::Read { path: dir.to_path_buf(), source })?;
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "toml") && p.is_file() {
+            files.push(p);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(EvalError::Arg(format!("{}: no *.toml scenario files", dir.display())));
+    }
+    let group = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string());
+    files
+        .iter()
+        .map(|f| {
+            let bad = |reason: String| EvalError::Scenario { path: f.clone(), reason };
+            let s = Scenario::load(f).map_err(|e| bad(e.to_string()))?;
+            s.validate(hull_radius_m).map_err(|e| bad(e.to_string()))?;
+            Ok(EvalCase { group: group.clone(), scenario: s, map_seed: None })
+        })
+        .collect()
+}
+
+/// A finished mission: its metrics and, when kept, its track (`(x north, y east)`, one point
+/// per decision plus the final state).
+#[derive(Debug, Clone)]
+pub struct MissionRun {
+    /// The metrics.
+    pub record: MissionRecord,
+    /// The track, kept for failures (and for every mission with `keep_all_tracks`).
+    pub track: Option<Vec<(f64, f64)>>,
+}
+
+fn record_of(case: &EvalCase, obstacles: usize, r: &MissionResult) -> MissionRecord {
+    let yaws: Vec<f64> = r.steps.iter().map(|s| s.command.yaw_delta_rad).collect();
+    let ns: Vec<u64> = r.steps.iter().map(|s| s.decision_ns).collect();
+    MissionRecord::from_parts(
+        &case.group,
+        &case.scenario.name,
+        obstacles,
+        case.map_seed,
+        r.outcome.into(),
+        r.duration_s,
+        r.path_length_m,
+        r.min_clearance_m,
+        &yaws,
+        &ns,
+    )
+}
+
+/// Runs every case in parallel on the current rayon pool, one mission per task, a fresh
+/// policy from `policy_for` per mission; results in case order. `base` supplies vehicle,
+/// controller and sonar (its scenario is replaced; the sonar seed is the map seed, or
+/// `base.sonar_seed` for scenario files). `progress` advances once per mission.
+pub fn run_cases(
+    base: &MissionSetup,
+    cases: &[EvalCase],
+    policy_for: &(dyn Fn() -> Box<dyn MissionPolicy> + Sync),
+    keep_all_tracks: bool,
+    progress: &indicatif::ProgressBar,
+) -> Vec<MissionRun> {
+    cases
+        .par_iter()
+        .map(|case| {
+            let setup = MissionSetup {
+                scenario: case.scenario.clone(),
+                sonar_seed: case.map_seed.unwrap_or(base.sonar_seed),
+                ..base.clone()
+            };
+            let obstacles = World::new(&case.scenario).obstacle_count();
+            let mut policy = policy_for();
+            let result = run_mission(&setup, &mut policy);
+            let record = record_of(case, obstacles, &result);
+            let track = (keep_all_tracks || result.outcome != Outcome::Reached).then(|| {
+                let mut t: Vec<(f64, f64)> =
+                    result.steps.iter().map(|s| (s.state.x, s.state.y)).collect();
+                t.push((result.final_state.x, result.final_state.y));
+                t
+            });
+            progress.inc(1);
+            MissionRun { record, track }
+        })
+        .collect()
+}
+
+/// Runs the cases and assembles the report (wall time measured here).
+pub fn evaluate(
+    base: &MissionSetup,
+    cases: &[EvalCase],
+    policy_for: &(dyn Fn() -> Box<dyn MissionPolicy> + Sync),
+    keep_all_tracks: bool,
+    meta: ReportMeta,
+    progress: &indicatif::ProgressBar,
+) -> (EvalReport, Vec<MissionRun>) {
+    let t0 = Instant::now();
+    let runs = run_cases(base, cases, policy_for, keep_all_tracks, progress);
+    let wall_s = t0.elapsed().as_secs_f64();
+    let missions: Vec<MissionRecord> = runs.iter().map(|r| r.record.clone()).collect();
+    let report = EvalReport {
+        policy: meta.policy,
+        model: meta.model,
+        source: meta.source,
+        threads: rayon::current_num_threads(),
+        wall_s,
+        groups: summarize_groups(&missions),
+        missions,
+    };
+    (report, runs)
+}
+
+/// Descriptive fields of a report.
+#[derive(Debug, Clone)]
+pub struct ReportMeta {
+    /// Policy name.
+    pub policy: String,
+    /// Model file of the CNN policy.
+    pub model: Option<PathBuf>,
+    /// What was evaluated.
+    pub source: String,
+}
+
+/// Most failure tracks drawn into `failures.png`.
+pub const MAX_FAILURE_PANELS: usize = 12;
+
+/// Writes the figures of an evaluation into `dir`: `results.png` (success and path-cost bars
+/// per group, next to the paper's Table 1 where it has the same obstacle count), and
+/// `failures.png` (the tracks of up to [`MAX_FAILURE_PANELS`] failed missions) or, when every
+/// mission kept its track (scenario folders), `tracks.png`. Returns the files written.
+pub fn write_figures(
+    report: &EvalReport,
+    runs: &[MissionRun],
+    cases: &[EvalCase],
+    dir: &Path,
+) -> Result<Vec<PathBuf>, EvalError> {
+    let fig = |path: &Path, e: crate::figures::FigureError| EvalError::Figure {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let mut written = Vec::new();
+    let bars: Vec<EvalBar> = report
+        .groups
+        .iter()
+        .map(|g| {
+            let paper = PAPER_TABLE1
+                .iter()
+                .find(|p| Some(p.0) == g.obstacles && g.group.ends_with("obstacles"));
+            EvalBar {
+                label: g.group.clone(),
+                success_pct: g.success_pct,
+                path_cost_m: g.mean_path_cost_m,
+                paper_success_pct: paper.map(|p| p.1),
+                paper_path_cost_m: paper.map(|p| p.3),
+            }
+        })
+        .collect();
+    let png = dir.join("results.png");
+    crate::figures::eval_bars_png(&png, &bars, &report.policy).map_err(|e| fig(&png, e))?;
+    written.push(png);
+    let all_kept = runs.iter().all(|r| r.track.is_some());
+    let panels: Vec<TrackPanel> = runs
+        .iter()
+        .zip(cases)
+        .filter(|(r, _)| r.track.is_some() && (all_kept || r.record.outcome != EndReason::Reached))
+        .take(MAX_FAILURE_PANELS)
+        .map(|(r, c)| TrackPanel {
+            scenario: c.scenario.clone(),
+            track: r.track.clone().unwrap_or_default(),
+            caption: format!("{}: {}", c.scenario.name, r.record.outcome.label()),
+        })
+        .collect();
+    if !panels.is_empty() {
+        let name = if all_kept { "tracks.png" } else { "failures.png" };
+        let png = dir.join(name);
+        crate::figures::tracks_grid_png(&png, &panels, 4).map_err(|e| fig(&png, e))?;
+        written.push(png);
+    }
+    Ok(written)
+}
+
+/// Errors of preparing or writing an evaluation.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    /// A command-line value is unusable.
+    #[error("{0}")]
+    Arg(String),
+    /// A scenario folder could not be listed.
+    #[error("{path}: {source}")]
+    Read {
+        /// The folder.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A scenario file is invalid.
+    #[error("{path}: {reason}")]
+    Scenario {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A figure could not be drawn.
+    #[error("{path}: {reason}")]
+    Figure {
+        /// The PNG.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
     /// An output file could not be written.
     #[error("writing {path}: {source}")]
     Write {
@@ -450,8 +722,8 @@ mod tests {
         clr: f64,
         yaws: &[f64],
         ns: &[u64],
-    ) -> MissionMetrics {
-        MissionMetrics::from_parts(group, "s", 30, Some(1), outcome, 100.0, len, clr, yaws, ns)
+    ) -> MissionRecord {
+        MissionRecord::from_parts(group, "s", 30, Some(1), outcome, 100.0, len, clr, yaws, ns)
     }
 
     #[test]

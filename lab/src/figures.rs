@@ -448,9 +448,7 @@ pub fn training_curves_png(
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(draw_err)?;
-        chart
-            .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-            .map_err(draw_err)?;
+        chart.draw_series(LineSeries::new(pts, color.stroke_width(2))).map_err(draw_err)?;
     }
     root.present().map_err(|e| FigureError::Output {
         path: path.display().to_string(),
@@ -485,11 +483,8 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
     let n = bars.len().max(1);
     let measured = RGBColor(30, 90, 200);
     let paper = RGBColor(120, 120, 120);
-    let costs: Vec<f64> = bars
-        .iter()
-        .flat_map(|b| [b.path_cost_m, b.paper_path_cost_m])
-        .flatten()
-        .collect();
+    let costs: Vec<f64> =
+        bars.iter().flat_map(|b| [b.path_cost_m, b.paper_path_cost_m]).flatten().collect();
     let cmin = costs.iter().copied().fold(f64::INFINITY, f64::min);
     let cmax = costs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let (cmin, cmax) = if costs.is_empty() {
@@ -558,10 +553,15 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
             .label("measured")
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], measured.filled()));
         chart
-            .draw_series(std::iter::once(Rectangle::new([(0.0, y0), (0.0, y0)], paper.stroke_width(2))))
+            .draw_series(std::iter::once(Rectangle::new(
+                [(0.0, y0), (0.0, y0)],
+                paper.stroke_width(2),
+            )))
             .map_err(draw_err)?
             .label("paper (Table 1)")
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], paper.stroke_width(2)));
+            .legend(move |(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 14, y + 5)], paper.stroke_width(2))
+            });
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.85))
@@ -591,13 +591,18 @@ pub struct TrackPanel {
 
 /// Up to `columns` maps per row, each with its track (used for the failures of an evaluation
 /// and for the tracks of a scenario folder).
-pub fn tracks_grid_png(path: &Path, panels: &[TrackPanel], columns: usize) -> Result<(), FigureError> {
+pub fn tracks_grid_png(
+    path: &Path,
+    panels: &[TrackPanel],
+    columns: usize,
+) -> Result<(), FigureError> {
     check_output(path)?;
     register_font()?;
     let columns = columns.clamp(1, panels.len().max(1));
     let rows = panels.len().div_ceil(columns).max(1);
     let (pw, ph) = (420u32, 600u32);
-    let root = BitMapBackend::new(path, (pw * columns as u32, ph * rows as u32)).into_drawing_area();
+    let root =
+        BitMapBackend::new(path, (pw * columns as u32, ph * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
     let areas = root.split_evenly((rows, columns));
     for (p, area) in panels.iter().zip(areas.iter()) {

@@ -113,6 +113,45 @@ pub fn split_indices(n: usize, test_count: usize, seed: u64) -> (Vec<usize>, Vec
     (train, test_sorted)
 }
 
+/// Splits samples into (train, test) by whole episodes: the distinct `episodes` ids are
+/// shuffled with `seed` and taken in that order until the test split holds at least
+/// `test_count` samples, so no state of a test episode is seen in training (consecutive
+/// decisions of one episode are nearly identical). Keeps at least one episode for training.
+pub fn split_by_episode(
+    episodes: &[u64],
+    test_count: usize,
+    seed: u64,
+) -> (Vec<usize>, Vec<usize>) {
+    let mut ids: Vec<u64> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for &e in episodes {
+        if seen.insert(e) {
+            ids.push(e);
+        }
+    }
+    let mut count: std::collections::HashMap<u64, usize> = std::collections::HashMap::new();
+    for &e in episodes {
+        *count.entry(e).or_default() += 1;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(0x5917);
+    ids.shuffle(&mut rng);
+    let mut test_ids = std::collections::HashSet::new();
+    let mut total = 0;
+    for &e in ids.iter().take(ids.len().saturating_sub(1)) {
+        if total >= test_count {
+            break;
+        }
+        test_ids.insert(e);
+        total += count[&e];
+    }
+    let (mut train, mut test) = (Vec::new(), Vec::new());
+    for (i, e) in episodes.iter().enumerate() {
+        if test_ids.contains(e) { test.push(i) } else { train.push(i) }
+    }
+    (train, test)
+}
+
 /// Mini-batch sampler without replacement: the training split is visited in epochs, each a
 /// fresh permutation drawn from `(seed, epoch)`. The batch of iteration `i` is a pure function
 /// of `(seed, i)`, so a resumed run draws exactly the batches the uninterrupted run would have.
@@ -187,7 +226,8 @@ pub struct TrainConfig {
     pub seed: u64,
     /// The test MSE is measured every this many iterations (the paper: 20).
     pub test_every: u64,
-    /// Samples held out as the test split (the paper: 1000).
+    /// Samples held out as the test split (the paper: 1000); whole episodes when the data
+    /// has episode ids, so the split may hold a few more.
     pub test_samples: usize,
     /// A checkpoint is written every this many iterations (rounded up to a multiple of
     /// `test_every`) and at the end.
@@ -204,6 +244,15 @@ pub struct TrainConfig {
     pub network: NetworkConfig,
     /// Command limits, the output normalisation range.
     pub limits: CommandLimits,
+    /// Train on every sample and its port/starboard mirror image ([`mirror_sample`]): the
+    /// problem is symmetric, and a policy trained on both sides cannot learn a constant turn
+    /// bias (which makes a student drift off its course over hundreds of decisions).
+    pub mirror: bool,
+    /// The side features' Min-Max range runs from this quantile to `1 - q` of the training
+    /// split instead of its extreme values (0 = plain Min-Max). A few states far off course
+    /// (target behind the vehicle) would otherwise stretch the target-bearing range to
+    /// +-pi and squeeze the few degrees that matter on course into 1 % of the input range.
+    pub side_range_quantile: f32,
 }
 
 impl Default for TrainConfig {
@@ -220,6 +269,8 @@ impl Default for TrainConfig {
             threads: 2,
             network: NetworkConfig::default(),
             limits: CommandLimits::default(),
+            mirror: true,
+            side_range_quantile: 0.01,
         }
     }
 }
@@ -252,6 +303,9 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 {
             return Err(bad("checkpoint_every", "must be > 0"));
+        }
+        if !(0.0..0.5).contains(&self.side_range_quantile) {
+            return Err(bad("side_range_quantile", "must be in [0, 0.5)"));
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(bad("learning_rate", "must be a positive number"));
@@ -297,8 +351,13 @@ pub struct TrainingData {
     pub side_len: usize,
     /// Outputs per sample.
     pub outputs: usize,
+    /// Episode id of each sample (the learning-map seed); when present the test split is
+    /// made of whole episodes ([`split_by_episode`]), else of random samples.
+    pub episode: Option<Vec<u64>>,
     /// Where the data came from (recorded in the model's provenance).
     pub origin: String,
+    /// A description of the data (e.g. the dataset manifest's rounds) for the provenance.
+    pub description: serde_json::Value,
 }
 
 impl TrainingData {
@@ -365,33 +424,122 @@ impl TrainingData {
             y.extend_from_slice(&self.y[i * self.outputs..(i + 1) * self.outputs]);
         }
     }
+
+    /// Whether the samples have the standard policy layout (80 beams x T scans, side =
+    /// bearing, distance, T (yaw, speed) pairs, label = (yaw, speed)) that [`mirror_sample`]
+    /// understands.
+    pub fn mirrorable(&self) -> bool {
+        let beams = shared_types::BEAM_COUNT;
+        self.grid_len.is_multiple_of(beams)
+            && self.side_len == 2 + 2 * (self.grid_len / beams)
+            && self.outputs == 2
+    }
+}
+
+/// Mirrors one sample port <-> starboard in place: beam `i` <-> beam `79 - i` (their bearings
+/// are exact negatives), target bearing, fed-back yaw changes and the yaw label change sign;
+/// distance and speeds stay. The world's distribution and the vehicle model are symmetric
+/// under this reflection, so a mirrored sample is as valid a demonstration as the original.
+pub fn mirror_sample(grid: &mut [f32], side: &mut [f32], y: &mut [f32]) {
+    let beams = shared_types::BEAM_COUNT;
+    let t = grid.len() / beams;
+    for b in 0..beams / 2 {
+        for k in 0..t {
+            grid.swap(b * t + k, (beams - 1 - b) * t + k);
+        }
+    }
+    side[0] = -side[0];
+    for k in (2..side.len()).step_by(2) {
+        side[k] = -side[k];
+    }
+    y[0] = -y[0];
+}
+
+/// Loads a dataset folder written by `uuv-lab dataset` ([`crate::dataset`]) as training data
+/// (the arrays are moved, not copied); episode ids are the samples' learning-map seeds, and
+/// the manifest's rounds go into the description.
+pub fn load_dataset_dir(dir: &Path) -> Result<TrainingData, TrainError> {
+    let bad = |e: crate::dataset::DatasetError| TrainError::Data {
+        origin: dir.display().to_string(),
+        reason: e.to_string(),
+    };
+    let manifest = crate::dataset::Manifest::load(dir).map_err(bad)?;
+    let d = crate::dataset::load_dataset(dir).map_err(bad)?;
+    let rounds: Vec<serde_json::Value> = manifest
+        .rounds
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "round": r.round,
+                "driver": r.driver,
+                "samples": r.samples,
+                "episodes": r.episodes,
+                "first_map_seed": r.first_map_seed,
+                "last_map_seed": r.last_map_seed,
+                "beta": r.config.beta,
+            })
+        })
+        .collect();
+    let description = serde_json::json!({
+        "generator_version": manifest.generator_version,
+        "git_describe": manifest.git_describe,
+        "samples": manifest.samples,
+        "rounds": rounds,
+    });
+    Ok(TrainingData {
+        grid: d.grid,
+        side: d.side,
+        y: d.label,
+        grid_len: manifest.beams * manifest.history,
+        side_len: manifest.side_len,
+        outputs: manifest.label_len,
+        episode: Some(d.map_seed),
+        origin: dir.display().to_string(),
+        description,
+    })
 }
 
 /// Min-Max normalisation fitted on the samples at `idx` only (the training split): the
-/// grid's global range and each side feature's range; outputs keep the command limits (see
-/// [`Normalization::fit`]).
+/// grid's global range and each side feature's range between its `side_quantile` and
+/// `1 - side_quantile` quantiles (0 = the plain minimum and maximum); with `mirror` the
+/// mirrored samples count too, so signed features get a symmetric range. Outputs keep the
+/// command limits (see [`Normalization::fit`]). Values outside a range are not clipped.
 pub fn fit_normalization(
     data: &TrainingData,
     idx: &[usize],
     net: &NetworkConfig,
     limits: CommandLimits,
+    mirror: bool,
+    side_quantile: f32,
 ) -> Normalization {
     let mut n = Normalization::standard(net, limits);
     if idx.is_empty() {
         return n;
     }
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    let mut slo = vec![f32::INFINITY; data.side_len];
-    let mut shi = vec![f32::NEG_INFINITY; data.side_len];
     for &i in idx {
         for &v in &data.grid[i * data.grid_len..(i + 1) * data.grid_len] {
             lo = lo.min(v);
             hi = hi.max(v);
         }
-        for (k, &v) in data.side[i * data.side_len..(i + 1) * data.side_len].iter().enumerate() {
-            slo[k] = slo[k].min(v);
-            shi[k] = shi[k].max(v);
+    }
+    let q = side_quantile.clamp(0.0, 0.49) as f64;
+    let mut slo = vec![0.0f32; data.side_len];
+    let mut shi = vec![0.0f32; data.side_len];
+    let mut col: Vec<f32> = Vec::with_capacity(idx.len());
+    for k in 0..data.side_len {
+        col.clear();
+        col.extend(idx.iter().map(|&i| data.side[i * data.side_len + k]));
+        if mirror && (k == 0 || (k >= 2 && k % 2 == 0)) {
+            let m = col.len();
+            for j in 0..m {
+                col.push(-col[j]);
+            }
         }
+        col.sort_unstable_by(f32::total_cmp);
+        let at = |p: f64| col[((col.len() - 1) as f64 * p).round() as usize];
+        slo[k] = at(q);
+        shi[k] = at(1.0 - q);
     }
     n.grid_min = lo;
     n.grid_max = hi;
@@ -490,9 +638,35 @@ fn run(
             reason: format!("{n} samples; training needs at least 2"),
         });
     }
-    let (train_idx, test_idx) = split_indices(n, cfg.test_samples, cfg.seed);
+    if let Some(e) = &data.episode
+        && e.len() != n
+    {
+        return Err(TrainError::Data {
+            origin: data.origin.clone(),
+            reason: format!("{} episode ids for {n} samples", e.len()),
+        });
+    }
+    let (train_idx, test_idx) = match &data.episode {
+        Some(e) => split_by_episode(e, cfg.test_samples, cfg.seed),
+        None => split_indices(n, cfg.test_samples, cfg.seed),
+    };
+    if train_idx.is_empty() || test_idx.is_empty() {
+        return Err(TrainError::Data {
+            origin: data.origin.clone(),
+            reason: "too few samples (or episodes) for a training and a test split".into(),
+        });
+    }
     let (mut tg, mut ts, mut ty) = (Vec::new(), Vec::new(), Vec::new());
     data.gather(&test_idx, &mut tg, &mut ts, &mut ty);
+    if cfg.mirror && !data.mirrorable() {
+        return Err(TrainError::Data {
+            origin: data.origin.clone(),
+            reason: "`mirror` needs the standard policy layout (80 x T grid, 2 + 2T side, 2 \
+                     outputs); set mirror = false"
+                .into(),
+        });
+    }
+    let mirror = cfg.mirror;
     let options = TrainOptions {
         learning_rate: cfg.learning_rate,
         threads: cfg.threads,
@@ -513,7 +687,14 @@ fn run(
         }
         (t, rows)
     } else {
-        let norm = fit_normalization(data, &train_idx, &cfg.network, cfg.limits);
+        let norm = fit_normalization(
+            data,
+            &train_idx,
+            &cfg.network,
+            cfg.limits,
+            mirror,
+            cfg.side_range_quantile,
+        );
         let t = Trainer::new(cfg.network.clone(), norm, options, cfg.seed)
             .map_err(|e| TrainError::Model(e.to_string()))?;
         (t, Vec::new())
@@ -533,7 +714,11 @@ fn run(
         let m = test_mse(&mut trainer)?;
         rows.push(LossRow { iteration: 0, train_mse: f64::NAN, test_mse: m, elapsed_s: 0.0 });
     }
-    let mut sampler = BatchSampler::new(train_idx.len(), cfg.batch, cfg.seed);
+    // With mirroring the sampler runs over 2 n virtual samples: position p >= n is the mirror
+    // image of training sample p - n.
+    let n_train = train_idx.len();
+    let mut sampler =
+        BatchSampler::new(if mirror { 2 * n_train } else { n_train }, cfg.batch, cfg.seed);
     let (mut pos, mut idx) = (Vec::with_capacity(cfg.batch), Vec::with_capacity(cfg.batch));
     let (mut bg, mut bs, mut by) = (Vec::new(), Vec::new(), Vec::new());
     let mut loss_sum = 0.0f64;
@@ -545,6 +730,8 @@ fn run(
         serde_json::json!({
             "trainer": "uuv-lab train",
             "data": data.origin,
+            "dataset": data.description,
+            "test_split": if data.episode.is_some() { "whole episodes" } else { "random samples" },
             "train_samples": train_idx.len(),
             "test_samples": test_idx.len(),
             "iterations": it,
@@ -554,6 +741,8 @@ fn run(
             "final_lr_fraction": cfg.final_lr_fraction,
             "test_mse": test,
             "normalization": "min-max fitted on the training split",
+            "side_range_quantile": cfg.side_range_quantile,
+            "mirror_augmentation": cfg.mirror,
         })
         .to_string()
     };
@@ -562,8 +751,18 @@ fn run(
         let it = trainer.step();
         sampler.batch(it, &mut pos);
         idx.clear();
-        idx.extend(pos.iter().map(|&p| train_idx[p]));
+        idx.extend(pos.iter().map(|&p| train_idx[p % n_train]));
         data.gather(&idx, &mut bg, &mut bs, &mut by);
+        for (k, &p) in pos.iter().enumerate() {
+            if p >= n_train {
+                let (gl, sl, no) = (data.grid_len, data.side_len, data.outputs);
+                mirror_sample(
+                    &mut bg[k * gl..(k + 1) * gl],
+                    &mut bs[k * sl..(k + 1) * sl],
+                    &mut by[k * no..(k + 1) * no],
+                );
+            }
+        }
         trainer.set_learning_rate(cfg.learning_rate_at(it));
         let loss = trainer
             .train_step(&bg, &bs, &by, cfg.batch)
@@ -682,6 +881,36 @@ mod tests {
         assert_eq!(split_indices(100, 10, 7), (tr.clone(), te.clone()));
         assert_ne!(split_indices(100, 10, 8).1, te);
         assert_eq!(split_indices(3, 10, 1).0.len(), 1);
+    }
+
+    #[test]
+    fn mirroring_swaps_beams_and_negates_signed_features_and_is_an_involution() {
+        let mut g: Vec<f32> = (0..800).map(|i| i as f32).collect();
+        let mut s: Vec<f32> = (0..22).map(|i| i as f32 + 1.0).collect();
+        let mut y = vec![0.25f32, 4.0];
+        let (g0, s0, y0) = (g.clone(), s.clone(), y.clone());
+        mirror_sample(&mut g, &mut s, &mut y);
+        // beam 0, scan 3 now holds beam 79, scan 3
+        assert_eq!(g[3], (79 * 10 + 3) as f32);
+        assert_eq!(g[79 * 10 + 9], 9.0);
+        assert_eq!((s[0], s[1], s[2], s[3], s[20], s[21]), (-1.0, 2.0, -3.0, 4.0, -21.0, 22.0));
+        assert_eq!(y, vec![-0.25, 4.0]);
+        mirror_sample(&mut g, &mut s, &mut y);
+        assert_eq!((g, s, y), (g0, s0, y0));
+    }
+
+    #[test]
+    fn episode_split_keeps_episodes_whole() {
+        // 10 episodes of 7 samples, interleaved.
+        let eps: Vec<u64> = (0..70).map(|i| 100 + (i % 10) as u64).collect();
+        let (tr, te) = split_by_episode(&eps, 15, 3);
+        assert_eq!(te.len(), 21, "three whole episodes hold >= 15 samples");
+        assert_eq!(tr.len() + te.len(), 70);
+        let test_eps: std::collections::HashSet<u64> = te.iter().map(|&i| eps[i]).collect();
+        assert_eq!(test_eps.len(), 3);
+        assert!(tr.iter().all(|&i| !test_eps.contains(&eps[i])));
+        // one episode only: it stays in training
+        assert!(split_by_episode(&[5, 5, 5], 2, 1).1.is_empty());
     }
 
     #[test]

@@ -1,10 +1,164 @@
-//! `uuv-lab eval` (not built yet: placeholder so the command table compiles).
+//! `uuv-lab eval`: the paper's statistical experiment (Table 1) or a folder of scenarios.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, bail};
+use uuv_control::ControllerConfig;
+use uuv_dynamics::VehicleParams;
+use uuv_inference::model::Model;
+use uuv_inference::policy::{CnnPolicy, classical_by_name};
+use uuv_lab::eval::{self, ReportMeta};
+use uuv_lab::expert::{Expert, ExpertConfig};
+use uuv_lab::mission::{MissionPolicy, MissionSetup, SensorOnly};
+use uuv_sonar::fls::SonarConfig;
 
 /// Arguments of `uuv-lab eval`.
+///
+/// Runs one mission per map (or per scenario file) in parallel, one mission per rayon task,
+/// each mission on one core (the CNN takes its batch-1 path), and prints the paper's Table 1
+/// (success, average decision time, average path cost of the successful missions) plus what
+/// it hides: collision / timeout / out-of-map counts, mean |yaw change|, yaw reversals per km
+/// and the closest approach. Writes `DIR/results.json` (summary + every mission),
+/// `DIR/results.md`, `DIR/results.png` (success and path-cost bars next to the paper's) and
+/// `DIR/failures.png` (tracks of failed missions) or, for `--scenarios`, `DIR/tracks.png`.
+/// Random maps use the evaluation seeds 0..MAPS (never used for learning maps).
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Obstacle counts of the statistical experiment, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "30,50,80", conflicts_with = "scenarios")]
+    pub obstacles: Vec<usize>,
+    /// Random maps per obstacle count.
+    #[arg(long, default_value_t = 300, conflicts_with = "scenarios")]
+    pub maps: usize,
+    /// Evaluate every `*.toml` scenario of this folder instead of random maps.
+    #[arg(long)]
+    pub scenarios: Option<PathBuf>,
+    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`).
+    #[arg(long)]
+    pub policy: String,
+    /// Model file for `--policy cnn`.
+    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
+    pub model: PathBuf,
+    /// Output folder (created if missing); default `target/eval/<policy>`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Vehicle TOML file.
+    #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
+    pub vehicle: PathBuf,
+    /// Controller TOML file.
+    #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
+    pub control: PathBuf,
+    /// Worker threads running missions (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
+
+fn factory(
+    args: &Args,
+    vehicle: &VehicleParams,
+    control: &ControllerConfig,
+) -> anyhow::Result<Factory> {
+    let cruise = vehicle.cruise_speed_mps as f32;
+    Ok(match args.policy.as_str() {
+        "cnn" => {
+            let m = Model::load(&args.model)
+                .with_context(|| format!("loading model {}", args.model.display()))?;
+            CnnPolicy::new(m.clone()).with_context(|| format!("model {}", args.model.display()))?;
+            let m = Arc::new(m);
+            Box::new(move || {
+                let p = CnnPolicy::new((*m).clone()).expect("model shape checked above");
+                Box::new(SensorOnly(p)) as Box<dyn MissionPolicy>
+            })
+        }
+        "expert" => {
+            let (v, c) = (vehicle.clone(), control.clone());
+            Box::new(move || {
+                Box::new(Expert::new(ExpertConfig::default(), &v, &c)) as Box<dyn MissionPolicy>
+            })
+        }
+        other => {
+            classical_by_name(other, cruise)
+                .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
+            let name = other.to_string();
+            Box::new(move || {
+                let p = classical_by_name(&name, cruise).expect("name checked above");
+                Box::new(SensorOnly(p)) as Box<dyn MissionPolicy>
+            })
+        }
+    })
+}
 
 /// Runs the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("uuv-lab eval is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let vehicle = VehicleParams::load(&args.vehicle)
+        .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
+    let control = ControllerConfig::load(&args.control)
+        .with_context(|| format!("loading controller config {}", args.control.display()))?;
+    if args.scenarios.is_none() && (args.obstacles.is_empty() || args.maps == 0) {
+        bail!("--obstacles and --maps must name at least one map");
+    }
+    let cases = match &args.scenarios {
+        Some(dir) => eval::scenario_cases(dir, vehicle.hull_radius_m)?,
+        None => eval::statistical_cases(&args.obstacles, args.maps)?,
+    };
+    let make = factory(&args, &vehicle, &control)?;
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/eval").join(&args.policy));
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("creating output folder {}", out.display()))?;
+    let base = MissionSetup {
+        scenario: cases[0].scenario.clone(),
+        vehicle,
+        control,
+        sonar: SonarConfig::default(),
+        sonar_seed: 0,
+    };
+    let meta = ReportMeta {
+        policy: args.policy.clone(),
+        model: (args.policy == "cnn").then(|| args.model.clone()),
+        source: match &args.scenarios {
+            Some(d) => format!("scenario folder {}", d.display()),
+            None => format!(
+                "{} random maps per obstacle count ({}), evaluation seeds 0..{}",
+                args.maps,
+                args.obstacles.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", "),
+                args.maps
+            ),
+        },
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()
+        .context("starting the mission thread pool")?;
+    let bar = indicatif::ProgressBar::new(cases.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} missions ({eta} left)",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let keep_all = args.scenarios.is_some();
+    let (report, runs) =
+        pool.install(|| eval::evaluate(&base, &cases, make.as_ref(), keep_all, meta, &bar));
+    bar.finish_and_clear();
+    eval::write_report(&report, &out)?;
+    let figs = eval::write_figures(&report, &runs, &cases, &out)?;
+    println!("policy {} on {}", report.policy, report.source);
+    print!("{}", eval::text_table(&report.groups));
+    let cmp = eval::paper_comparison(&report.groups);
+    if !cmp.is_empty() {
+        println!("\nagainst the paper's Table 1:\n{cmp}");
+    }
+    println!(
+        "{} missions in {:.1} s on {} threads; wrote {}, {}{}",
+        report.missions.len(),
+        report.wall_s,
+        report.threads,
+        out.join("results.json").display(),
+        out.join("results.md").display(),
+        figs.iter().map(|p| format!(", {}", p.display())).collect::<String>()
+    );
+    Ok(())
 }

@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Trains the shipped model models/default.safetensors from scratch: an expert round and two
+# DAgger rounds of imitation data on 30-obstacle learning maps, two intermediate students and
+# the final training run, then copies the model, its loss log and its figure into models/.
+#
+#   scripts/train-default.sh            # session scale, ~25 min on 2 cores (docs/training.md)
+#   scripts/train-default.sh --paper    # the paper's scale: 1,000,000 samples, batch 5000,
+#                                       # 10,000 iterations (many hours here)
+#
+# Everything is seeded: the same commit gives the same dataset and the same weights (for the
+# same trainer thread count). Work files go to $WORK (default target/train-default).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SCALE=session
+if [[ "${1:-}" == "--paper" ]]; then SCALE=paper; fi
+
+if [[ $SCALE == paper ]]; then
+  R0=400000; R1=300000; R2=300000           # 1,000,000 samples in total
+  STUDENT_IT=2000; STUDENT_BATCH=1000
+  FINAL_IT=10000; FINAL_BATCH=5000
+else
+  R0=150000; R1=100000; R2=100000           # 350,000 samples in total
+  STUDENT_IT=1200; STUDENT_BATCH=256
+  FINAL_IT=5000; FINAL_BATCH=512
+fi
+SEED=0
+WORK=${WORK:-target/train-default}
+LAB=target/release/uuv-lab
+
+cargo build --release -p uuv-lab
+rm -rf "$WORK"
+mkdir -p "$WORK"
+start=$(date +%s)
+
+# Round 0: the expert drives and labels.
+$LAB dataset --out "$WORK/data" --samples $R0 --seed $SEED
+$LAB train --data "$WORK/data" --out "$WORK/student0" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+# Round 1: the first student drives (the expert takes half of the decisions), the expert labels.
+$LAB dataset --out "$WORK/data" --samples $R1 --seed $SEED \
+  --model "$WORK/student0/model.safetensors" --beta 0.5
+$LAB train --data "$WORK/data" --out "$WORK/student1" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+# Round 2: the second student drives (the expert takes one decision in five).
+$LAB dataset --out "$WORK/data" --samples $R2 --seed $SEED \
+  --model "$WORK/student1/model.safetensors" --beta 0.2
+# The final model, on all three rounds.
+$LAB train --data "$WORK/data" --out "$WORK/final" --iterations $FINAL_IT --batch $FINAL_BATCH
+
+cp "$WORK/final/model.safetensors" models/default.safetensors
+cp "$WORK/final/training.csv" models/default-training.csv
+cp "$WORK/final/training.png" models/default-training.png
+end=$(date +%s)
+{
+  echo "{"
+  echo "  \"script\": \"scripts/train-default.sh${1:+ $1}\","
+  echo "  \"scale\": \"$SCALE\","
+  echo "  \"git\": \"$(git describe --always --dirty 2>/dev/null || echo unknown)\","
+  echo "  \"wall_s\": $((end - start)),"
+  echo "  \"dataset_manifest\": $(cat "$WORK/data/manifest.json"),"
+  echo "  \"train_config\": $(cat "$WORK/final/train-config.json"),"
+  echo "  \"train_summary\": $(cat "$WORK/final/train-summary.json")"
+  echo "}"
+} > models/default-provenance.json
+echo "models/default.safetensors: $(stat -c %s models/default.safetensors) bytes, pipeline $((end - start)) s"

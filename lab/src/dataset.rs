@@ -832,3 +832,39 @@ pub fn generate_round(
     manifest.save(dir)?;
     Ok(entry)
 }
+
+/// A retraining step between DAgger rounds: given the dataset folder after `round`, returns
+/// the model file of the student for the next round.
+pub type Retrain<'a> =
+    dyn FnMut(u32, &Path) -> Result<PathBuf, Box<dyn std::error::Error + Send + Sync>> + 'a;
+
+/// Full DAgger: round 0 driven by the expert (unless the folder already has rounds), then
+/// `rounds - 1` student rounds, calling `retrain` after every round but the last to get the
+/// next student. Each round generates `base.samples` samples; `base.model` is ignored.
+pub fn generate_dagger(
+    dir: &Path,
+    base: &RoundConfig,
+    env: &GenerateEnv,
+    rounds: u32,
+    retrain: &mut Retrain<'_>,
+) -> Result<Vec<RoundEntry>, DatasetError> {
+    let mut entries: Vec<RoundEntry> = Vec::with_capacity(rounds as usize);
+    let mut last_round = if dir.join(MANIFEST_FILE).exists() {
+        Manifest::load(dir)?.rounds.last().map(|r| r.round)
+    } else {
+        None
+    };
+    for _ in 0..rounds {
+        let model = match last_round {
+            None => None,
+            Some(last) => Some(retrain(last, dir).map_err(|e| DatasetError::Model {
+                path: dir.display().to_string(),
+                reason: format!("retraining after round {last}: {e}"),
+            })?),
+        };
+        let e = generate_round(dir, &RoundConfig { model, ..base.clone() }, env)?;
+        last_round = Some(e.round);
+        entries.push(e);
+    }
+    Ok(entries)
+}

@@ -85,9 +85,10 @@ fn expert_round_round_trips_through_shards_and_manifest() {
     let kept = d.map_seed.iter().filter(|&&s| s != test_seed).count();
     assert_eq!(train.len(), kept);
 
-    // Same inputs, same dataset (independent of thread scheduling).
+    // Same inputs, same dataset, whatever the number of threads.
     let dir2 = tempfile::tempdir().unwrap();
-    generate_round(dir2.path(), &small(700), &env).unwrap();
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    one.install(|| generate_round(dir2.path(), &small(700), &env)).unwrap();
     let d2 = load_dataset(dir2.path()).unwrap();
     assert!(d2 == d);
 }
@@ -195,4 +196,30 @@ fn student_round_is_driven_by_the_model_and_labelled_by_the_expert() {
     generate_round(dir2.path(), &small(100), &env).unwrap();
     generate_round(dir2.path(), &cfg, &env).unwrap();
     assert!(load_dataset(dir2.path()).unwrap() == d);
+}
+
+#[test]
+fn dagger_loop_retrains_between_rounds() {
+    use uuv_inference::engine::NetworkConfig;
+    use uuv_inference::model::Model;
+    let dir = tempfile::tempdir().unwrap();
+    let env = env();
+    let mut calls = Vec::new();
+    let mut retrain = |round: u32,
+                       d: &Path|
+     -> Result<std::path::PathBuf, Box<dyn std::error::Error + Send + Sync>> {
+        // A real caller trains on `d`; here: check the data is there, write a fresh model.
+        let data = load_dataset(d)?;
+        calls.push((round, data.len()));
+        let p = d.join(format!("student{round}.safetensors"));
+        Model::random(NetworkConfig::default(), round as u64).unwrap().save(&p)?;
+        Ok(p)
+    };
+    let entries =
+        uuv_lab::dataset::generate_dagger(dir.path(), &small(60), &env, 3, &mut retrain).unwrap();
+    assert_eq!(calls, vec![(0, 60), (1, 120)]);
+    let drivers: Vec<&str> = entries.iter().map(|e| e.driver.as_str()).collect();
+    assert_eq!(drivers, vec!["expert", "student", "student"]);
+    assert_ne!(entries[1].model_fnv1a64, entries[2].model_fnv1a64);
+    assert_eq!(load_dataset(dir.path()).unwrap().len(), 180);
 }

@@ -104,7 +104,9 @@ fn sanitize(
 ///
 /// `decide` uses the batch-1 path (allocation-free), clamps the command to the model's
 /// output range, and feeds the clamped command back. The feedback of a fresh history is
-/// (0, speed of the first observation).
+/// (0, speed of the first observation). Construct it on the thread that will call `decide`:
+/// the construction warms up faer's per-thread GEMM memory, so the first `decide` on
+/// another thread may allocate once.
 #[derive(Debug)]
 pub struct CnnPolicy {
     model: Model,

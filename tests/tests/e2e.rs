@@ -35,7 +35,14 @@ fn lockstep_run_equals_in_process_mission() {
     assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
     assert_eq!(done.outcome(), outcome_name(expected.outcome), "{}", done.stdout);
     assert_same_trace(&done.run_dir, &expected);
-    assert_eq!(done.summary()["deadline_misses"], 0);
+    let summary = done.summary();
+    assert_eq!(summary["deadline_misses"], 0);
+    // The summary ends where the in-process mission ended (not at the stop tick).
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    let path = summary["path_length_m"].as_f64().expect("path");
+    assert!(close(path, expected.path_length_m), "path {path} vs {}", expected.path_length_m);
+    let fx = summary["final_state"][0].as_f64().expect("final x");
+    assert!(close(fx, expected.final_state.x), "final x {fx} vs {}", expected.final_state.x);
     assert!(dir.path().join("recording.mcap").is_file());
     // A finished run leaves nothing in shared memory or under its iceoryx2 root.
     assert_eq!(run_files(&prefix, &root), Vec::<std::path::PathBuf>::new());

@@ -704,6 +704,7 @@ impl Mission {
                     "mission ends"
                 );
                 self.end = Some(o);
+                self.end_time_s = Some(w.sim_time_s);
                 // The decision of this cycle was taken only if the status ending it came after
                 // the decision time (run_mission checks before deciding).
                 if w.sim_time_s != ipc::decision_time_s(w.cycle) {
@@ -1189,6 +1190,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             .unwrap_or((m.last_state.unwrap_or_default(), m.path_length_m)),
         None => (m.last_state.unwrap_or_default(), m.path_length_m),
     };
+    tracing::debug!(?end_time, track = m.track.len(), final_t = fs.sim_time_s, "summary cut");
     Ok(Summary {
         outcome,
         run_dir: run_dir.to_path_buf(),

@@ -1,7 +1,8 @@
 //! End-to-end tests: each spawns `uuv-supervisor` with the real four services.
 //!
 //! Fixtures (tests/fixtures/): `short.toml` (a 40 s mission), `long.toml` (open water, does not
-//! end while the test runs), `runtime-fast.toml` (short budget and liveness windows). Faulty
+//! end while the test runs), `runtime-fast.toml` (short budget and liveness windows, for the
+//! fault tests), `runtime-lockstep.toml` (default budget, generous liveness: bit-for-bit tests). Faulty
 //! services are the real binaries with the test-only `--fault` hook, passed by the supervisor
 //! at a child's first start: `kill-at-cycle=N` aborts (no cleanup, as if killed),
 //! `hang-at-cycle=N` stops responding.
@@ -25,7 +26,7 @@ fn lockstep_run_equals_in_process_mission() {
     let expected = in_process_mission(&scenario, &model);
     assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
 
-    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-fast.toml")));
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-lockstep.toml")));
     let mut sup = Supervisor::start(
         dir.path(),
         &["--scenario", &sc, "--model", &mo, "--config", &cfg, "--lockstep"],
@@ -70,7 +71,7 @@ fn killed_child_is_restarted_and_the_mission_completes() {
     let expected = in_process_mission(&scenario, &model);
     assert!(expected.steps.len() > 6, "fixture too short for a kill at cycle 5");
 
-    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-fast.toml")));
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-lockstep.toml")));
     let sup = Supervisor::start(
         dir.path(),
         &[

@@ -66,7 +66,9 @@ fn forward_b1(c: &mut Criterion) {
     }
     let mut g = c.benchmark_group("forward_b1");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, config) in [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())] {
+    for (name, config) in
+        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
+    {
         let model = Model::random(config, 1).unwrap();
         let net = model.network().clone();
         let (grid, side, _) = data(&net, 1, 2);
@@ -79,7 +81,12 @@ fn forward_b1(c: &mut Criterion) {
             })
         });
         let t = median_time(2001, || model.forward(&mut ws, &grid, &side, &mut out));
-        summary(&format!("forward batch-1 {name} (1 thread)"), net.forward_flops() as f64, t, PEAK_1_CORE);
+        summary(
+            &format!("forward batch-1 {name} (1 thread)"),
+            net.forward_flops() as f64,
+            t,
+            PEAK_1_CORE,
+        );
     }
     g.finish();
 }
@@ -89,9 +96,13 @@ fn forward_batched(c: &mut Criterion) {
         return;
     }
     let mut g = c.benchmark_group("forward_batched");
-    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(10);
+    g.measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(10);
     let n = 2048;
-    for (name, config) in [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())] {
+    for (name, config) in
+        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
+    {
         let net = Network::new(config.clone()).unwrap();
         let (grid, side, _) = data(&net, n, 3);
         for threads in [1usize, 2] {
@@ -124,8 +135,11 @@ fn train_step(c: &mut Criterion) {
         return;
     }
     let mut g = c.benchmark_group("train_step");
-    g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_millis(500)).sample_size(10);
-    let configs = [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())];
+    g.measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(10);
+    let configs =
+        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())];
     for (name, config) in configs {
         let net = Network::new(config.clone()).unwrap();
         for batch in [256usize, 5000] {
@@ -135,12 +149,15 @@ fn train_step(c: &mut Criterion) {
             let (grid, side, y) = data(&net, batch, 4);
             for threads in [1usize, 2] {
                 let norm = Normalization::standard(&config, CommandLimits::default());
-                let options = TrainOptions { threads, learning_rate: 1e-4, ..TrainOptions::default() };
+                let options =
+                    TrainOptions { threads, learning_rate: 1e-4, ..TrainOptions::default() };
                 let mut tr = Trainer::new(config.clone(), norm, options, 1).unwrap();
                 g.throughput(Throughput::Elements(batch as u64));
-                g.bench_with_input(BenchmarkId::new(format!("{name}_b{batch}"), format!("{threads}t")), &(), |b, _| {
-                    b.iter(|| tr.train_step(&grid, &side, &y, batch).unwrap())
-                });
+                g.bench_with_input(
+                    BenchmarkId::new(format!("{name}_b{batch}"), format!("{threads}t")),
+                    &(),
+                    |b, _| b.iter(|| tr.train_step(&grid, &side, &y, batch).unwrap()),
+                );
                 let t = median_time(5, || {
                     tr.train_step(&grid, &side, &y, batch).unwrap();
                 });

@@ -20,17 +20,19 @@ if [[ $SCALE == paper ]]; then
   STUDENT_IT=2000; STUDENT_BATCH=1000
   FINAL_IT=10000; FINAL_BATCH=5000
 else
-  R0=150000; R1=100000; R2=100000           # 350,000 samples in total
-  STUDENT_IT=1200; STUDENT_BATCH=256
-  FINAL_IT=5000; FINAL_BATCH=512
+  R0=120000; R1=100000; R2=100000           # 320,000 samples in total
+  STUDENT_IT=1000; STUDENT_BATCH=256
+  FINAL_IT=4000; FINAL_BATCH=512
 fi
 SEED=0
 WORK=${WORK:-target/train-default}
-LAB=target/release/uuv-lab
 
 cargo build --release -p uuv-lab
 rm -rf "$WORK"
 mkdir -p "$WORK"
+# Run a private copy, so a rebuild in the tree cannot swap the binary mid-pipeline.
+cp target/release/uuv-lab "$WORK/uuv-lab"
+LAB="$WORK/uuv-lab"
 start=$(date +%s)
 
 # Round 0: the expert drives and labels.

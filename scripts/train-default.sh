@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Trains the shipped model models/default.safetensors from scratch: an expert round and two
-# DAgger rounds of imitation data on 30-obstacle learning maps, two intermediate students and
+# Trains the shipped model models/default.safetensors from scratch: an expert round and three
+# DAgger rounds of imitation data on 30-obstacle learning maps, three intermediate students and
 # the final training run, then copies the model, its loss log and its figure into models/.
 #
 #   scripts/train-default.sh            # session scale, ~25 min on 2 cores (docs/training.md)
@@ -16,11 +16,11 @@ SCALE=session
 if [[ "${1:-}" == "--paper" ]]; then SCALE=paper; fi
 
 if [[ $SCALE == paper ]]; then
-  R0=400000; R1=300000; R2=300000           # 1,000,000 samples in total
+  R0=400000; R1=200000; R2=200000; R3=200000   # 1,000,000 samples in total
   STUDENT_IT=2000; STUDENT_BATCH=1000
   FINAL_IT=10000; FINAL_BATCH=5000
 else
-  R0=120000; R1=100000; R2=100000           # 320,000 samples in total
+  R0=120000; R1=100000; R2=100000; R3=100000   # 420,000 samples in total
   STUDENT_IT=1000; STUDENT_BATCH=256
   FINAL_IT=4000; FINAL_BATCH=512
 fi
@@ -45,7 +45,11 @@ $LAB train --data "$WORK/data" --out "$WORK/student1" --iterations $STUDENT_IT -
 # Round 2: the second student drives (the expert takes one decision in five).
 $LAB dataset --out "$WORK/data" --samples $R2 --seed $SEED \
   --model "$WORK/student1/model.safetensors" --beta 0.2
-# The final model, on all three rounds.
+$LAB train --data "$WORK/data" --out "$WORK/student2" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+# Round 3: the third student drives (the expert takes one decision in ten).
+$LAB dataset --out "$WORK/data" --samples $R3 --seed $SEED \
+  --model "$WORK/student2/model.safetensors" --beta 0.1
+# The final model, on all four rounds.
 $LAB train --data "$WORK/data" --out "$WORK/final" --iterations $FINAL_IT --batch $FINAL_BATCH
 
 cp "$WORK/final/model.safetensors" models/default.safetensors

@@ -306,7 +306,7 @@ pub fn markdown_table(groups: &[GroupSummary]) -> String {
     s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for g in groups {
         s.push_str(&format!(
-            "| {} | {} | {:.1} % | {:.3} ms | {} m | {} | {} | {} | {:.2} deg | {:.2} | {:.1} m | {:.1} m |\n",
+            "| {} | {} | {:.1} % | {:.4} ms | {} m | {} | {} | {} | {:.2} deg | {:.2} | {:.1} m | {:.1} m |\n",
             g.group,
             g.missions,
             g.success_pct,
@@ -333,7 +333,7 @@ pub fn paper_comparison(groups: &[GroupSummary]) -> String {
             groups.iter().find(|g| g.obstacles == Some(obst) && g.group.contains("obstacles"))
         {
             rows.push_str(&format!(
-                "| {obst} | {succ:.0} % | {:.1} % | {ms:.2} ms | {:.3} ms | {cost:.2} m | {} m |\n",
+                "| {obst} | {succ:.0} % | {:.1} % | {ms:.2} ms | {:.4} ms | {cost:.2} m | {} m |\n",
                 g.success_pct,
                 g.mean_decision_ms,
                 fmt_opt(g.mean_path_cost_m, 2),
@@ -404,7 +404,7 @@ pub fn text_table(groups: &[GroupSummary]) -> String {
     );
     for g in groups {
         s.push_str(&format!(
-            "{:<16} {:>6} {:>7.1}% {:>7.3} ms {:>8} m {:>5} {:>5} {:>5} {:>5.2} deg {:>8.2} {:>7.1} m\n",
+            "{:<16} {:>6} {:>7.1}% {:>7.4} ms {:>8} m {:>5} {:>5} {:>5} {:>5.2} deg {:>8.2} {:>7.1} m\n",
             g.group,
             g.missions,
             g.success_pct,
@@ -590,6 +590,11 @@ pub struct ReportMeta {
     pub source: String,
 }
 
+fn moving(s: &Scenario) -> bool {
+    let w = World::new(s);
+    (0..w.obstacle_count()).any(|i| w.obstacle_velocity(i) != [0.0, 0.0])
+}
+
 /// Most failure tracks drawn into `failures.png`.
 pub const MAX_FAILURE_PANELS: usize = 12;
 
@@ -636,7 +641,17 @@ pub fn write_figures(
         .map(|(r, c)| TrackPanel {
             scenario: c.scenario.clone(),
             track: r.track.clone().unwrap_or_default(),
-            caption: format!("{}: {}", c.scenario.name, r.record.outcome.label()),
+            caption: if moving(&c.scenario) {
+                format!(
+                    "{}: {} (obstacles at t = {:.0} s)",
+                    c.scenario.name,
+                    r.record.outcome.label(),
+                    r.record.duration_s
+                )
+            } else {
+                format!("{}: {}", c.scenario.name, r.record.outcome.label())
+            },
+            time_s: r.record.duration_s,
         })
         .collect();
     if !panels.is_empty() {
@@ -784,9 +799,9 @@ mod tests {
             missions: ms,
         };
         let md = markdown_report(&report);
-        assert!(md.contains("| 30 obstacles | 1 | 100.0 % | 0.100 ms | 1000.0 m |"), "{md}");
+        assert!(md.contains("| 30 obstacles | 1 | 100.0 % | 0.1000 ms | 1000.0 m |"), "{md}");
         assert!(
-            md.contains("| 30 | 100 % | 100.0 % | 142.66 ms | 0.100 ms | 1006.50 m | 1000.00 m |"),
+            md.contains("| 30 | 100 % | 100.0 % | 142.66 ms | 0.1000 ms | 1006.50 m | 1000.00 m |"),
             "{md}"
         );
         assert!(md.contains("| scenarios | s | out_of_map |"), "{md}");

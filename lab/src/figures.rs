@@ -587,10 +587,12 @@ pub struct TrackPanel {
     pub track: Vec<(f64, f64)>,
     /// Panel caption (scenario and outcome).
     pub caption: String,
+    /// Time at which moving obstacles are drawn (e.g. the end of the mission), seconds.
+    pub time_s: f64,
 }
 
-/// Up to `columns` maps per row, each with its track (used for the failures of an evaluation
-/// and for the tracks of a scenario folder).
+/// Up to `columns` maps per row, each with its track and the obstacles at the panel's time
+/// (used for the failures of an evaluation and for the tracks of a scenario folder).
 pub fn tracks_grid_png(
     path: &Path,
     panels: &[TrackPanel],
@@ -606,7 +608,8 @@ pub fn tracks_grid_png(
     root.fill(&WHITE).map_err(draw_err)?;
     let areas = root.split_evenly((rows, columns));
     for (p, area) in panels.iter().zip(areas.iter()) {
-        let world = World::new(&p.scenario);
+        let mut world = World::new(&p.scenario);
+        world.set_time(p.time_s);
         let mut chart = map_chart(area, &p.scenario.map, &p.caption)?;
         draw_map(&mut chart, &world)?;
         draw_track(&mut chart, &p.track, TRACK_COLOR, "track")?;

@@ -328,14 +328,8 @@ pub fn run_mission(setup: &MissionSetup, policy: &mut dyn MissionPolicy) -> Miss
 /// The vehicle's initial state for a scenario: start pose, surge at the start speed, at rest
 /// otherwise.
 pub fn initial_state(scenario: &Scenario) -> State {
-    State {
-        x: scenario.start.x_m,
-        y: scenario.start.y_m,
-        psi: scenario.start.heading_deg.to_radians(),
-        u: scenario.start.speed_mps,
-        v: 0.0,
-        r: 0.0,
-    }
+    let st = &scenario.start;
+    State::at_start(st.x_m, st.y_m, st.heading_deg, st.speed_mps)
 }
 
 /// The pose part of a dynamics state.

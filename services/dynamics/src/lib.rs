@@ -134,6 +134,15 @@ pub struct State {
     pub r: f64,
 }
 
+impl State {
+    /// The state a mission starts in: at `(x_m, y_m)` heading `heading_deg`, surging at
+    /// `speed_mps`, with no sway and no yaw rate. The lab's missions and the dynamics
+    /// service both start here, so their first states agree bit for bit.
+    pub fn at_start(x_m: f64, y_m: f64, heading_deg: f64, speed_mps: f64) -> Self {
+        Self { x: x_m, y: y_m, psi: heading_deg.to_radians(), u: speed_mps, v: 0.0, r: 0.0 }
+    }
+}
+
 /// Actuator command: surge force and yaw moment.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Thrust {

@@ -54,19 +54,6 @@ fn main() -> ExitCode {
     }
 }
 
-/// The mission's initial state (same as `uuv_lab::mission::initial_state`): start pose,
-/// surge at the start speed, at rest otherwise.
-fn initial_state(s: &uuv_sonar::Scenario) -> State {
-    State {
-        x: s.start.x_m,
-        y: s.start.y_m,
-        psi: s.start.heading_deg.to_radians(),
-        u: s.start.speed_mps,
-        v: 0.0,
-        r: 0.0,
-    }
-}
-
 fn message(cycle: u64, tick: u32, s: &State) -> VehicleState {
     VehicleState {
         cycle,
@@ -97,7 +84,10 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
                 State { x: r.x_m, y: r.y_m, psi: r.psi_rad, u: r.u_mps, v: r.v_mps, r: r.r_radps },
             )
         }
-        None => (0, initial_state(&scenario)),
+        None => {
+            let st = &scenario.start;
+            (0, State::at_start(st.x_m, st.y_m, st.heading_deg, st.speed_mps))
+        }
     };
     let mut cycle_start = state;
     let mut tick: u32 = 0;

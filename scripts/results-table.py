@@ -1,0 +1,34 @@
+#!/usr/bin/env python3
+# Regenerates results/README.md from the results.json files written by `uuv-lab eval` (no hand-copied numbers).
+import json
+P = {30: (100, 142.66, 1006.5), 50: (99, 143.52, 1029.33), 80: (95, 145.36, 1051.17)}
+out = ["# Measured results", "",
+"Written by `uuv-lab eval` (docs/evaluation.md); this table is generated from the `results.json` files in",
+"this folder. Statistical experiment: 300 random maps per obstacle count (evaluation seeds 0..300, never",
+"used for learning), noise-free sonar, 600 s limit. Decision time: the policy's `decide()` only, one core per",
+"mission, two missions at a time on this 2-core machine.", "",
+"Commands (release build, from the repository root):", "", "```sh"]
+for p in ["cnn", "expert", "gap", "straight"]:
+    out.append(f"uuv-lab eval --obstacles 30,50,80 --maps 300 --policy {p} --out results/{p}")
+out += ["uuv-lab eval --scenarios scenarios --policy cnn --out results/cnn-scenarios",
+        "uuv-lab eval --scenarios scenarios --policy expert --out results/expert-scenarios", "```", "",
+"| policy | obstacles | success | avg decision time | avg path cost | collisions | timeouts | out of map | mean abs yaw change | yaw reversals / km | closest approach | wall time (900 missions) |",
+"|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+for n in (30, 50, 80):
+    s, t, c = P[n]
+    out.append(f"| paper (Table 1) | {n} | {s} % | {t} ms | {c} m | | | | | | | |")
+names = {"cnn": "CNN (models/default.safetensors)", "expert": "expert (privileged planner)", "gap": "classical: gap follower", "straight": "classical: straight to target"}
+for p in ["cnn", "expert", "gap", "straight"]:
+    r = json.load(open(f"results/{p}/results.json"))
+    for g in r["groups"]:
+        pc = "-" if g["mean_path_cost_m"] is None else f'{g["mean_path_cost_m"]:.1f} m'
+        out.append(f'| {names[p]} | {g["obstacles"]} | {g["success_pct"]:.1f} % | {g["mean_decision_ms"]:.4f} ms | {pc} | {g["collisions"]} | {g["timeouts"]} | {g["out_of_map"]} | {g["mean_abs_yaw_delta_deg"]:.2f} deg | {g["yaw_reversals_per_km"]:.2f} | {g["min_clearance_m"]:.1f} m | {r["wall_s"]:.1f} s |')
+out += ["", "Designed scenarios (`scenarios/`; the CNN was trained on 30-obstacle static maps only):", "",
+"| policy | scenario | outcome | path | duration | closest approach | mean decision time |", "|---|---|---|---:|---:|---:|---:|"]
+for p in ["cnn", "expert"]:
+    r = json.load(open(f"results/{p}-scenarios/results.json"))
+    for m in r["missions"]:
+        out.append(f'| {p} | {m["scenario"]} | {m["outcome"]} | {m["path_length_m"]:.1f} m | {m["duration_s"]:.0f} s | {m["min_clearance_m"]:.1f} m | {m["mean_decision_ns"]/1e6:.4f} ms |')
+out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper's), `cnn/failures.png` (the failed",
+"missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies.", ""]
+open("results/README.md", "w").write("\n".join(out))

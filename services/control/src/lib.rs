@@ -135,7 +135,7 @@ impl ControllerConfig {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ControlError> {
         let cfg: ControllerConfig = toml::from_str(text).map_err(|e| ControlError::Parse {
             origin: origin.to_string(),
-            message: toml_message(text, &e),
+            message: uuv_dynamics::toml_message(text, &e),
         })?;
         cfg.validate(origin)?;
         Ok(cfg)
@@ -347,19 +347,5 @@ impl HeadingSpeedController {
             },
             (_, _) => Setpoint { heading_rad: current_heading, speed_mps: safe_speed },
         }
-    }
-}
-
-/// One-line form of a TOML decoding error: `line N (`<that line>`): <message>`, so the key is
-/// named even when the decoder's message (e.g. a type mismatch) does not name it.
-fn toml_message(text: &str, e: &toml::de::Error) -> String {
-    match e.span() {
-        Some(span) if span.start > 0 || span.end < text.len() => {
-            let start = span.start.min(text.len());
-            let line = text[..start].matches('\n').count() + 1;
-            let source = text.lines().nth(line - 1).unwrap_or("").trim();
-            format!("line {line} (`{source}`): {}", e.message())
-        }
-        _ => e.message().to_string(),
     }
 }

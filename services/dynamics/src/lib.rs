@@ -376,8 +376,9 @@ pub fn integrate(p: &VehicleParams, s: &State, t: Thrust, duration: f64) -> Stat
 }
 
 /// One-line form of a TOML decoding error: `line N (`<that line>`): <message>`, so the key is
-/// named even when the decoder's message (e.g. a type mismatch) does not name it.
-fn toml_message(text: &str, e: &toml::de::Error) -> String {
+/// named even when the decoder's message (e.g. a type mismatch) does not name it. Shared by
+/// the configuration loaders of the vehicle and the controller.
+pub fn toml_message(text: &str, e: &toml::de::Error) -> String {
     match e.span() {
         Some(span) if span.start > 0 || span.end < text.len() => {
             let start = span.start.min(text.len());

@@ -956,6 +956,29 @@ pub fn tick_time_s(cycle: u64, tick: u32) -> f64 {
     }
 }
 
+/// The `main` of every service binary: sets up `tracing` on stderr (level from `RUST_LOG`,
+/// `info` by default; colour only on a terminal), runs the service and turns an error into
+/// one `error: ...` line (with its causes, `{:#}`) and a failure exit code.
+pub fn run_service<E: core::fmt::Display>(
+    run: impl FnOnce() -> Result<std::process::ExitCode, E>,
+) -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,19 +1,31 @@
 #!/usr/bin/env bash
-# Trains the shipped model models/default.safetensors from scratch: an expert round and three
+# Trains the shipped model models/$NAME.safetensors from scratch: an expert round and three
 # DAgger rounds of imitation data on 30-obstacle learning maps, three intermediate students and
 # the final training run, then copies the model, its loss log and its figure into models/.
 #
-#   scripts/train-default.sh            # session scale, ~25 min on 2 cores (docs/training.md)
+#   scripts/train-default.sh            # session scale, ~10 min on 2 cores (docs/training.md)
 #   scripts/train-default.sh --paper    # the paper's scale: 1,000,000 samples, batch 5000,
 #                                       # 10,000 iterations (many hours here)
+#   scripts/train-default.sh --dynamic  # the study model models/dynamic.safetensors: the same
+#                                       # pipeline on maps with 60 obstacles of which 30 move
+#                                       # at 8 kn (NOT the paper's recipe; docs/training.md)
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
-# same trainer thread count). Work files go to $WORK (default target/train-default).
+# same trainer thread count). Work files go to $WORK (default target/train-default or
+# target/train-dynamic).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 SCALE=session
-if [[ "${1:-}" == "--paper" ]]; then SCALE=paper; fi
+NAME=default
+MAPS=(--obstacles 30)
+for arg in "$@"; do
+  case "$arg" in
+    --paper) SCALE=paper ;;
+    --dynamic) NAME=dynamic; MAPS=(--obstacles 60 --moving 30) ;;
+    *) echo "usage: $0 [--paper] [--dynamic]" >&2; exit 2 ;;
+  esac
+done
 
 if [[ $SCALE == paper ]]; then
   R0=400000; R1=200000; R2=200000; R3=200000   # 1,000,000 samples in total
@@ -25,7 +37,7 @@ else
   FINAL_IT=4000; FINAL_BATCH=512
 fi
 SEED=0
-WORK=${WORK:-target/train-default}
+WORK=${WORK:-target/train-$NAME}
 
 cargo build --release -p uuv-lab
 rm -rf "$WORK"
@@ -36,29 +48,29 @@ LAB="$WORK/uuv-lab"
 start=$(date +%s)
 
 # Round 0: the expert drives and labels.
-$LAB dataset --out "$WORK/data" --samples $R0 --seed $SEED
+$LAB dataset --out "$WORK/data" --samples $R0 --seed $SEED "${MAPS[@]}"
 $LAB train --data "$WORK/data" --out "$WORK/student0" --iterations $STUDENT_IT --batch $STUDENT_BATCH
 # Round 1: the first student drives (the expert takes half of the decisions), the expert labels.
-$LAB dataset --out "$WORK/data" --samples $R1 --seed $SEED \
+$LAB dataset --out "$WORK/data" --samples $R1 --seed $SEED "${MAPS[@]}" \
   --model "$WORK/student0/model.safetensors" --beta 0.5
 $LAB train --data "$WORK/data" --out "$WORK/student1" --iterations $STUDENT_IT --batch $STUDENT_BATCH
 # Round 2: the second student drives (the expert takes one decision in five).
-$LAB dataset --out "$WORK/data" --samples $R2 --seed $SEED \
+$LAB dataset --out "$WORK/data" --samples $R2 --seed $SEED "${MAPS[@]}" \
   --model "$WORK/student1/model.safetensors" --beta 0.2
 $LAB train --data "$WORK/data" --out "$WORK/student2" --iterations $STUDENT_IT --batch $STUDENT_BATCH
 # Round 3: the third student drives (the expert takes one decision in ten).
-$LAB dataset --out "$WORK/data" --samples $R3 --seed $SEED \
+$LAB dataset --out "$WORK/data" --samples $R3 --seed $SEED "${MAPS[@]}" \
   --model "$WORK/student2/model.safetensors" --beta 0.1
 # The final model, on all four rounds.
 $LAB train --data "$WORK/data" --out "$WORK/final" --iterations $FINAL_IT --batch $FINAL_BATCH
 
-cp "$WORK/final/model.safetensors" models/default.safetensors
-cp "$WORK/final/training.csv" models/default-training.csv
-cp "$WORK/final/training.png" models/default-training.png
+cp "$WORK/final/model.safetensors" models/$NAME.safetensors
+cp "$WORK/final/training.csv" models/$NAME-training.csv
+cp "$WORK/final/training.png" models/$NAME-training.png
 end=$(date +%s)
 {
   echo "{"
-  echo "  \"script\": \"scripts/train-default.sh${1:+ $1}\","
+  echo "  \"script\": \"scripts/train-default.sh${*:+ $*}\","
   echo "  \"scale\": \"$SCALE\","
   echo "  \"git\": \"$(git describe --always --dirty 2>/dev/null || echo unknown)\","
   echo "  \"wall_s\": $((end - start)),"
@@ -66,5 +78,5 @@ end=$(date +%s)
   echo "  \"train_config\": $(cat "$WORK/final/train-config.json"),"
   echo "  \"train_summary\": $(cat "$WORK/final/train-summary.json")"
   echo "}"
-} > models/default-provenance.json
-echo "models/default.safetensors: $(stat -c %s models/default.safetensors) bytes, pipeline $((end - start)) s"
+} > models/$NAME-provenance.json
+echo "models/$NAME.safetensors: $(stat -c %s models/$NAME.safetensors) bytes, pipeline $((end - start)) s"

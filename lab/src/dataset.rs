@@ -123,6 +123,13 @@ pub struct RoundConfig {
     pub samples: usize,
     /// Obstacles per learning map (the paper: 30).
     pub obstacles: usize,
+    /// How many of them move (0, the paper's static learning maps, unless a study asks for
+    /// [`uuv_sonar::scenario::dynamic_map`]s).
+    #[serde(default)]
+    pub moving: usize,
+    /// Speed of the moving ones, m/s.
+    #[serde(default = "default_moving_speed")]
+    pub moving_speed_mps: f64,
     /// Generator seed (selects the block of learning-map seeds, see [`crate::seeds`]).
     pub seed: u64,
     /// Probability that the expert, not the student, drives a decision (student rounds only).
@@ -137,11 +144,17 @@ pub struct RoundConfig {
     pub expert: ExpertConfig,
 }
 
+fn default_moving_speed() -> f64 {
+    uuv_sonar::scenario::EIGHT_KNOTS_MPS
+}
+
 impl Default for RoundConfig {
     fn default() -> Self {
         Self {
             samples: 10_000,
             obstacles: 30,
+            moving: 0,
+            moving_speed_mps: default_moving_speed(),
             seed: 0,
             beta: 0.0,
             model: None,
@@ -593,7 +606,11 @@ fn run_episode(
     map_seed: u64,
     model: Option<&Model>,
 ) -> Result<(Dataset, Outcome), DatasetError> {
-    let scenario = learning_map(cfg.obstacles, map_seed);
+    let scenario = if cfg.moving > 0 {
+        uuv_sonar::scenario::dynamic_map(cfg.obstacles, cfg.moving, cfg.moving_speed_mps, map_seed)
+    } else {
+        learning_map(cfg.obstacles, map_seed)
+    };
     let setup = MissionSetup {
         scenario,
         vehicle: env.vehicle.clone(),
@@ -691,6 +708,12 @@ pub fn generate_round(
     }
     if cfg.obstacles > uuv_sonar::scenario::MAX_RANDOM_COUNT {
         return Err(cerr("obstacles", "too many"));
+    }
+    if cfg.moving > cfg.obstacles {
+        return Err(cerr("moving", "more moving obstacles than obstacles"));
+    }
+    if !(cfg.moving_speed_mps.is_finite() && cfg.moving_speed_mps >= 0.0) {
+        return Err(cerr("moving_speed_mps", "must be a finite speed >= 0"));
     }
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let mut manifest =

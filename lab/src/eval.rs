@@ -330,7 +330,7 @@ pub fn paper_comparison(groups: &[GroupSummary]) -> String {
     let mut rows = String::new();
     for (obst, succ, ms, cost) in PAPER_TABLE1 {
         if let Some(g) =
-            groups.iter().find(|g| g.obstacles == Some(obst) && g.group.contains("obstacles"))
+            groups.iter().find(|g| g.obstacles == Some(obst) && g.group.ends_with("obstacles"))
         {
             rows.push_str(&format!(
                 "| {obst} | {succ:.0} % | {:.1} % | {ms:.2} ms | {:.4} ms | {cost:.2} m | {} m |\n",
@@ -434,8 +434,15 @@ pub struct EvalCase {
 
 /// The paper's statistical experiment: for each obstacle count, `maps` random maps of the
 /// learning distribution ([`learning_map`]) with the evaluation seeds of [`crate::seeds`]
-/// (map `i` has seed `eval_seed(i)` for every count; never a learning seed).
-pub fn statistical_cases(obstacles: &[usize], maps: usize) -> Result<Vec<EvalCase>, EvalError> {
+/// (map `i` has seed `eval_seed(i)` for every count, `i` from `first_map`; never a learning
+/// seed). With `moving`, the maps are [`uuv_sonar::scenario::dynamic_map`]s: that many of each
+/// map's rectangles move (group `N obstacles, M moving`).
+pub fn statistical_cases(
+    obstacles: &[usize],
+    maps: usize,
+    first_map: usize,
+    moving: Option<MovingSpec>,
+) -> Result<Vec<EvalCase>, EvalError> {
     let mut cases = Vec::with_capacity(obstacles.len() * maps);
     for &n in obstacles {
         if n > uuv_sonar::scenario::MAX_RANDOM_COUNT {
@@ -444,20 +451,44 @@ pub fn statistical_cases(obstacles: &[usize], maps: usize) -> Result<Vec<EvalCas
                 uuv_sonar::scenario::MAX_RANDOM_COUNT
             )));
         }
-        for i in 0..maps {
+        if let Some(m) = moving
+            && m.count > n
+        {
+            return Err(EvalError::Arg(format!(
+                "--moving {}: more moving obstacles than the {n} on the map",
+                m.count
+            )));
+        }
+        for i in first_map..first_map.saturating_add(maps) {
             let seed = crate::seeds::eval_seed(i as u64).ok_or_else(|| {
-                EvalError::Arg(format!("--maps {maps}: more maps than evaluation seeds"))
+                EvalError::Arg(format!(
+                    "--first-map {first_map} --maps {maps}: past the last evaluation seed"
+                ))
             })?;
-            let mut scenario = learning_map(n, seed);
-            scenario.name = format!("map{n}-{seed}");
-            cases.push(EvalCase {
-                group: format!("{n} obstacles"),
-                scenario,
-                map_seed: Some(seed),
-            });
+            let (mut scenario, group) = match moving {
+                Some(m) if m.count > 0 => (
+                    uuv_sonar::scenario::dynamic_map(n, m.count, m.speed_mps, seed),
+                    format!("{n} obstacles, {} moving", m.count),
+                ),
+                _ => (learning_map(n, seed), format!("{n} obstacles")),
+            };
+            scenario.name = match moving {
+                Some(m) if m.count > 0 => format!("map{n}-{}m-{seed}", m.count),
+                _ => format!("map{n}-{seed}"),
+            };
+            cases.push(EvalCase { group, scenario, map_seed: Some(seed) });
         }
     }
     Ok(cases)
+}
+
+/// Moving obstacles of a dynamic statistical experiment ([`uuv_sonar::scenario::dynamic_map`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MovingSpec {
+    /// How many of the map's rectangles move.
+    pub count: usize,
+    /// Their speed, m/s.
+    pub speed_mps: f64,
 }
 
 /// Every `*.toml` scenario in `dir` (sorted by file name), validated for a hull of

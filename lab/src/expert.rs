@@ -69,6 +69,9 @@ pub struct ExpertConfig {
     pub w_yaw: f64,
     /// Keep the previous setpoint when its cost is within this of the best.
     pub hysteresis: f64,
+    /// Plan as if every obstacle were static (ignore the true velocities): what a planner
+    /// that only sees positions can do; an ablation for dynamic maps.
+    pub assume_static: bool,
 }
 
 impl Default for ExpertConfig {
@@ -97,7 +100,45 @@ impl Default for ExpertConfig {
             w_change: 20.0,
             w_yaw: 2.0,
             hysteresis: 1.0,
+            assume_static: false,
         }
+    }
+}
+
+/// An expert configuration file that could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ExpertConfigError {
+    /// The file could not be read.
+    #[error("reading expert config {path}: {source}")]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a valid `ExpertConfig` TOML document.
+    #[error("expert config {path}: {source}")]
+    Parse {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The TOML error (names the key and line).
+        source: toml::de::Error,
+    },
+}
+
+impl ExpertConfig {
+    /// Reads an expert configuration TOML file (keys of [`ExpertConfig`]; missing keys take
+    /// their defaults, unknown keys are an error).
+    pub fn load(path: &std::path::Path) -> Result<Self, ExpertConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ExpertConfigError::Read { path: path.to_path_buf(), source })?;
+        toml::from_str(&text)
+            .map_err(|source| ExpertConfigError::Parse { path: path.to_path_buf(), source })
+    }
+
+    /// [`ExpertConfig::load`] for `Some(path)`, the defaults for `None`.
+    pub fn load_or_default(path: Option<&std::path::Path>) -> Result<Self, ExpertConfigError> {
+        path.map_or_else(|| Ok(Self::default()), Self::load)
     }
 }
 
@@ -291,7 +332,11 @@ impl Expert {
                 self.tracked.push(Tracked {
                     start,
                     end: self.verts.len(),
-                    velocity: world.obstacle_velocity(i),
+                    velocity: if self.cfg.assume_static {
+                        [0.0, 0.0]
+                    } else {
+                        world.obstacle_velocity(i)
+                    },
                     center,
                     radius,
                 });

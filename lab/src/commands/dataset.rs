@@ -40,6 +40,13 @@ pub struct Args {
     /// Obstacles per learning map.
     #[arg(long, default_value_t = 30)]
     pub obstacles: usize,
+    /// How many obstacles of every learning map move (default 0: the paper's static maps;
+    /// e.g. `--obstacles 60 --moving 30` for the dynamic-trained study model, docs/training.md).
+    #[arg(long, default_value_t = 0)]
+    pub moving: usize,
+    /// Speed of the moving obstacles, m/s (default 8 kn).
+    #[arg(long, default_value_t = uuv_sonar::scenario::EIGHT_KNOTS_MPS)]
+    pub moving_speed_mps: f64,
     /// Samples per shard file.
     #[arg(long, default_value_t = DEFAULT_SHARD_SAMPLES)]
     pub shard_samples: usize,
@@ -66,14 +73,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
     let control = ControllerConfig::load(&args.control)
         .with_context(|| format!("loading controller config {}", args.control.display()))?;
-    let expert = match &args.expert_config {
-        None => ExpertConfig::default(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading expert config {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("expert config {}", p.display()))?
-        }
-    };
+    let expert = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
     let env =
         GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: !args.quiet };
     let existing = args.out.join(uuv_lab::dataset::MANIFEST_FILE).exists();
@@ -82,6 +82,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let cfg = RoundConfig {
             samples: args.samples,
             obstacles: args.obstacles,
+            moving: args.moving,
+            moving_speed_mps: args.moving_speed_mps,
             seed: args.seed,
             beta: args.beta,
             model: if first_of_dataset { None } else { args.model.clone() },

@@ -31,6 +31,17 @@ pub struct Args {
     /// Random maps per obstacle count.
     #[arg(long, default_value_t = 300, conflicts_with = "scenarios")]
     pub maps: usize,
+    /// Index of the first random map (maps use evaluation seeds FIRST..FIRST+MAPS), e.g. to
+    /// keep a validation range apart from the reported 0..MAPS.
+    #[arg(long, default_value_t = 0, conflicts_with = "scenarios")]
+    pub first_map: usize,
+    /// Make this many rectangles of every random map move (the statistical version of the
+    /// paper's dynamic environment: `--obstacles 60 --moving 30`).
+    #[arg(long, default_value_t = 0, conflicts_with = "scenarios")]
+    pub moving: usize,
+    /// Speed of the moving rectangles, m/s (default 8 kn, as the paper's).
+    #[arg(long, default_value_t = uuv_sonar::scenario::EIGHT_KNOTS_MPS, conflicts_with = "scenarios")]
+    pub moving_speed_mps: f64,
     /// Evaluate every `*.toml` scenario of this folder instead of random maps.
     #[arg(long)]
     pub scenarios: Option<PathBuf>,
@@ -46,6 +57,10 @@ pub struct Args {
     /// Vehicle TOML file.
     #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
     pub vehicle: PathBuf,
+    /// Expert configuration TOML for `--policy expert` (keys of `ExpertConfig`,
+    /// docs/expert.md); default: built in.
+    #[arg(long)]
+    pub expert_config: Option<PathBuf>,
     /// Controller TOML file.
     #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
     pub control: PathBuf,
@@ -75,9 +90,8 @@ fn factory(
         }
         "expert" => {
             let (v, c) = (vehicle.clone(), control.clone());
-            Box::new(move || {
-                Box::new(Expert::new(ExpertConfig::default(), &v, &c)) as Box<dyn MissionPolicy>
-            })
+            let e = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
+            Box::new(move || Box::new(Expert::new(e.clone(), &v, &c)) as Box<dyn MissionPolicy>)
         }
         other => {
             classical_by_name(other, cruise)
@@ -102,7 +116,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let cases = match &args.scenarios {
         Some(dir) => eval::scenario_cases(dir, vehicle.hull_radius_m)?,
-        None => eval::statistical_cases(&args.obstacles, args.maps)?,
+        None => {
+            if !(args.moving_speed_mps.is_finite() && args.moving_speed_mps >= 0.0) {
+                bail!("--moving-speed-mps {}: must be a finite speed >= 0", args.moving_speed_mps);
+            }
+            let moving = (args.moving > 0).then_some(eval::MovingSpec {
+                count: args.moving,
+                speed_mps: args.moving_speed_mps,
+            });
+            eval::statistical_cases(&args.obstacles, args.maps, args.first_map, moving)?
+        }
     };
     let make = factory(&args, &vehicle, &control)?;
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/eval").join(&args.policy));
@@ -121,10 +144,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         source: match &args.scenarios {
             Some(d) => format!("scenario folder {}", d.display()),
             None => format!(
-                "{} random maps per obstacle count ({}), evaluation seeds 0..{}",
+                "{} random maps per obstacle count ({}{}), evaluation seeds {}..{}",
                 args.maps,
                 args.obstacles.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", "),
-                args.maps
+                if args.moving > 0 {
+                    format!("; {} moving at {:.2} m/s", args.moving, args.moving_speed_mps)
+                } else {
+                    String::new()
+                },
+                args.first_map,
+                args.first_map + args.maps
             ),
         },
     };

@@ -26,7 +26,8 @@ use uuv_sonar::scenario::{Scenario, learning_map};
 /// `time_limit_s` (default 600 s).
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario TOML file, or `learning:N:SEED` for the paper's learning map with N obstacles.
+    /// Scenario TOML file, `learning:N:SEED` for the paper's learning map with N obstacles,
+    /// or `dynamic:N:M:SEED` for that map with M of them moving at 8 kn.
     #[arg(long)]
     pub scenario: String,
     /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`).
@@ -41,6 +42,10 @@ pub struct Args {
     /// Vehicle TOML file.
     #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
     pub vehicle: PathBuf,
+    /// Expert configuration TOML for `--policy expert` (keys of `ExpertConfig`,
+    /// docs/expert.md); default: built in.
+    #[arg(long)]
+    pub expert_config: Option<PathBuf>,
     /// Controller TOML file.
     #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
     pub control: PathBuf,
@@ -49,8 +54,28 @@ pub struct Args {
     pub seed: u64,
 }
 
-/// Parses `--scenario`: a file, or `learning:N:SEED`.
+/// Parses `--scenario`: a file, `learning:N:SEED`, or `dynamic:N:M:SEED` (N rectangles of
+/// which M move at 8 kn, [`uuv_sonar::scenario::dynamic_map`]).
 pub fn load_scenario(spec: &str, hull_radius_m: f64) -> anyhow::Result<Scenario> {
+    if let Some(rest) = spec.strip_prefix("dynamic:") {
+        let parts: Vec<&str> = rest.split(':').collect();
+        let [n, m, seed] = parts[..] else {
+            bail!("--scenario `{spec}`: expected dynamic:N:M:SEED");
+        };
+        let n: usize =
+            n.parse().with_context(|| format!("--scenario `{spec}`: obstacle count N"))?;
+        let m: usize = m.parse().with_context(|| format!("--scenario `{spec}`: moving count M"))?;
+        let seed: u64 = seed.parse().with_context(|| format!("--scenario `{spec}`: SEED"))?;
+        if n > uuv_sonar::scenario::MAX_RANDOM_COUNT || m > n {
+            bail!("--scenario `{spec}`: need M <= N <= {}", uuv_sonar::scenario::MAX_RANDOM_COUNT);
+        }
+        return Ok(uuv_sonar::scenario::dynamic_map(
+            n,
+            m,
+            uuv_sonar::scenario::EIGHT_KNOTS_MPS,
+            seed,
+        ));
+    }
     if let Some(rest) = spec.strip_prefix("learning:") {
         let (n, seed) = rest
             .split_once(':')
@@ -77,12 +102,13 @@ pub fn load_scenario(spec: &str, hull_radius_m: f64) -> anyhow::Result<Scenario>
 pub fn make_policy(
     name: &str,
     model: &Path,
+    expert: &ExpertConfig,
     vehicle: &VehicleParams,
     control: &ControllerConfig,
     cruise_speed_mps: f64,
 ) -> anyhow::Result<Box<dyn MissionPolicy>> {
     Ok(match name {
-        "expert" => Box::new(Expert::new(ExpertConfig::default(), vehicle, control)),
+        "expert" => Box::new(Expert::new(expert.clone(), vehicle, control)),
         "cnn" => {
             let m =
                 Model::load(model).with_context(|| format!("loading model {}", model.display()))?;
@@ -104,12 +130,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let control = ControllerConfig::load(&args.control)
         .with_context(|| format!("loading controller config {}", args.control.display()))?;
     let scenario = load_scenario(&args.scenario, vehicle.hull_radius_m)?;
+    let expert = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
     let cruise = if scenario.start.speed_mps > 0.0 {
         scenario.start.speed_mps
     } else {
         vehicle.cruise_speed_mps
     };
-    let mut policy = make_policy(&args.policy, &args.model, &vehicle, &control, cruise)?;
+    let mut policy = make_policy(&args.policy, &args.model, &expert, &vehicle, &control, cruise)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output folder {}", args.out.display()))?;
     let setup = MissionSetup {

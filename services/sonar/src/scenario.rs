@@ -316,6 +316,31 @@ pub fn learning_map(obstacle_count: usize, seed: u64) -> Scenario {
     }
 }
 
+/// A dynamic version of [`learning_map`] (the statistical counterpart of the paper's designed
+/// dynamic environment, Section 5.3): the map of `learning_map(obstacle_count, seed)` where the
+/// first `moving` rectangles (the generator places them in random order, so any `moving` of
+/// them) move at `speed_mps` in a direction drawn uniformly from `[0, 360)` degrees, reflected
+/// at the map edges like every moving obstacle. The directions come from their own generator
+/// (seeded from `seed`), so the rectangles are exactly those of the static map. `moving` is
+/// capped at the number of rectangles; a non-finite or negative speed counts as 0 (static).
+pub fn dynamic_map(obstacle_count: usize, moving: usize, speed_mps: f64, seed: u64) -> Scenario {
+    let mut s = learning_map(obstacle_count, seed);
+    s.name = format!("dynamic-{obstacle_count}-{moving}-seed{seed}");
+    let speed = if speed_mps.is_finite() && speed_mps > 0.0 { speed_mps } else { 0.0 };
+    // "moving" in ASCII: a fixed, documented stream separate from the rectangles' generator.
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d6f_7669_6e67);
+    for ob in s.obstacles.iter_mut().take(moving) {
+        let dir = rng.random_range(0.0..std::f64::consts::TAU);
+        let v = [speed * dir.cos(), speed * dir.sin()];
+        match ob {
+            Obstacle::Rectangle { velocity, .. } | Obstacle::Polygon { velocity, .. } => {
+                *velocity = (speed > 0.0).then_some(v);
+            }
+        }
+    }
+    s
+}
+
 /// Line and column (1-based) of a byte offset.
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let offset = offset.min(text.len());
@@ -722,6 +747,37 @@ vertices = [[600.0, 300.0], [640.0, 300.0], [640.0, 340.0]]
             )
             .count();
         assert_eq!(rotated, 12);
+    }
+
+    #[test]
+    fn dynamic_map_moves_the_first_rectangles_of_the_static_map() {
+        let base = learning_map(60, 11);
+        let d = dynamic_map(60, 30, EIGHT_KNOTS_MPS, 11);
+        assert_eq!(d.obstacles.len(), base.obstacles.len());
+        assert_eq!(d, dynamic_map(60, 30, EIGHT_KNOTS_MPS, 11), "deterministic");
+        assert_ne!(d.obstacles, dynamic_map(60, 30, EIGHT_KNOTS_MPS, 12).obstacles);
+        let mut angles = Vec::new();
+        for (i, (a, b)) in d.obstacles.iter().zip(&base.obstacles).enumerate() {
+            let (
+                Obstacle::Rectangle { center: ca, size: sa, .. },
+                Obstacle::Rectangle { center: cb, size: sb, .. },
+            ) = (a, b)
+            else {
+                panic!("learning maps hold rectangles");
+            };
+            assert_eq!((ca, sa), (cb, sb), "same rectangles as the static map");
+            let v = a.velocity();
+            if i < 30 {
+                assert!((v[0].hypot(v[1]) - EIGHT_KNOTS_MPS).abs() < 1e-9, "obstacle {i}: {v:?}");
+                angles.push(v[1].atan2(v[0]));
+            } else {
+                assert!(!a.is_moving(), "obstacle {i} must stay static");
+            }
+        }
+        // Directions spread over the circle, not one heading.
+        assert!(angles.iter().any(|&a| a > 1.0) && angles.iter().any(|&a| a < -1.0), "{angles:?}");
+        assert!(dynamic_map(30, 100, EIGHT_KNOTS_MPS, 1).obstacles.iter().all(|o| o.is_moving()));
+        assert!(dynamic_map(30, 30, f64::NAN, 1).obstacles.iter().all(|o| !o.is_moving()));
     }
 
     #[test]

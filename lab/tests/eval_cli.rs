@@ -99,6 +99,83 @@ fn scenario_folder_run_draws_every_track() {
 }
 
 #[test]
+fn dynamic_statistical_run_moves_obstacles_and_takes_the_seed_range() {
+    let dir = out_dir("dyn");
+    let d = dir.to_str().unwrap();
+    let args = ["--obstacles", "60", "--moving", "30", "--maps", "2", "--first-map", "7"];
+    let out = run(&[&["eval"][..], &args, &["--policy", "expert", "--out", d]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("60 obstacles, 30 moving"), "{stdout}");
+    // No 60-obstacle row in the paper's table, and a dynamic group never borrows one.
+    assert!(!stdout.contains("against the paper"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let seeds: Vec<u64> = json["missions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["map_seed"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seeds, vec![7, 8]);
+    assert!(json["source"].as_str().unwrap().contains("30 moving"), "{}", json["source"]);
+    // The same maps without motion: the expert, which sees the velocities, drives differently.
+    let stat = out_dir("dyn_static");
+    let s = stat.to_str().unwrap();
+    let out = run(&[
+        "eval",
+        "--obstacles",
+        "60",
+        "--maps",
+        "2",
+        "--first-map",
+        "7",
+        "--policy",
+        "expert",
+        "--out",
+        s,
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let js: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(stat.join("results.json")).unwrap()).unwrap();
+    let key = |j: &serde_json::Value| -> Vec<(String, String)> {
+        j["missions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| (m["outcome"].to_string(), m["path_length_m"].to_string()))
+            .collect()
+    };
+    assert_ne!(key(&json), key(&js), "moving obstacles must change the missions");
+    // More moving than obstacles, or a bad speed, is refused.
+    let e = fails(&run(&[
+        "eval",
+        "--obstacles",
+        "30",
+        "--moving",
+        "31",
+        "--maps",
+        "1",
+        "--policy",
+        "gap",
+    ]));
+    assert!(e.contains("--moving 31"), "{e}");
+    let e = fails(&run(&[
+        "eval",
+        "--obstacles",
+        "30",
+        "--moving",
+        "3",
+        "--moving-speed-mps=-1",
+        "--maps",
+        "1",
+        "--policy",
+        "gap",
+    ]));
+    assert!(e.contains("--moving-speed-mps"), "{e}");
+}
+
+#[test]
 fn bad_input_fails_cleanly_naming_the_culprit() {
     let d = out_dir("bad");
     let d = d.to_str().unwrap();

@@ -117,6 +117,16 @@ fn malformed_inputs_give_errors_naming_the_file() {
     let cfg = RoundConfig { model: Some("models/none.safetensors".into()), ..small(10) };
     let e = generate_round(dir.path(), &cfg, &env).unwrap_err();
     assert!(matches!(e, DatasetError::Config { ref field, .. } if field == "model"), "{e}");
+    // More moving obstacles than obstacles, or a non-finite speed, is refused.
+    let cfg = RoundConfig { moving: 31, ..small(10) };
+    let e = generate_round(dir.path(), &cfg, &env).unwrap_err();
+    assert!(matches!(e, DatasetError::Config { ref field, .. } if field == "moving"), "{e}");
+    let cfg = RoundConfig { moving: 3, moving_speed_mps: f64::NAN, ..small(10) };
+    let e = generate_round(dir.path(), &cfg, &env).unwrap_err();
+    assert!(
+        matches!(e, DatasetError::Config { ref field, .. } if field == "moving_speed_mps"),
+        "{e}"
+    );
 
     generate_round(dir.path(), &small(50), &env).unwrap();
     let m = Manifest::load(dir.path()).unwrap();
@@ -222,4 +232,28 @@ fn dagger_loop_retrains_between_rounds() {
     assert_eq!(drivers, vec!["expert", "student", "student"]);
     assert_ne!(entries[1].model_fnv1a64, entries[2].model_fnv1a64);
     assert_eq!(load_dataset(dir.path()).unwrap().len(), 180);
+}
+
+#[test]
+fn dynamic_rounds_record_their_maps_and_differ_from_static_ones() {
+    let env = env();
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let stat = RoundConfig { obstacles: 60, ..small(200) };
+    let dynamic = RoundConfig { moving: 30, ..stat.clone() };
+    generate_round(a.path(), &stat, &env).unwrap();
+    generate_round(b.path(), &dynamic, &env).unwrap();
+    let m = Manifest::load(b.path()).unwrap();
+    assert_eq!((m.rounds[0].config.obstacles, m.rounds[0].config.moving), (60, 30));
+    // Same map seeds, same rectangles, but moving ones: the recorded scans differ.
+    let (da, db) = (load_dataset(a.path()).unwrap(), load_dataset(b.path()).unwrap());
+    assert_eq!(da.len(), db.len());
+    assert_ne!(da.grid, db.grid);
+    // A manifest written before the field existed still loads (static maps).
+    let text = std::fs::read_to_string(a.path().join("manifest.json")).unwrap();
+    let old = text
+        .replace("\"moving\": 0,", "")
+        .replace(&format!("\"moving_speed_mps\": {},", uuv_sonar::scenario::EIGHT_KNOTS_MPS), "");
+    assert_ne!(old, text, "the fields were present");
+    std::fs::write(a.path().join("manifest.json"), old).unwrap();
+    assert_eq!(Manifest::load(a.path()).unwrap().rounds[0].config.moving, 0);
 }

@@ -104,4 +104,32 @@ fn expert_config_round_trips_through_toml_and_rejects_unknown_keys() {
     assert_eq!(partial.horizon_s, 12.0);
     assert_eq!(partial.yaw_candidates_deg, cfg.yaw_candidates_deg);
     assert!(toml::from_str::<ExpertConfig>("horizon = 12.0").is_err());
+    // From a file: the error names the file and the key.
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let f = dir.join("expert_bad_key.toml");
+    std::fs::write(&f, "assume_static = true\nhorizon = 12.0\n").unwrap();
+    let e = ExpertConfig::load(&f).unwrap_err().to_string();
+    assert!(e.contains("expert_bad_key.toml") && e.contains("horizon"), "{e}");
+    let e = ExpertConfig::load(&dir.join("no_such_expert.toml")).unwrap_err().to_string();
+    assert!(e.contains("no_such_expert.toml"), "{e}");
+    let ok = dir.join("expert_ok.toml");
+    std::fs::write(&ok, "assume_static = true\n").unwrap();
+    assert!(ExpertConfig::load_or_default(Some(&ok)).unwrap().assume_static);
+    assert_eq!(ExpertConfig::load_or_default(None).unwrap(), cfg);
+}
+
+#[test]
+fn velocity_knowledge_is_what_saves_the_expert_on_a_dynamic_map() {
+    // The ablation behind docs/evaluation.md's dynamic study: the same planner, blind to the
+    // obstacles' velocities, is caught by the moving ones where the full expert is not.
+    let mut setup = base();
+    setup.scenario = Scenario::load(&Path::new(ROOT).join("scenarios/dynamic.toml")).unwrap();
+    let full = run_mission(
+        &setup,
+        &mut Expert::new(ExpertConfig::default(), &setup.vehicle, &setup.control),
+    );
+    assert_eq!(full.outcome, Outcome::Reached);
+    let blind_cfg = ExpertConfig { assume_static: true, ..ExpertConfig::default() };
+    let blind = run_mission(&setup, &mut Expert::new(blind_cfg, &setup.vehicle, &setup.control));
+    assert_eq!(blind.outcome, Outcome::Collision, "{:?}", blind.metrics());
 }

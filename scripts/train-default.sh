@@ -6,9 +6,10 @@
 #   scripts/train-default.sh            # session scale, ~10 min on 2 cores (docs/training.md)
 #   scripts/train-default.sh --paper    # the paper's scale: 1,000,000 samples, batch 5000,
 #                                       # 10,000 iterations (many hours here)
-#   scripts/train-default.sh --dynamic  # the study model models/dynamic.safetensors: the same
-#                                       # pipeline on maps with 60 obstacles of which 30 move
-#                                       # at 8 kn (NOT the paper's recipe; docs/training.md)
+#   scripts/train-default.sh --dynamic  # a study, not the shipped model: the same pipeline on
+#                                       # maps with 60 obstacles of which 30 move at 8 kn; the
+#                                       # model stays in target/train-dynamic/final/
+#                                       # (docs/evaluation.md, "Dynamic maps")
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
 # same trainer thread count). Work files go to $WORK (default target/train-default or
@@ -64,10 +65,14 @@ $LAB dataset --out "$WORK/data" --samples $R3 --seed $SEED "${MAPS[@]}" \
 # The final model, on all four rounds.
 $LAB train --data "$WORK/data" --out "$WORK/final" --iterations $FINAL_IT --batch $FINAL_BATCH
 
-cp "$WORK/final/model.safetensors" models/$NAME.safetensors
-cp "$WORK/final/training.csv" models/$NAME-training.csv
-cp "$WORK/final/training.png" models/$NAME-training.png
 end=$(date +%s)
+if [[ $NAME == dynamic ]]; then
+  echo "study model: $WORK/final/model.safetensors ($(stat -c %s "$WORK/final/model.safetensors") bytes), pipeline $((end - start)) s"
+  exit 0
+fi
+cp "$WORK/final/model.safetensors" models/default.safetensors
+cp "$WORK/final/training.csv" models/default-training.csv
+cp "$WORK/final/training.png" models/default-training.png
 {
   echo "{"
   echo "  \"script\": \"scripts/train-default.sh${*:+ $*}\","
@@ -78,5 +83,5 @@ end=$(date +%s)
   echo "  \"train_config\": $(cat "$WORK/final/train-config.json"),"
   echo "  \"train_summary\": $(cat "$WORK/final/train-summary.json")"
   echo "}"
-} > models/$NAME-provenance.json
-echo "models/$NAME.safetensors: $(stat -c %s models/$NAME.safetensors) bytes, pipeline $((end - start)) s"
+} > models/default-provenance.json
+echo "models/default.safetensors: $(stat -c %s models/default.safetensors) bytes, pipeline $((end - start)) s"

@@ -435,15 +435,21 @@ pub struct EvalCase {
 /// The paper's statistical experiment: for each obstacle count, `maps` random maps of the
 /// learning distribution ([`learning_map`]) with the evaluation seeds of [`crate::seeds`]
 /// (map `i` has seed `eval_seed(i)` for every count, `i` from `first_map`; never a learning
-/// seed). With `moving`, the maps are [`uuv_sonar::scenario::dynamic_map`]s: that many of each
-/// map's rectangles move (group `N obstacles, M moving`).
+/// seed). With `moving` (one group per entry), the maps are
+/// [`uuv_sonar::scenario::dynamic_map`]s: that many of each map's rectangles move at that speed
+/// (group `N obstacles, M moving at S m/s`); an entry with count 0 is the static map.
 pub fn statistical_cases(
     obstacles: &[usize],
     maps: usize,
     first_map: usize,
-    moving: Option<MovingSpec>,
+    moving: &[MovingSpec],
 ) -> Result<Vec<EvalCase>, EvalError> {
-    let mut cases = Vec::with_capacity(obstacles.len() * maps);
+    let variants: Vec<Option<MovingSpec>> = if moving.is_empty() {
+        vec![None]
+    } else {
+        moving.iter().map(|&m| (m.count > 0).then_some(m)).collect()
+    };
+    let mut cases = Vec::with_capacity(obstacles.len() * variants.len() * maps);
     for &n in obstacles {
         if n > uuv_sonar::scenario::MAX_RANDOM_COUNT {
             return Err(EvalError::Arg(format!(
@@ -451,32 +457,40 @@ pub fn statistical_cases(
                 uuv_sonar::scenario::MAX_RANDOM_COUNT
             )));
         }
-        if let Some(m) = moving
-            && m.count > n
-        {
-            return Err(EvalError::Arg(format!(
-                "--moving {}: more moving obstacles than the {n} on the map",
-                m.count
-            )));
-        }
-        for i in first_map..first_map.saturating_add(maps) {
-            let seed = crate::seeds::eval_seed(i as u64).ok_or_else(|| {
-                EvalError::Arg(format!(
-                    "--first-map {first_map} --maps {maps}: past the last evaluation seed"
-                ))
-            })?;
-            let (mut scenario, group) = match moving {
-                Some(m) if m.count > 0 => (
-                    uuv_sonar::scenario::dynamic_map(n, m.count, m.speed_mps, seed),
-                    format!("{n} obstacles, {} moving", m.count),
-                ),
-                _ => (learning_map(n, seed), format!("{n} obstacles")),
-            };
-            scenario.name = match moving {
-                Some(m) if m.count > 0 => format!("map{n}-{}m-{seed}", m.count),
-                _ => format!("map{n}-{seed}"),
-            };
-            cases.push(EvalCase { group, scenario, map_seed: Some(seed) });
+        for &variant in &variants {
+            if let Some(m) = variant {
+                if m.count > n {
+                    return Err(EvalError::Arg(format!(
+                        "--moving {}: more moving obstacles than the {n} on the map",
+                        m.count
+                    )));
+                }
+                if !(m.speed_mps.is_finite() && m.speed_mps >= 0.0) {
+                    return Err(EvalError::Arg(format!(
+                        "--moving-speed-mps {}: must be a finite speed >= 0",
+                        m.speed_mps
+                    )));
+                }
+            }
+            for i in first_map..first_map.saturating_add(maps) {
+                let seed = crate::seeds::eval_seed(i as u64).ok_or_else(|| {
+                    EvalError::Arg(format!(
+                        "--first-map {first_map} --maps {maps}: past the last evaluation seed"
+                    ))
+                })?;
+                let (mut scenario, group) = match variant {
+                    Some(m) => (
+                        uuv_sonar::scenario::dynamic_map(n, m.count, m.speed_mps, seed),
+                        format!("{n} obstacles, {} moving at {:.2} m/s", m.count, m.speed_mps),
+                    ),
+                    None => (learning_map(n, seed), format!("{n} obstacles")),
+                };
+                scenario.name = match variant {
+                    Some(m) => format!("map{n}-{}m-{:.2}mps-{seed}", m.count, m.speed_mps),
+                    None => format!("map{n}-{seed}"),
+                };
+                cases.push(EvalCase { group, scenario, map_seed: Some(seed) });
+            }
         }
     }
     Ok(cases)

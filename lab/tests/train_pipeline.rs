@@ -55,7 +55,7 @@ fn score(
     maps: usize,
 ) -> (usize, usize, f64) {
     let e = env();
-    let cases = eval::statistical_cases(&[30], maps, 0, None).unwrap();
+    let cases = eval::statistical_cases(&[30], maps, 0, &[]).unwrap();
     let base = MissionSetup {
         scenario: cases[0].scenario.clone(),
         vehicle: e.vehicle,

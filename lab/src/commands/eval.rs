@@ -39,9 +39,15 @@ pub struct Args {
     /// paper's dynamic environment: `--obstacles 60 --moving 30`).
     #[arg(long, default_value_t = 0, conflicts_with = "scenarios")]
     pub moving: usize,
-    /// Speed of the moving rectangles, m/s (default 8 kn, as the paper's).
-    #[arg(long, default_value_t = uuv_sonar::scenario::EIGHT_KNOTS_MPS, conflicts_with = "scenarios")]
-    pub moving_speed_mps: f64,
+    /// Speed of the moving rectangles, m/s (default 8 kn, as the paper's); a comma-separated
+    /// list runs one group per speed on the same maps (e.g. `0,1,2,4.1156`).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "4.115555555555556",
+        conflicts_with = "scenarios"
+    )]
+    pub moving_speed_mps: Vec<f64>,
     /// Evaluate every `*.toml` scenario of this folder instead of random maps.
     #[arg(long)]
     pub scenarios: Option<PathBuf>,
@@ -117,14 +123,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cases = match &args.scenarios {
         Some(dir) => eval::scenario_cases(dir, vehicle.hull_radius_m)?,
         None => {
-            if !(args.moving_speed_mps.is_finite() && args.moving_speed_mps >= 0.0) {
-                bail!("--moving-speed-mps {}: must be a finite speed >= 0", args.moving_speed_mps);
-            }
-            let moving = (args.moving > 0).then_some(eval::MovingSpec {
-                count: args.moving,
-                speed_mps: args.moving_speed_mps,
-            });
-            eval::statistical_cases(&args.obstacles, args.maps, args.first_map, moving)?
+            let moving: Vec<eval::MovingSpec> = if args.moving > 0 {
+                args.moving_speed_mps
+                    .iter()
+                    .map(|&speed_mps| eval::MovingSpec { count: args.moving, speed_mps })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            eval::statistical_cases(&args.obstacles, args.maps, args.first_map, &moving)?
         }
     };
     let make = factory(&args, &vehicle, &control)?;
@@ -148,7 +155,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.maps,
                 args.obstacles.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", "),
                 if args.moving > 0 {
-                    format!("; {} moving at {:.2} m/s", args.moving, args.moving_speed_mps)
+                    let v: Vec<String> =
+                        args.moving_speed_mps.iter().map(|v| format!("{v:.2}")).collect();
+                    format!("; {} moving at {} m/s", args.moving, v.join(" / "))
                 } else {
                     String::new()
                 },

@@ -29,6 +29,27 @@ for p in ["cnn", "expert"]:
     r = json.load(open(f"results/{p}-scenarios/results.json"))
     for m in r["missions"]:
         out.append(f'| {p} | {m["scenario"]} | {m["outcome"]} | {m["path_length_m"]:.1f} m | {m["duration_s"]:.0f} s | {m["min_clearance_m"]:.1f} m | {m["mean_decision_ns"]/1e6:.4f} ms |')
+DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
+       ("expert", "expert (knows every velocity; near obstacles at any bearing)", ""),
+       ("expert-swath-only", "expert, swath only (velocities of what the swath showed)", " --expert-config config/expert/swath-only.toml"),
+       ("expert-assume-static", "expert, blind to velocities (plans a static world)", " --expert-config config/expert/assume-static.toml"),
+       ("gap", "classical: gap follower", ""), ("straight", "classical: straight to target", "")]
+out += ["", "Dynamic statistical experiment (docs/evaluation.md, \"Dynamic maps\"): the same 300 maps per group (evaluation",
+"seeds 0..300), 60 rectangles of which 30 move in random directions at the given speed (8 kn = 4.12 m/s, the",
+"paper's), reflected at the map edges:", "", "```sh"]
+for p, _, extra in DYN:
+    out.append(f"uuv-lab eval --obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556 --maps 300 --policy {p.split('-')[0]}{extra} --out results/dynamic/{p}")
+out.append("```")
+dyn = {p: json.load(open(f"results/dynamic/{p}/results.json")) for p, _, _ in DYN}
+speeds = [g["group"].split(" at ")[1] for g in dyn["cnn"]["groups"]]
+out += ["", "| policy | " + " | ".join(f"success, obstacles at {v}" for v in speeds) + " |", "|---|" + "---:|" * len(speeds)]
+for p, name, _ in DYN:
+    out.append(f"| {name} | " + " | ".join(f'{g["success_pct"]:.1f} %' for g in dyn[p]["groups"]) + " |")
+out += ["", f"At {speeds[-1]}:", "", "| policy | success | collisions | timeouts | out of map | avg path cost | mean abs yaw change | yaw reversals / km | avg decision time |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+for p, name, _ in DYN:
+    g = dyn[p]["groups"][-1]
+    pc = "-" if g["mean_path_cost_m"] is None else f'{g["mean_path_cost_m"]:.1f} m'
+    out.append(f'| {name} | {g["success_pct"]:.1f} % | {g["collisions"]} | {g["timeouts"]} | {g["out_of_map"]} | {pc} | {g["mean_abs_yaw_delta_deg"]:.2f} deg | {g["yaw_reversals_per_km"]:.2f} | {g["mean_decision_ms"]:.4f} ms |')
 out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper's), `cnn/failures.png` (the failed",
 "missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies.", ""]
 open("results/README.md", "w").write("\n".join(out))

@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use uuv_sonar::scenario::{Scenario, learning_map};
 use uuv_sonar::world::World;
 
@@ -38,7 +38,7 @@ pub const PAPER_TABLE1: [(usize, f64, f64, f64); 3] =
     [(30, 100.0, 142.66, 1006.5), (50, 99.0, 143.52, 1029.33), (80, 95.0, 145.36, 1051.17)];
 
 /// How a mission ended (the mission loop's outcome, in a serialisable form).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EndReason {
     /// The vehicle reached the target circle.
@@ -75,7 +75,7 @@ impl EndReason {
 }
 
 /// What one mission contributes to the summary.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MissionRecord {
     /// Group the mission belongs to (e.g. `30 obstacles` or the scenario folder name).
     pub group: String,
@@ -162,7 +162,7 @@ impl MissionRecord {
 }
 
 /// One row of the summary table: a group of missions (an obstacle count, or a scenario folder).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GroupSummary {
     /// Group label.
     pub group: String,
@@ -270,7 +270,7 @@ pub fn summarize_groups(missions: &[MissionRecord]) -> Vec<GroupSummary> {
 }
 
 /// Everything an evaluation run measured, as written to `results.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Policy name as given on the command line (`cnn`, `expert`, a classical policy).
     pub policy: String,
@@ -769,6 +769,60 @@ pub fn write_report(report: &EvalReport, dir: &Path) -> Result<(), EvalError> {
     std::fs::write(&md_path, markdown_report(report))
         .map_err(|source| EvalError::Write { path: md_path.clone(), source })?;
     Ok(())
+}
+
+/// Reads a `results.json` written by [`write_report`] (a file, or the folder holding it).
+pub fn load_report(path: &Path) -> Result<EvalReport, EvalError> {
+    let file = if path.is_dir() { path.join("results.json") } else { path.to_path_buf() };
+    let text = std::fs::read_to_string(&file)
+        .map_err(|source| EvalError::Read { path: file.clone(), source })?;
+    serde_json::from_str(&text).map_err(|source| EvalError::Json { path: file, source })
+}
+
+/// Draws the success of several evaluations per group as lines (`uuv-lab compare`): the
+/// x axis is the union of their group labels in first-seen order (shortened to the part after
+/// ` at ` when every label has one, e.g. the speeds of a dynamic sweep), one line per report
+/// labelled `labels[i]` (default: the report's policy).
+pub fn write_comparison_png(
+    reports: &[EvalReport],
+    labels: &[String],
+    caption: &str,
+    png: &Path,
+) -> Result<(), EvalError> {
+    let mut groups: Vec<String> = Vec::new();
+    for r in reports {
+        for g in &r.groups {
+            if !groups.contains(&g.group) {
+                groups.push(g.group.clone());
+            }
+        }
+    }
+    if groups.is_empty() {
+        return Err(EvalError::Arg("the reports hold no groups to compare".into()));
+    }
+    let short = groups.iter().all(|g| g.contains(" at "));
+    let categories: Vec<String> = groups
+        .iter()
+        .map(|g| if short { g.rsplit(" at ").next().unwrap_or(g).to_string() } else { g.clone() })
+        .collect();
+    let series: Vec<crate::figures::CategorySeries> = reports
+        .iter()
+        .enumerate()
+        .map(|(i, r)| crate::figures::CategorySeries {
+            label: labels.get(i).cloned().unwrap_or_else(|| r.policy.clone()),
+            values: groups
+                .iter()
+                .map(|g| r.groups.iter().find(|x| &x.group == g).map(|x| x.success_pct))
+                .collect(),
+        })
+        .collect();
+    let x_desc = if short {
+        format!("{} at ...", groups[0].rsplit_once(" at ").map_or("", |(a, _)| a))
+    } else {
+        "group".to_string()
+    };
+    crate::figures::category_lines_png(png, &categories, &series, caption, &x_desc, "success (%)")
+        .map_err(|e| EvalError::Figure { path: png.to_path_buf(), reason: e.to_string() })
 }
 
 #[cfg(test)]

@@ -578,6 +578,87 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
     Ok(())
 }
 
+/// One line of [`category_lines_png`]: a value per category (`None`: not measured there).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CategorySeries {
+    /// Legend label.
+    pub label: String,
+    /// One value per category.
+    pub values: Vec<Option<f64>>,
+}
+
+/// Lines with markers over named categories (e.g. success per obstacle speed for several
+/// policies), y from 0 to 105 % of the largest value (at least 100), legend middle left.
+pub fn category_lines_png(
+    path: &Path,
+    categories: &[String],
+    series: &[CategorySeries],
+    caption: &str,
+    x_desc: &str,
+    y_desc: &str,
+) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let n = categories.len().max(1);
+    let ymax =
+        series.iter().flat_map(|s| s.values.iter().flatten()).copied().fold(100.0f64, f64::max)
+            * 1.05;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, (FONT, 18))
+        .margin(14)
+        .x_label_area_size(46)
+        .y_label_area_size(60)
+        .build_cartesian_2d(-0.5..n as f64 - 0.5, 0.0..ymax)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < categories.len() {
+                categories[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style((FONT, 13))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(draw_err)?;
+    for (k, s) in series.iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        let pts: Vec<(f64, f64)> =
+            s.values.iter().enumerate().filter_map(|(i, v)| v.map(|v| (i as f64, v))).collect();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
+            .map_err(draw_err)?
+            .label(s.label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+            .map_err(draw_err)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 12))
+        .position(SeriesLabelPosition::MiddleLeft)
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(())
+}
+
 /// One panel of [`tracks_grid_png`]: a map with one track.
 #[derive(Debug, Clone)]
 pub struct TrackPanel {

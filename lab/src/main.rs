@@ -32,6 +32,8 @@ enum Command {
     Train(commands::train::Args),
     /// Evaluate a policy on random maps or a folder of scenarios (the paper's Table 1).
     Eval(commands::eval::Args),
+    /// Draw the success per group of several evaluations as one figure.
+    Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
     Plot(commands::plot::Args),
 }
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::Dataset(a) => commands::dataset::run(a),
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
     };
     match result {

@@ -176,6 +176,59 @@ fn dynamic_statistical_run_moves_obstacles_and_takes_the_seed_range() {
 }
 
 #[test]
+fn compare_draws_several_evaluations_and_rejects_bad_input() {
+    let (a, b) = (out_dir("cmp_a"), out_dir("cmp_b"));
+    for (dir, policy) in [(&a, "straight"), (&b, "gap")] {
+        let out = run(&[
+            "eval",
+            "--obstacles",
+            "30",
+            "--moving",
+            "10",
+            "--moving-speed-mps",
+            "0,2",
+            "--maps",
+            "2",
+            "--policy",
+            policy,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let png = out_dir("cmp_png").with_extension("png");
+    let results = format!("{},{}", a.display(), b.join("results.json").display());
+    let out =
+        run(&["compare", "--results", &results, "--labels", "s,g", "--png", png.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // Both runs, both speed groups, the numbers of their results.json.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("results.json")).unwrap()).unwrap();
+    let g1 = &json["groups"][1];
+    assert!(g1["group"].as_str().unwrap().ends_with("at 2.00 m/s"), "{g1}");
+    let cell =
+        format!("{}: {:.1} %", g1["group"].as_str().unwrap(), g1["success_pct"].as_f64().unwrap());
+    assert!(
+        stdout.contains("s: ") && stdout.contains(&format!("g: ")) && stdout.contains(&cell),
+        "{stdout}"
+    );
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    let e = fails(&run(&[
+        "compare",
+        "--results",
+        &results,
+        "--labels",
+        "one",
+        "--png",
+        png.to_str().unwrap(),
+    ]));
+    assert!(e.contains("--labels"), "{e}");
+    let e = fails(&run(&["compare", "--results", "no/such/run", "--png", png.to_str().unwrap()]));
+    assert!(e.contains("no/such/run"), "{e}");
+}
+
+#[test]
 fn bad_input_fails_cleanly_naming_the_culprit() {
     let d = out_dir("bad");
     let d = d.to_str().unwrap();

@@ -1,23 +1,28 @@
-//! The CNN engine: network configuration, parameter layout, the forward and backward kernels.
+//! The CNN engine: network configuration, parameter layout, the forward and backward passes.
 //!
 //! # Data layout
 //! The public (file) convention is PyTorch's: the grid input is NCHW `[N, 1, H, W]` with
 //! `H` = 80 beams (port-most first) and `W` = T = 10 scans (oldest first), so sample `s` beam
-//! `h` scan `t` is `grid[s * H * W + h * W + t]`. Internally activations are *channels-last*
-//! (`[sample][row][col][channel]`), which makes a convolution one GEMM over an im2col matrix
-//! whose columns are pixels and where every 3x3 tap of a pixel is one contiguous copy of
-//! `C_in` floats. The flatten before the first dense layer is done in PyTorch's C, H, W
-//! order, so the dense weights are exactly PyTorch's `fc1.weight`.
+//! `h` scan `t` is `grid[s * H * W + h * W + t]`. Internally conv activations are
+//! zero-padded, *x-major*, channels-last images (`[sample][scan + 1][beam + 1][channel]`):
+//! the three vertical taps of a pixel are contiguous, so a 3x3 convolution is a direct kernel
+//! over the image (the private `kernels` module: AVX-512 or AVX2 chosen at run time, portable
+//! fallback), without an im2col matrix. The flatten before the first
+//! dense layer is done in PyTorch's C, H, W order, so the dense weights are exactly
+//! PyTorch's `fc1.weight`.
 //!
-//! Internal conv weights are stored `[out][tap][in]` (tap = kh * 3 + kw), a permutation of
-//! PyTorch's `[out][in][kh][kw]`; [`crate::model`] converts when reading or writing a file.
+//! Conv weights are stored `[out][tap][in]` (tap = kh * 3 + kw), a permutation of PyTorch's
+//! `[out][in][kh][kw]`; [`crate::model`] converts when reading or writing a file. The
+//! workspace repacks them into the kernels' layouts whenever a pass gets parameters that
+//! differ from those of its last pack.
 //! All parameters live in one flat `Vec<f32>` whose layout is described by [`Network`], so
 //! the optimiser, gradient sums and checkpoints are loops over one slice.
 //!
 //! # Why this shape
-//! Convolutions run on small groups of samples so each im2col matrix stays in L2; the dense
-//! layers run over a whole chunk of samples as one GEMM, which reads the (largest) dense
-//! weight matrix once per chunk instead of once per sample (see `shared/MEASURED.md`).
+//! Convolutions run one sample at a time through all layers, so a sample's activations stay
+//! in L1/L2 and the kernels keep their output tiles in registers; the dense layers run over
+//! a whole chunk of samples as one GEMM (faer), which reads the (largest) dense weight
+//! matrix once per chunk instead of once per sample (see `shared/MEASURED.md`).
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -25,12 +30,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::Normalization;
 
+mod kernels;
+
 /// Number of input channels of the grid (one: the range).
 pub const INPUT_CHANNELS: usize = 1;
-
-/// Pixels (GEMM columns) a convolution group aims for: small layers process several samples
-/// per GEMM so the matrix product is not dominated by its edges.
-const TARGET_GEMM_COLUMNS: usize = 400;
 
 /// Default number of samples per chunk of the batched paths.
 pub const DEFAULT_CHUNK: usize = 32;
@@ -193,12 +196,10 @@ pub struct ConvShape {
     pub w_off: usize,
     /// Offset of the bias `[cout]`.
     pub b_off: usize,
-    /// Samples per GEMM group.
-    group: usize,
 }
 
 impl ConvShape {
-    /// im2col rows: 9 * cin.
+    /// Weights per output channel: 9 * cin.
     pub fn k(&self) -> usize {
         9 * self.cin
     }
@@ -209,6 +210,14 @@ impl ConvShape {
     /// Pixels after pooling.
     pub fn out_pixels(&self) -> usize {
         self.ho * self.wo
+    }
+    /// Pixels of the zero-padded input image: (h + 2) * (w + 2).
+    fn in_image(&self) -> usize {
+        (self.h + 2) * (self.w + 2)
+    }
+    /// Pixels of the zero-padded (pooled) output image: (ho + 2) * (wo + 2).
+    fn out_image(&self) -> usize {
+        (self.ho + 2) * (self.wo + 2)
     }
 }
 
@@ -285,8 +294,7 @@ impl Network {
             off += cout * 9 * cin;
             let b_off = off;
             off += cout;
-            let group = TARGET_GEMM_COLUMNS.div_ceil(h * w).max(1);
-            conv.push(ConvShape { cin, cout, h, w, ho, wo, pool: spec.pool, w_off, b_off, group });
+            conv.push(ConvShape { cin, cout, h, w, ho, wo, pool: spec.pool, w_off, b_off });
             (h, w, cin) = (ho, wo, cout);
         }
         let flatten_len = h * w * cin;
@@ -320,10 +328,6 @@ impl Network {
     pub fn flatten_len(&self) -> usize {
         self.flatten_len
     }
-    /// Samples that run through all conv layers together (the largest GEMM group).
-    fn super_group(&self) -> usize {
-        self.conv.iter().map(|l| l.group).max().unwrap_or(1)
-    }
     /// Number of f32 parameters.
     pub fn param_count(&self) -> usize {
         self.param_count
@@ -350,8 +354,8 @@ impl Network {
     }
 
     /// Floating-point operations of one sample's training step: forward, the weight-gradient
-    /// products (as many as the forward), the input-gradient products (all but the first
-    /// conv layer) and the im2col-recomputing backward (no extra products).
+    /// products (as many as the forward) and the input-gradient products (all but the first
+    /// conv layer).
     pub fn train_flops(&self) -> u64 {
         let first = &self.conv[0];
         3 * self.forward_flops() - (2 * first.pixels() * first.k() * first.cout) as u64
@@ -509,19 +513,72 @@ fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Which convolution kernels a [`Workspace`] runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum KernelChoice {
+    /// Per layer, the fastest kernels this CPU has (detected at run time): AVX-512, else
+    /// AVX2 + FMA, for 1, 8, 16, 32 or 64 input channels and 8, 16, 32 or 64 output channels
+    /// (AVX2: up to 32), the portable ones otherwise.
+    #[default]
+    Auto,
+    /// AVX2 + FMA kernels at most, even on a CPU with AVX-512 (what a CPU without AVX-512
+    /// runs, about half as fast); for tests and comparisons.
+    Avx2,
+    /// The portable kernels only, whatever the CPU (what a CPU without AVX2 runs, several
+    /// times slower); for tests and comparisons.
+    Portable,
+}
+
+/// The kernels of one conv layer, chosen when the workspace is made.
+#[derive(Clone, Copy, Debug)]
+struct LayerKernels {
+    /// Forward, `cin -> cout`, with bias and ReLU.
+    fwd: kernels::FwdSel,
+    /// Input gradient: the forward-style kernel `cout -> cin` on the padded output gradient.
+    dx: kernels::FwdSel,
+    /// Weight gradient.
+    dw: kernels::DwSel,
+}
+
 /// Buffers of one thread for chunks of up to `capacity` samples. Every buffer is allocated
 /// here; forward and backward allocate nothing.
+///
+/// Conv activations are padded, x-major images (see the module docs): sample `s` of a layer
+/// whose output is `ho x wo x c` occupies `(wo + 2) * (ho + 2) * c` floats with a zero border
+/// that is written once, here, and never again.
 #[derive(Debug)]
 pub struct Workspace {
     capacity: usize,
-    /// Normalised grid, channels-last (`[s][h][w]`, one channel).
+    /// Kernels per conv layer.
+    kernels: Vec<LayerKernels>,
+    /// Normalised grids as padded images (one channel), then slack.
     x0: Vec<f32>,
-    /// Per conv layer: ReLU output before pooling, only for pooled layers.
+    /// Per conv layer: one sample's ReLU output before pooling, `[x][y][c]` (pooled layers
+    /// only; scratch).
     conv_r: Vec<Vec<f32>>,
-    /// Per conv layer: output after ReLU and pooling, channels-last.
+    /// Per conv layer: which element of its window each pooled output came from, `[s][xo][yo][c]`
+    /// (pooled layers only): the backward routes the gradient there.
+    conv_argmax: Vec<Vec<u8>>,
+    /// Per conv layer: output after ReLU and pooling, padded images, then slack.
     conv_a: Vec<Vec<f32>>,
-    /// im2col matrix (reused as dcol in backward).
-    col: Vec<f32>,
+    /// Per conv layer: weights packed for the forward kernel, `[kw][kh][cin][cout]`, then
+    /// the bias.
+    w_fwd: Vec<Vec<f32>>,
+    /// Per conv layer: flipped weights of the input gradient, `[kw][kh][cout][cin]`.
+    w_dx: Vec<Vec<f32>>,
+    /// The conv parameters (all layers) `w_fwd` was packed from, if packed: the pack is
+    /// skipped while the parameters keep the same bits (the runtime's batch-1 calls, the
+    /// chunks of one training step).
+    w_fwd_from: PackedFrom,
+    /// The same for `w_dx`.
+    w_dx_from: PackedFrom,
+    /// Backward: per conv layer, the chunk's weight gradient, `[kw][kh][cin][cout]`.
+    conv_dw: Vec<Vec<f32>>,
+    /// Backward: per conv layer, one sample's pre-activation gradient as a padded image, then
+    /// slack.
+    conv_dz: Vec<Vec<f32>>,
+    /// Backward: per conv layer, one sample's gradient w.r.t. the (pooled) output, `[x][y][c]`.
+    conv_da: Vec<Vec<f32>>,
     /// Dense input: flattened features (C, H, W order) + normalised side, column per sample.
     dense_in: Vec<f32>,
     /// Per dense layer: post-activation output (post-dropout for hidden layers).
@@ -530,48 +587,71 @@ pub struct Workspace {
     dense_dz: Vec<Vec<f32>>,
     /// Backward: gradient w.r.t. the dense input.
     dense_dx: Vec<f32>,
-    /// Backward: per conv layer, gradient w.r.t. its (pooled) output.
-    conv_da: Vec<Vec<f32>>,
-    /// Backward: gradient w.r.t. one group's pre-activation.
-    dz: Vec<f32>,
 }
 
 impl Workspace {
-    /// Buffers for `net` and chunks of up to `capacity` samples (1 for the runtime path).
-    /// Runs one warm-up forward pass so faer's per-thread packing memory is reserved now.
+    /// Buffers for `net` and chunks of up to `capacity` samples (1 for the runtime path), with
+    /// the fastest kernels of this CPU ([`KernelChoice::Auto`]). Runs one warm-up forward pass
+    /// so faer's per-thread packing memory is reserved now.
     pub fn new(net: &Network, capacity: usize) -> Self {
+        Self::with_kernels(net, capacity, KernelChoice::Auto)
+    }
+
+    /// [`Workspace::new`] with an explicit kernel choice.
+    pub fn with_kernels(net: &Network, capacity: usize, choice: KernelChoice) -> Self {
+        let isa = match choice {
+            KernelChoice::Auto => kernels::Isa::Best,
+            KernelChoice::Avx2 => kernels::Isa::Avx2,
+            KernelChoice::Portable => kernels::Isa::Portable,
+        };
         let capacity = capacity.max(1);
         let n = capacity;
-        let mut col = 0;
-        let mut conv_r = Vec::new();
-        let mut conv_a = Vec::new();
-        let mut conv_da = Vec::new();
-        let mut dz = 0;
+        let slack = kernels::SLACK_PIXELS;
+        let mut ks = Vec::new();
+        let (mut conv_r, mut conv_a, mut w_fwd, mut w_dx) = (vec![], vec![], vec![], vec![]);
+        let mut conv_argmax = vec![];
+        let (mut conv_dw, mut conv_dz, mut conv_da) = (vec![], vec![], vec![]);
         for l in &net.conv {
-            let g = l.group.min(n);
-            col = col.max(l.k() * g * l.pixels());
-            dz = dz.max(g * l.pixels() * l.cout);
-            conv_r.push(if l.pool == Pool::None {
-                Vec::new()
+            let fwd = kernels::select_fwd(l.cin, l.cout, isa);
+            let dx = kernels::select_fwd(l.cout, l.cin, isa);
+            let dw = kernels::select_dw(l.cin, l.cout, isa);
+            ks.push(LayerKernels { fwd, dx, dw });
+            let wlen = l.cout * l.k();
+            let pooled = l.pool != Pool::None;
+            conv_r.push(if pooled { vec![0.0; l.pixels() * l.cout] } else { Vec::new() });
+            conv_argmax.push(if pooled {
+                vec![0; n * l.out_pixels() * l.cout]
             } else {
-                vec![0.0; n * l.pixels() * l.cout]
+                Vec::new()
             });
-            conv_a.push(vec![0.0; n * l.out_pixels() * l.cout]);
-            conv_da.push(vec![0.0; n * l.out_pixels() * l.cout]);
+            conv_a.push(vec![0.0; (n * l.out_image() + slack) * l.cout]);
+            w_fwd.push(vec![0.0; fwd.layout.len(l.cin, l.cout) + l.cout]);
+            w_dx.push(vec![0.0; dx.layout.len(l.cout, l.cin)]);
+            conv_dw.push(vec![0.0; wlen]);
+            conv_dz.push(vec![0.0; (l.in_image() + slack) * l.cout]);
+            conv_da.push(vec![0.0; l.out_pixels() * l.cout]);
         }
         let din0 = net.dense[0].din;
+        let last = net.conv.last().expect("validated: >= 1 conv layer");
+        let conv_len = last.b_off + last.cout;
         let mut ws = Self {
             capacity,
-            x0: vec![0.0; n * net.grid_len()],
+            kernels: ks,
+            x0: vec![0.0; n * net.conv[0].in_image() + slack],
             conv_r,
+            conv_argmax,
             conv_a,
-            col: vec![0.0; col],
+            w_fwd,
+            w_dx,
+            w_fwd_from: PackedFrom::new(conv_len),
+            w_dx_from: PackedFrom::new(conv_len),
+            conv_dw,
+            conv_dz,
+            conv_da,
             dense_in: vec![0.0; n * din0],
             dense_out: net.dense.iter().map(|l| vec![0.0; n * l.dout]).collect(),
             dense_dz: net.dense.iter().map(|l| vec![0.0; n * l.dout]).collect(),
             dense_dx: vec![0.0; n * din0],
-            conv_da,
-            dz: vec![0.0; dz],
         };
         // Warm-up on zeros (values irrelevant).
         let params = vec![0.0; net.param_count];
@@ -587,6 +667,21 @@ impl Workspace {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
+
+    /// Which kernels each conv layer runs (forward, input gradient, weight gradient), e.g.
+    /// `conv1 avx512-paired/-/avx512; conv2 avx512/avx512-paired/avx512; ...` (the first
+    /// layer needs no input gradient). Allocates; for logs and benchmarks.
+    pub fn kernel_summary(&self) -> String {
+        self.kernels
+            .iter()
+            .enumerate()
+            .map(|(i, k)| {
+                let dx = if i == 0 { "-" } else { k.dx.name };
+                format!("conv{} {}/{dx}/{}", i + 1, k.fwd.name, k.dw.name)
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
+    }
 }
 
 /// Column-major view helper.
@@ -599,394 +694,411 @@ fn cm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_column_major_slice_mut(&mut s[..rows * cols], rows, cols)
 }
 
-/// Copies `N` floats (compile-time length: inlined vector moves instead of a `memcpy` call).
-#[inline(always)]
-fn copy_n<const N: usize>(d: &mut [f32], s: &[f32]) {
-    let d: &mut [f32; N] = (&mut d[..N]).try_into().expect("length N");
-    let s: &[f32; N] = s[..N].try_into().expect("length N");
-    *d = *s;
-}
-
-/// Adds `N` floats of `s` into `d`.
-#[inline(always)]
-fn add_n<const N: usize>(d: &mut [f32], s: &[f32]) {
-    let d: &mut [f32; N] = (&mut d[..N]).try_into().expect("length N");
-    let s: &[f32; N] = s[..N].try_into().expect("length N");
-    for i in 0..N {
-        d[i] += s[i];
-    }
-}
-
-#[inline(always)]
-fn copy_dyn(d: &mut [f32], s: &[f32], len: usize) {
-    d[..len].copy_from_slice(&s[..len]);
-}
-
-#[inline(always)]
-fn add_dyn(d: &mut [f32], s: &[f32], len: usize) {
-    for (a, b) in d[..len].iter_mut().zip(&s[..len]) {
-        *a += b;
-    }
-}
-
-/// im2col for `n` samples of a channels-last `[s][h][w][cin]` activation: column
-/// `(s, y, x)` holds the 3x3 neighbourhood, row `tap * cin + c` with `tap = dy * 3 + dx`,
-/// zeros outside the image (same padding). Specialised for the usual channel counts so the
-/// per-tap copies are inlined.
-#[inline(never)]
-fn im2col(a: &[f32], n: usize, h: usize, w: usize, cin: usize, col: &mut [f32]) {
-    macro_rules! go {
-        ($c:literal) => {
-            im2col_impl(a, n, h, w, $c, col, copy_n::<{ 3 * $c }>, copy_n::<$c>)
-        };
-    }
-    match cin {
-        1 => go!(1),
-        4 => go!(4),
-        8 => go!(8),
-        16 => go!(16),
-        32 => go!(32),
-        64 => go!(64),
-        _ => im2col_impl(
-            a,
-            n,
-            h,
-            w,
-            cin,
-            col,
-            |d, s| copy_dyn(d, s, 3 * cin),
-            |d, s| copy_dyn(d, s, cin),
-        ),
-    }
-}
-
-#[inline(always)]
-fn im2col_impl(
-    a: &[f32],
-    n: usize,
-    h: usize,
-    w: usize,
-    cin: usize,
-    col: &mut [f32],
-    copy_row: impl Fn(&mut [f32], &[f32]),
-    copy_px: impl Fn(&mut [f32], &[f32]),
-) {
-    let k = 9 * cin;
-    let row = 3 * cin;
-    for s in 0..n {
-        let img = &a[s * h * w * cin..(s + 1) * h * w * cin];
-        for y in 0..h {
-            for x in 0..w {
-                let dst = &mut col[((s * h + y) * w + x) * k..][..k];
-                for dy in 0..3 {
-                    let d = &mut dst[dy * row..(dy + 1) * row];
-                    let sy = y + dy;
-                    if sy == 0 || sy > h {
-                        d.fill(0.0);
-                        continue;
-                    }
-                    let sy = sy - 1;
-                    if x >= 1 && x + 1 < w {
-                        copy_row(d, &img[(sy * w + x - 1) * cin..]);
-                    } else {
-                        for dx in 0..3 {
-                            let sx = x + dx;
-                            let dd = &mut d[dx * cin..(dx + 1) * cin];
-                            if sx == 0 || sx > w {
-                                dd.fill(0.0);
-                            } else {
-                                copy_px(dd, &img[(sy * w + sx - 1) * cin..]);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Adjoint of [`im2col`]: scatter-adds the columns back into `da` (`[s][h][w][cin]`).
-#[inline(never)]
-fn col2im_add(col: &[f32], n: usize, h: usize, w: usize, cin: usize, da: &mut [f32]) {
-    macro_rules! go {
-        ($c:literal) => {
-            col2im_impl(col, n, h, w, $c, da, add_n::<{ 3 * $c }>, add_n::<$c>)
-        };
-    }
-    match cin {
-        1 => go!(1),
-        4 => go!(4),
-        8 => go!(8),
-        16 => go!(16),
-        32 => go!(32),
-        64 => go!(64),
-        _ => col2im_impl(
-            col,
-            n,
-            h,
-            w,
-            cin,
-            da,
-            |d, s| add_dyn(d, s, 3 * cin),
-            |d, s| add_dyn(d, s, cin),
-        ),
-    }
-}
-
-#[inline(always)]
-fn col2im_impl(
-    col: &[f32],
-    n: usize,
-    h: usize,
-    w: usize,
-    cin: usize,
-    da: &mut [f32],
-    add_row: impl Fn(&mut [f32], &[f32]),
-    add_px: impl Fn(&mut [f32], &[f32]),
-) {
-    let k = 9 * cin;
-    let row = 3 * cin;
-    for s in 0..n {
-        let img = &mut da[s * h * w * cin..(s + 1) * h * w * cin];
-        for y in 0..h {
-            for x in 0..w {
-                let src = &col[((s * h + y) * w + x) * k..][..k];
-                for dy in 0..3 {
-                    let sy = y + dy;
-                    if sy == 0 || sy > h {
-                        continue;
-                    }
-                    let sy = sy - 1;
-                    let srow = &src[dy * row..(dy + 1) * row];
-                    if x >= 1 && x + 1 < w {
-                        add_row(&mut img[(sy * w + x - 1) * cin..], srow);
-                    } else {
-                        for dx in 0..3 {
-                            let sx = x + dx;
-                            if sx == 0 || sx > w {
-                                continue;
-                            }
-                            add_px(&mut img[(sy * w + sx - 1) * cin..], &srow[dx * cin..]);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// In place `z = relu(z + b)` over `pixels` channels-last pixels.
+/// Runs a forward-style kernel after checking its arguments.
 #[inline]
-fn bias_relu(z: &mut [f32], b: &[f32], pixels: usize) {
-    let c = b.len();
-    for px in z[..pixels * c].chunks_exact_mut(c) {
-        for (v, &bb) in px.iter_mut().zip(b) {
-            *v = (*v + bb).max(0.0);
-        }
+fn run_fwd(k: kernels::FwdSel, mut a: kernels::FwdArgs<'_>) {
+    kernels::check_fwd(&a, k.layout, k.pools_2x1);
+    // SAFETY: `k` comes from `LayerKernels`, i.e. from `select_fwd` (which checked the CPU
+    // features it needs and matched its channel counts to this layer's) or is the portable
+    // kernel; `check_fwd` just checked every slice it touches for its weight layout.
+    unsafe { (k.kernel)(&mut a) }
+}
+
+/// Runs a weight-gradient kernel after checking its arguments.
+#[inline]
+fn run_dw(k: kernels::DwSel, mut a: kernels::DwArgs<'_>) {
+    kernels::check_dw(&a);
+    // SAFETY: as in `run_fwd`, with `select_dw` and `check_dw`.
+    unsafe { (k.kernel)(&mut a) }
+}
+
+/// The conv layers' parameters (weights and biases of every layer, contiguous at the start
+/// of the parameter vector).
+fn conv_params<'p>(net: &Network, params: &'p [f32]) -> &'p [f32] {
+    let last = net.conv.last().expect("validated: >= 1 conv layer");
+    &params[..last.b_off + last.cout]
+}
+
+/// A copy of the parameters a packed weight buffer was made from.
+#[derive(Debug)]
+struct PackedFrom {
+    params: Vec<f32>,
+    valid: bool,
+}
+
+impl PackedFrom {
+    fn new(len: usize) -> Self {
+        Self { params: vec![0.0; len], valid: false }
+    }
+
+    /// Whether the pack was made from exactly the bits of `now` (no early exit: vectorises).
+    fn is(&self, now: &[f32]) -> bool {
+        self.valid
+            && self.params.len() == now.len()
+            && self
+                .params
+                .iter()
+                .zip(now)
+                .fold(0u32, |acc, (a, b)| acc | (a.to_bits() ^ b.to_bits()))
+                == 0
+    }
+
+    /// Records that the pack was made from `now`.
+    fn set(&mut self, now: &[f32]) {
+        self.params.copy_from_slice(now);
+        self.valid = true;
     }
 }
 
-/// Fused bias + ReLU + max pool for `n` samples: `r = relu(z + b)` in place, `a = pool(r)`.
-#[inline(never)]
-fn bias_relu_pool(r: &mut [f32], b: &[f32], l: &ConvShape, n: usize, a: &mut [f32]) {
-    let c = l.cout;
-    let (ph, pw) = l.pool.window();
-    bias_relu(r, b, n * l.pixels());
-    for s in 0..n {
-        let rs = &r[s * l.pixels() * c..(s + 1) * l.pixels() * c];
-        let as_ = &mut a[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
-        for oy in 0..l.ho {
-            for ox in 0..l.wo {
-                let q = (oy * l.wo + ox) * c;
-                let dst = &mut as_[q..q + c];
-                let p0 = ((oy * ph) * l.w + ox * pw) * c;
-                let p1 = p0 + l.w * c; // next row (beam)
-                let (r0, r1) = (&rs[p0..p0 + c], &rs[p1..p1 + c]);
-                if pw == 2 {
-                    let (r2, r3) = (&rs[p0 + c..p0 + 2 * c], &rs[p1 + c..p1 + 2 * c]);
-                    for k in 0..c {
-                        dst[k] = r0[k].max(r2[k]).max(r1[k].max(r3[k]));
-                    }
-                } else {
-                    for k in 0..c {
-                        dst[k] = r0[k].max(r1[k]);
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Backward of pool + ReLU for `n` samples: routes `da` to the first maximum of each window
-/// (window order: (0,0), (0,1), (1,0), (1,1)); nothing where the output is 0 (the ReLU's
-/// subgradient at 0 is 0).
-#[inline(never)]
-fn pool_relu_backward(r: &[f32], a: &[f32], da: &[f32], l: &ConvShape, n: usize, dz: &mut [f32]) {
-    let c = l.cout;
-    let (ph, pw) = l.pool.window();
-    if l.pool == Pool::None {
-        for ((d, &g), &v) in dz[..n * l.pixels() * c].iter_mut().zip(da).zip(a) {
-            *d = if v > 0.0 { g } else { 0.0 };
-        }
+/// Packs every conv layer's weights `[out][kh][kw][in]` into its forward kernel's layout
+/// (`[kw][kh][in][out]` for most), followed by the bias; nothing to do if `params` are
+/// those of the last pack.
+fn pack_forward_weights(net: &Network, params: &[f32], ws: &mut Workspace) {
+    let now = conv_params(net, params);
+    if ws.w_fwd_from.is(now) {
         return;
     }
-    if l.ho * ph != l.h || l.wo * pw != l.w {
-        dz[..n * l.pixels() * c].fill(0.0); // floor: uncovered rows/columns get no gradient
+    for ((l, dst), k) in net.conv.iter().zip(&mut ws.w_fwd).zip(&ws.kernels) {
+        let (ci, co) = (l.cin, l.cout);
+        let src = &params[l.w_off..l.w_off + co * l.k()];
+        let len = k.fwd.layout.len(ci, co);
+        k.fwd.layout.pack_forward(src, ci, co, &mut dst[..len]);
+        dst[len..len + co].copy_from_slice(&params[l.b_off..l.b_off + co]);
     }
-    // Branch-free (bit masks): which window element is the maximum is data-dependent and
-    // unpredictable, and a branch per element cost more than the whole layer's GEMM.
-    #[inline(always)]
-    fn route(m: f32, v: f32, g: &mut u32) -> f32 {
-        let mask = 0u32.wrapping_sub((v == m) as u32);
-        let out = f32::from_bits(*g & mask);
-        *g &= !mask;
-        out
+    ws.w_fwd_from.set(now);
+}
+
+/// Packs every conv layer but the first for its input-gradient kernel: the forward-style
+/// convolution `cout -> cin` with flipped taps, weight `(kw, kh, o, c) = w[o][2 - kh][2 - kw][c]`;
+/// nothing to do if `params` are those of the last pack.
+fn pack_dx_weights(net: &Network, params: &[f32], ws: &mut Workspace) {
+    let now = conv_params(net, params);
+    if ws.w_dx_from.is(now) {
+        return;
     }
+    for ((l, dst), k) in net.conv.iter().zip(&mut ws.w_dx).zip(&ws.kernels).skip(1) {
+        let (ci, co) = (l.cin, l.cout);
+        let src = &params[l.w_off..l.w_off + co * l.k()];
+        k.dx.layout.pack_input_grad(src, ci, co, dst);
+    }
+    ws.w_dx_from.set(now);
+}
+
+/// The convolution part of [`forward`]: normalises the `n <= ws.capacity()` grids (NCHW
+/// `[n, 1, H, W]`, raw), runs every conv layer (bias, ReLU and pooling included) one sample
+/// at a time through all layers, and writes the flattened features (PyTorch's C, H, W
+/// order) into the workspace's dense input. Runs on the calling thread, allocates nothing.
+pub fn conv_forward(
+    net: &Network,
+    params: &[f32],
+    scaling: &InputScaling,
+    grid: &[f32],
+    n: usize,
+    ws: &mut Workspace,
+) {
+    conv_forward_impl(net, params, scaling, grid, n, ws, true);
+}
+
+/// [`conv_forward`]; `keep`: every sample's activations stay in the workspace for
+/// [`backward`], otherwise they all go through the first sample's slot (inference: the
+/// activations stay in L1/L2).
+fn conv_forward_impl(
+    net: &Network,
+    params: &[f32],
+    scaling: &InputScaling,
+    grid: &[f32],
+    n: usize,
+    ws: &mut Workspace,
+    keep: bool,
+) {
+    assert!(n <= ws.capacity, "chunk of {n} samples exceeds workspace capacity {}", ws.capacity);
+    assert!(params.len() >= net.param_count, "parameter vector too short");
+    let (h, w) = (net.config.input_height, net.config.input_width);
+    assert!(grid.len() >= n * h * w, "grid too short");
+    let first = &net.conv[0];
+    let last = net.conv.last().expect("validated: >= 1 conv layer");
+    let (ho, wo, c) = (last.ho, last.wo, last.cout);
+    let din0 = net.dense[0].din;
+    pack_forward_weights(net, params, ws);
+    for s in 0..n {
+        let slot = if keep { s } else { 0 };
+        // Normalised grid into a padded x-major image: x0[(x + 1) * (h + 2) + y + 1] = grid[y][x].
+        let src = &grid[s * h * w..(s + 1) * h * w];
+        let img = &mut ws.x0[slot * first.in_image()..(slot + 1) * first.in_image()];
+        for x in 0..w {
+            let col = &mut img[(x + 1) * (h + 2) + 1..][..h];
+            for (d, &v) in col.iter_mut().zip(src[x..].iter().step_by(w)) {
+                *d = (v - scaling.grid_offset) * scaling.grid_scale;
+            }
+        }
+        for li in 0..net.conv.len() {
+            conv_layer_forward(net, li, slot..slot + 1, ws);
+        }
+        // Flatten (C, H, W order).
+        let dst = &mut ws.dense_in[s * din0..s * din0 + net.flatten_len];
+        let a = &ws.conv_a[net.conv.len() - 1];
+        let img = &a[slot * last.out_image() * c..(slot + 1) * last.out_image() * c];
+        for x in 0..wo {
+            for y in 0..ho {
+                let px = &img[((x + 1) * (ho + 2) + y + 1) * c..][..c];
+                for (d, &v) in dst[y * wo + x..].iter_mut().step_by(ho * wo).zip(px) {
+                    *d = v;
+                }
+            }
+        }
+    }
+}
+
+/// Runs conv layer `li` (convolution, bias, ReLU, pooling) on the workspace's samples
+/// `samples`, reading the layer's input from the workspace (the normalised grid or the
+/// previous layer's output, as left by [`conv_forward`]) and using the weights packed by the
+/// last [`conv_forward`] on this workspace. [`conv_forward`] calls it for every sample and
+/// layer; on its own it times one layer. Allocates nothing.
+pub fn conv_layer_forward(
+    net: &Network,
+    li: usize,
+    samples: std::ops::Range<usize>,
+    ws: &mut Workspace,
+) {
+    assert!(li < net.conv.len(), "no conv layer {li}");
+    assert!(samples.end <= ws.capacity, "samples beyond the workspace capacity");
+    let l = &net.conv[li];
+    let (ci, co) = (l.cin, l.cout);
+    let k = ws.kernels[li].fwd;
+    let (prev, rest) = ws.conv_a.split_at_mut(li);
+    let input: &[f32] = if li == 0 { &ws.x0 } else { &prev[li - 1] };
+    let out_a = &mut rest[0];
+    let wf = &ws.w_fwd[li];
+    let (weights, bias) = wf.split_at(k.layout.len(ci, co));
+    for s in samples {
+        let inp = &input[s * l.in_image() * ci..];
+        let img = &mut out_a[s * l.out_image() * co..];
+        let args = |out, offset, col_stride, pool2x1| kernels::FwdArgs {
+            input: inp,
+            weights,
+            bias: Some(bias),
+            h: l.h,
+            w: l.w,
+            ci,
+            co,
+            out,
+            offset,
+            col_stride,
+            pool2x1,
+        };
+        // Into the interior of the padded output image, `[x + 1][y + 1]`.
+        let (interior, col) = ((l.ho + 3) * co, (l.ho + 2) * co);
+        if l.pool == Pool::None {
+            run_fwd(k, args(img, interior, col, None));
+        } else {
+            let arg = &mut ws.conv_argmax[li][s * l.out_pixels() * co..][..l.out_pixels() * co];
+            if l.pool == Pool::P2x1 && k.pools_2x1 {
+                run_fwd(k, args(img, interior, col, Some(arg)));
+            } else {
+                let r = &mut ws.conv_r[li];
+                run_fwd(k, args(r, 0, l.h * co, None));
+                max_pool(r, l, img, arg);
+            }
+        }
+    }
+}
+
+/// `fn $name(args)` that runs `$imp(args)` compiled for AVX-512 when the CPU has it (so its
+/// elementwise loops vectorise over 16 lanes), as baseline code otherwise.
+macro_rules! multiversion {
+    ($(#[$doc:meta])* fn $name:ident = $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        $(#[$doc])*
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                fn avx512($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                if kernels::simd_elementwise() {
+                    // SAFETY: the CPU has every feature `avx512` is compiled with.
+                    return unsafe { avx512($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
+multiversion! {
+    /// Max pooling of one ReLU output `r` (`[x][y][c]`) into the interior of the padded
+    /// image `a`, with the window position of each maximum into `arg` (`[xo][yo][c]`).
+    fn max_pool = max_pool_by_channels(r: &[f32], l: &ConvShape, a: &mut [f32], arg: &mut [u8])
+}
+
+multiversion! {
+    /// Backward of ReLU + pooling for one sample, see [`pool_relu_backward_impl`].
+    fn pool_relu_backward = pool_relu_backward_by_channels(
+        arg: &[u8],
+        a: &[f32],
+        da: &[f32],
+        l: &ConvShape,
+        dz: &mut [f32],
+        gb: &mut [f32],
+    )
+}
+
+/// Calls `$f::<C>($args)` with the channel count `$c` as a constant for the usual counts
+/// (so the per-pixel loops are straight-line vector code), `C = 0` (read `l.cout`) otherwise.
+macro_rules! by_channels {
+    ($c:expr, $f:ident($($arg:expr),*)) => {
+        match $c {
+            8 => $f::<8>($($arg),*),
+            16 => $f::<16>($($arg),*),
+            32 => $f::<32>($($arg),*),
+            64 => $f::<64>($($arg),*),
+            _ => $f::<0>($($arg),*),
+        }
+    };
+}
+
+#[inline(always)]
+fn max_pool_by_channels(r: &[f32], l: &ConvShape, a: &mut [f32], arg: &mut [u8]) {
+    by_channels!(l.cout, max_pool_impl(r, l, a, arg))
+}
+
+#[inline(always)]
+fn pool_relu_backward_by_channels(
+    arg: &[u8],
+    a: &[f32],
+    da: &[f32],
+    l: &ConvShape,
+    dz: &mut [f32],
+    gb: &mut [f32],
+) {
+    by_channels!(l.cout, pool_relu_backward_impl(arg, a, da, l, dz, gb))
+}
+
+/// [`max_pool`] with `C` channels (`C = 0`: `l.cout`). The window position of the first
+/// maximum, in the order beam 0 scan 0, beam 0 scan 1, beam 1 scan 0, beam 1 scan 1, is
+/// stored as 0, 1, 2, 3 (2 x 1 pooling: beam 0, beam 1 as 0, 2).
+#[inline(always)]
+fn max_pool_impl<const C: usize>(r: &[f32], l: &ConvShape, a: &mut [f32], arg: &mut [u8]) {
+    let c = if C == 0 { l.cout } else { C };
+    debug_assert_eq!(c, l.cout);
+    let (ph, pw) = l.pool.window();
+    debug_assert!(ph == 2 && (pw == 1 || pw == 2));
+    let (h, ho) = (l.h, l.ho);
+    for xo in 0..l.wo {
+        let dst = &mut a[((xo + 1) * (ho + 2) + 1) * c..][..ho * c];
+        let code = &mut arg[xo * ho * c..][..ho * c];
+        let r0 = &r[xo * pw * h * c..][..2 * ho * c];
+        if pw == 2 {
+            let r1 = &r[(xo * 2 + 1) * h * c..][..2 * ho * c];
+            let outs = dst.chunks_exact_mut(c).zip(code.chunks_exact_mut(c));
+            for ((d, q), (p0, p1)) in outs.zip(r0.chunks_exact(2 * c).zip(r1.chunks_exact(2 * c))) {
+                for k in 0..c {
+                    let (v00, v01, v10, v11) = (p0[k], p1[k], p0[c + k], p1[c + k]);
+                    let m = v00.max(v01).max(v10.max(v11));
+                    d[k] = m;
+                    let i = if v10 == m { 2 } else { 3 };
+                    let i = if v01 == m { 1 } else { i };
+                    q[k] = if v00 == m { 0 } else { i };
+                }
+            }
+        } else {
+            let outs = dst.chunks_exact_mut(c).zip(code.chunks_exact_mut(c));
+            for ((d, q), p0) in outs.zip(r0.chunks_exact(2 * c)) {
+                for k in 0..c {
+                    let (v00, v10) = (p0[k], p0[c + k]);
+                    let m = v00.max(v10);
+                    d[k] = m;
+                    q[k] = if v00 == m { 0 } else { 2 };
+                }
+            }
+        }
+    }
+}
+
+/// Backward of ReLU + pooling for one sample, `C` channels (`C = 0`: `l.cout`): from `da`
+/// (`[xo][yo][c]`, gradient w.r.t. the pooled output `a`, a padded image) and the argmax
+/// codes of [`max_pool`] (pooled layers only) into the interior of the padded
+/// pre-activation gradient `dz`, adding the bias gradient into `gb`. Pooling routes each
+/// gradient to the window's (first) maximum; nothing where the output is 0 (the ReLU's
+/// subgradient at 0 is 0); rows and columns a floor pooling leaves out get 0.
+#[inline(always)]
+fn pool_relu_backward_impl<const C: usize>(
+    arg: &[u8],
+    a: &[f32],
+    da: &[f32],
+    l: &ConvShape,
+    dz: &mut [f32],
+    gb: &mut [f32],
+) {
+    let c = if C == 0 { l.cout } else { C };
+    debug_assert_eq!(c, l.cout);
+    let (h, ho) = (l.h, l.ho);
+    let (hp, ahp) = (h + 2, ho + 2);
+    let gb = &mut gb[..c];
+    // Branch-free (bit masks): whether a unit is active, and where a window's maximum is,
+    // are data-dependent and unpredictable; a branch per element costs more than the layer's
+    // convolution.
     #[inline(always)]
     fn active(m: f32, g: f32) -> u32 {
         g.to_bits() & 0u32.wrapping_sub((m > 0.0) as u32)
     }
-    for s in 0..n {
-        let rs = &r[s * l.pixels() * c..(s + 1) * l.pixels() * c];
-        let as_ = &a[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
-        let das = &da[s * l.out_pixels() * c..(s + 1) * l.out_pixels() * c];
-        let dzs = &mut dz[s * l.pixels() * c..(s + 1) * l.pixels() * c];
-        for oy in 0..l.ho {
-            for ox in 0..l.wo {
-                let q = (oy * l.wo + ox) * c;
-                let (m, g) = (&as_[q..q + c], &das[q..q + c]);
-                let p0 = ((oy * ph) * l.w + ox * pw) * c;
-                let p1 = p0 + l.w * c;
-                let (top, bottom) = dzs.split_at_mut(p1);
-                if pw == 2 {
-                    let (d0, d2) = top[p0..p0 + 2 * c].split_at_mut(c);
-                    let (d1, d3) = bottom[..2 * c].split_at_mut(c);
-                    let (r0, r2) = (&rs[p0..p0 + c], &rs[p0 + c..p0 + 2 * c]);
-                    let (r1, r3) = (&rs[p1..p1 + c], &rs[p1 + c..p1 + 2 * c]);
-                    for k in 0..c {
-                        let mut gk = active(m[k], g[k]);
-                        d0[k] = route(m[k], r0[k], &mut gk);
-                        d2[k] = route(m[k], r2[k], &mut gk);
-                        d1[k] = route(m[k], r1[k], &mut gk);
-                        d3[k] = route(m[k], r3[k], &mut gk);
-                    }
-                } else {
-                    let (d0, d1) = (&mut top[p0..p0 + c], &mut bottom[..c]);
-                    let (r0, r1) = (&rs[p0..p0 + c], &rs[p1..p1 + c]);
-                    for k in 0..c {
-                        let mut gk = active(m[k], g[k]);
-                        d0[k] = route(m[k], r0[k], &mut gk);
-                        d1[k] = route(m[k], r1[k], &mut gk);
-                    }
+    #[inline(always)]
+    fn at(code: u8, pos: u8, g: u32) -> f32 {
+        f32::from_bits(g & 0u32.wrapping_sub((code == pos) as u32))
+    }
+    if l.pool == Pool::None {
+        for x in 0..l.w {
+            let m = &a[((x + 1) * ahp + 1) * c..][..h * c];
+            let g = &da[x * h * c..][..h * c];
+            let d = &mut dz[((x + 1) * hp + 1) * c..][..h * c];
+            for ((d, g), m) in d.chunks_exact_mut(c).zip(g.chunks_exact(c)).zip(m.chunks_exact(c)) {
+                for k in 0..c {
+                    let v = f32::from_bits(active(m[k], g[k]));
+                    d[k] = v;
+                    gb[k] += v;
                 }
             }
         }
+        return;
     }
-}
-
-/// Whether [`conv_cin1`] has a kernel for `cout` output channels on this CPU.
-fn conv_cin1_supported(cout: usize) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        matches!(cout, 8 | 16)
-            && std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = cout;
-        false
-    }
-}
-
-/// Direct 3x3 convolution of a one-channel input (the first layer), zero-padded by
-/// [`pad_cin1`], into `z` (`[s][y][x][cout]`, no bias): no im2col, a pixel's output channels
-/// accumulate in registers. Only called when [`conv_cin1_supported`] says so.
-fn conv_cin1(a: &[f32], n: usize, h: usize, w: usize, wt: &[f32], cout: usize, z: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: `conv_cin1_supported` checked at run time that this CPU has AVX2 and FMA; the
-    // callee only differs from portable code in the instructions the compiler may emit.
-    unsafe {
-        match cout {
-            8 => conv_cin1_avx2::<8>(a, n, h, w, wt, z),
-            16 => conv_cin1_avx2::<16>(a, n, h, w, wt, z),
-            _ => unreachable!("conv_cin1_supported admits only 8 and 16 channels"),
+    let (_, pw) = l.pool.window();
+    // Floor pooling: the last beam row / scan column may be outside every window.
+    if h > 2 * ho {
+        for x in 0..l.w {
+            dz[((x + 1) * hp + h) * c..][..c].fill(0.0);
         }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (a, n, h, w, wt, cout, z);
-        unreachable!("conv_cin1_supported is false off x86_64");
+    if l.w > pw * l.wo {
+        dz[(l.w * hp + 1) * c..][..h * c].fill(0.0);
     }
-}
-
-/// Copies `n` one-channel `h x w` images into `pad` with a zero border of one pixel.
-fn pad_cin1(a: &[f32], n: usize, h: usize, w: usize, pad: &mut [f32]) {
-    let (hp, wp) = (h + 2, w + 2);
-    pad[..n * hp * wp].fill(0.0);
-    for s in 0..n {
-        for y in 0..h {
-            let src = &a[(s * h + y) * w..(s * h + y + 1) * w];
-            pad[(s * hp + y + 1) * wp + 1..(s * hp + y + 1) * wp + 1 + w].copy_from_slice(src);
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn conv_cin1_avx2<const C: usize>(
-    pad: &[f32],
-    n: usize,
-    h: usize,
-    w: usize,
-    wt: &[f32],
-    z: &mut [f32],
-) {
-    use std::arch::x86_64::{
-        __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps,
-        _mm256_storeu_ps,
-    };
-    const { assert!(C.is_multiple_of(8) && C <= 16) };
-    let nv = C / 8;
-    // Weights as [tap][vector of 8 output channels].
-    let mut wv = [[_mm256_setzero_ps(); 2]; 9];
-    let mut tmp = [0.0f32; 16];
-    for (tap, row) in wv.iter_mut().enumerate() {
-        for o in 0..C {
-            tmp[o] = wt[o * 9 + tap];
-        }
-        for v in 0..nv {
-            // SAFETY: `tmp` has 16 floats and 8 * v + 8 <= C <= 16.
-            row[v] = unsafe { _mm256_loadu_ps(tmp.as_ptr().add(8 * v)) };
-        }
-    }
-    let (hp, wp) = (h + 2, w + 2);
-    let img_all = &pad[..n * hp * wp];
-    let z = &mut z[..n * h * w * C];
-    for s in 0..n {
-        let img = &img_all[s * hp * wp..(s + 1) * hp * wp];
-        for y in 0..h {
-            let rows = [
-                &img[y * wp..(y + 1) * wp],
-                &img[(y + 1) * wp..(y + 2) * wp],
-                &img[(y + 2) * wp..(y + 3) * wp],
-            ];
-            let zrow = &mut z[(s * h + y) * w * C..(s * h + y + 1) * w * C];
-            for x in 0..w {
-                let mut acc: [__m256; 2] = [_mm256_setzero_ps(); 2];
-                for dy in 0..3 {
-                    let r = &rows[dy][x..x + 3];
-                    for dx in 0..3 {
-                        let xv = _mm256_set1_ps(r[dx]);
-                        for v in 0..nv {
-                            acc[v] = _mm256_fmadd_ps(xv, wv[dy * 3 + dx][v], acc[v]);
-                        }
-                    }
+    for xo in 0..l.wo {
+        let m = &a[((xo + 1) * ahp + 1) * c..][..ho * c];
+        let g = &da[xo * ho * c..][..ho * c];
+        let code = &arg[xo * ho * c..][..ho * c];
+        let x0 = xo * pw;
+        let outs = m.chunks_exact(c).zip(g.chunks_exact(c)).zip(code.chunks_exact(c));
+        if pw == 2 {
+            let (left, right) = dz[((x0 + 1) * hp + 1) * c..].split_at_mut(hp * c);
+            let (d0, d1) = (&mut left[..2 * ho * c], &mut right[..2 * ho * c]);
+            let pixels = d0.chunks_exact_mut(2 * c).zip(d1.chunks_exact_mut(2 * c));
+            for ((d0, d1), ((m, g), q)) in pixels.zip(outs) {
+                for k in 0..c {
+                    let gk = active(m[k], g[k]);
+                    gb[k] += f32::from_bits(gk);
+                    d0[k] = at(q[k], 0, gk);
+                    d1[k] = at(q[k], 1, gk);
+                    d0[c + k] = at(q[k], 2, gk);
+                    d1[c + k] = at(q[k], 3, gk);
                 }
-                let dst = &mut zrow[x * C..(x + 1) * C];
-                for v in 0..nv {
-                    // SAFETY: `dst` has C floats and 8 * v + 8 <= C.
-                    unsafe { _mm256_storeu_ps(dst.as_mut_ptr().add(8 * v), acc[v]) };
+            }
+        } else {
+            let d0 = &mut dz[((x0 + 1) * hp + 1) * c..][..2 * ho * c];
+            for (d0, ((m, g), q)) in d0.chunks_exact_mut(2 * c).zip(outs) {
+                for k in 0..c {
+                    let gk = active(m[k], g[k]);
+                    gb[k] += f32::from_bits(gk);
+                    d0[k] = at(q[k], 0, gk);
+                    d0[c + k] = at(q[k], 2, gk);
                 }
             }
         }
@@ -1007,79 +1119,30 @@ pub fn forward<'w>(
     ws: &'w mut Workspace,
     dropout: Option<DropoutCtx>,
 ) -> &'w [f32] {
-    assert!(n <= ws.capacity, "chunk of {n} samples exceeds workspace capacity {}", ws.capacity);
-    let gl = net.grid_len();
+    forward_impl(net, params, scaling, grid, side, n, ws, dropout, true)
+}
+
+/// [`forward`]; `keep`: keep every sample's conv activations for [`backward`].
+fn forward_impl<'w>(
+    net: &Network,
+    params: &[f32],
+    scaling: &InputScaling,
+    grid: &[f32],
+    side: &[f32],
+    n: usize,
+    ws: &'w mut Workspace,
+    dropout: Option<DropoutCtx>,
+    keep: bool,
+) -> &'w [f32] {
+    conv_forward_impl(net, params, scaling, grid, n, ws, keep);
+    // Side inputs after the flattened features.
     let sl = net.side_len();
-    for (d, &x) in ws.x0[..n * gl].iter_mut().zip(&grid[..n * gl]) {
-        *d = (x - scaling.grid_offset) * scaling.grid_scale;
-    }
-    // Convolutions, depth-first over super-groups of samples (all layers of a few samples
-    // while their activations are in L2), each layer in GEMM groups of `l.group` samples.
-    let sg = net.super_group();
-    let mut base = 0;
-    while base < n {
-        let end = (base + sg).min(n);
-        for (li, l) in net.conv.iter().enumerate() {
-            let (prev, rest) = ws.conv_a.split_at_mut(li);
-            let input: &[f32] = if li == 0 { &ws.x0 } else { &prev[li - 1] };
-            let out = &mut rest[0];
-            let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
-            let b = &params[l.b_off..l.b_off + l.cout];
-            let mut s0 = base;
-            while s0 < end {
-                let g = l.group.min(end - s0);
-                let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
-                let direct = l.cin == 1 && conv_cin1_supported(l.cout);
-                if direct {
-                    pad_cin1(in_g, g, l.h, l.w, &mut ws.col);
-                } else {
-                    im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
-                }
-                let cols = g * l.pixels();
-                let gemm = |z: &mut [f32], col: &[f32]| {
-                    if direct {
-                        conv_cin1(col, g, l.h, l.w, wt, l.cout, z);
-                        return;
-                    }
-                    matmul(
-                        cm_mut(z, l.cout, cols),
-                        Accum::Replace,
-                        cm(wt, l.k(), l.cout).transpose(),
-                        cm(col, l.k(), cols),
-                        1.0f32,
-                        Par::Seq,
-                    )
-                };
-                if l.pool == Pool::None {
-                    let z = &mut out[s0 * l.pixels() * l.cout..];
-                    gemm(z, &ws.col);
-                    bias_relu(z, b, cols);
-                } else {
-                    let z = &mut ws.conv_r[li][s0 * l.pixels() * l.cout..];
-                    gemm(z, &ws.col);
-                    bias_relu_pool(z, b, l, g, &mut out[s0 * l.out_pixels() * l.cout..]);
-                }
-                s0 += g;
-            }
-        }
-        base = end;
-    }
-    // Flatten (C, H, W order) + side.
-    let last = net.conv.last().expect("validated: >= 1 conv layer");
-    let a = &ws.conv_a[net.conv.len() - 1];
-    let (fp, fc) = (last.out_pixels(), last.cout);
     let din0 = net.dense[0].din;
     for s in 0..n {
-        let dst = &mut ws.dense_in[s * din0..(s + 1) * din0];
-        let src = &a[s * fp * fc..(s + 1) * fp * fc];
-        for p in 0..fp {
-            for ch in 0..fc {
-                dst[ch * fp + p] = src[p * fc + ch];
-            }
-        }
+        let dst = &mut ws.dense_in[s * din0 + net.flatten_len..(s + 1) * din0];
         let sd = &side[s * sl..(s + 1) * sl];
         for i in 0..sl {
-            dst[net.flatten_len + i] = (sd[i] - scaling.side_offset[i]) * scaling.side_scale[i];
+            dst[i] = (sd[i] - scaling.side_offset[i]) * scaling.side_scale[i];
         }
     }
     // Dense layers.
@@ -1099,7 +1162,11 @@ pub fn forward<'w>(
             Par::Seq,
         );
         if j + 1 < nd {
-            bias_relu(y, b, n);
+            for col in y[..n * l.dout].chunks_exact_mut(l.dout) {
+                for (v, &bb) in col.iter_mut().zip(b) {
+                    *v = (*v + bb).max(0.0);
+                }
+            }
             if let Some(d) = dropout {
                 let keep = net.config.dropout_keep;
                 if keep < 1.0 {
@@ -1149,6 +1216,7 @@ pub fn backward(
     dropout_active: bool,
     grad: &mut [f32],
 ) {
+    assert!(n <= ws.capacity, "chunk of {n} samples exceeds workspace capacity {}", ws.capacity);
     let nd = net.dense.len();
     let no = net.outputs();
     // Output layer activation derivative.
@@ -1216,79 +1284,89 @@ pub fn backward(
             }
         }
     }
-    // Unflatten into the last conv layer's output gradient.
+    // Convolutions, one sample at a time from the last layer to the first (each sample's
+    // activations and gradients stay in L1/L2); weight gradients accumulate over the chunk.
+    pack_dx_weights(net, params, ws);
+    for dw in &mut ws.conv_dw {
+        dw.fill(0.0);
+    }
     let nc = net.conv.len();
     let last = &net.conv[nc - 1];
-    let (fp, fc) = (last.out_pixels(), last.cout);
+    let (ho, wo, fc) = (last.ho, last.wo, last.cout);
     let din0 = net.dense[0].din;
     for s in 0..n {
-        let src = &ws.dense_dx[s * din0..];
-        let dst = &mut ws.conv_da[nc - 1][s * fp * fc..(s + 1) * fp * fc];
-        for p in 0..fp {
-            for ch in 0..fc {
-                dst[p * fc + ch] = src[ch * fp + p];
+        // Unflatten into the last conv layer's output gradient.
+        let src = &ws.dense_dx[s * din0..s * din0 + net.flatten_len];
+        let dst = &mut ws.conv_da[nc - 1];
+        for x in 0..wo {
+            for y in 0..ho {
+                let px = &mut dst[(x * ho + y) * fc..][..fc];
+                for (d, &v) in px.iter_mut().zip(src[y * wo + x..].iter().step_by(ho * wo)) {
+                    *d = v;
+                }
+            }
+        }
+        for li in (0..nc).rev() {
+            let l = &net.conv[li];
+            let (ci, co) = (l.cin, l.cout);
+            let k = ws.kernels[li];
+            let a = &ws.conv_a[li][s * l.out_image() * co..(s + 1) * l.out_image() * co];
+            let arg: &[u8] = if l.pool == Pool::None {
+                &[]
+            } else {
+                &ws.conv_argmax[li][s * l.out_pixels() * co..(s + 1) * l.out_pixels() * co]
+            };
+            let (da_lo, da_hi) = ws.conv_da.split_at_mut(li);
+            let dz = &mut ws.conv_dz[li];
+            pool_relu_backward(arg, a, &da_hi[0], l, dz, &mut grad[l.b_off..l.b_off + co]);
+            let input: &[f32] = if li == 0 { &ws.x0 } else { &ws.conv_a[li - 1] };
+            run_dw(
+                k.dw,
+                kernels::DwArgs {
+                    input: &input[s * l.in_image() * ci..],
+                    dz,
+                    h: l.h,
+                    w: l.w,
+                    ci,
+                    co,
+                    dw: &mut ws.conv_dw[li],
+                },
+            );
+            if li > 0 {
+                run_fwd(
+                    k.dx,
+                    kernels::FwdArgs {
+                        input: dz,
+                        weights: &ws.w_dx[li],
+                        bias: None,
+                        h: l.h,
+                        w: l.w,
+                        ci: co,
+                        co: ci,
+                        out: &mut da_lo[li - 1],
+                        offset: 0,
+                        col_stride: l.h * ci,
+                        pool2x1: None,
+                    },
+                );
             }
         }
     }
-    // Convolutions, last to first, depth-first over the same super-groups as the forward.
-    let sg = net.super_group();
-    let mut base = 0;
-    while base < n {
-        let end = (base + sg).min(n);
-        for li in (0..nc).rev() {
-            let l = &net.conv[li];
-            let wt = &params[l.w_off..l.w_off + l.cout * l.k()];
-            if li > 0 {
-                ws.conv_da[li - 1][base * l.pixels() * l.cin..end * l.pixels() * l.cin].fill(0.0);
-            }
-            let mut s0 = base;
-            while s0 < end {
-                let g = l.group.min(end - s0);
-                let cols = g * l.pixels();
-                let a = &ws.conv_a[li][s0 * l.out_pixels() * l.cout..];
-                let r: &[f32] = if l.pool == Pool::None {
-                    a
-                } else {
-                    &ws.conv_r[li][s0 * l.pixels() * l.cout..]
-                };
-                let da = &ws.conv_da[li][s0 * l.out_pixels() * l.cout..];
-                pool_relu_backward(r, a, da, l, g, &mut ws.dz);
-                let gb = &mut grad[l.b_off..l.b_off + l.cout];
-                for px in ws.dz[..cols * l.cout].chunks_exact(l.cout) {
-                    for (g, &v) in gb.iter_mut().zip(px) {
-                        *g += v;
+    // Weight gradients back into the parameter layout `[out][kh][kw][in]`.
+    for (l, dw) in net.conv.iter().zip(&ws.conv_dw) {
+        let (ci, co) = (l.cin, l.cout);
+        let g = &mut grad[l.w_off..l.w_off + co * l.k()];
+        for o in 0..co {
+            for kh in 0..3 {
+                for kw in 0..3 {
+                    let d = &mut g[((o * 3 + kh) * 3 + kw) * ci..][..ci];
+                    let s = &dw[(kw * 3 + kh) * ci * co + o..];
+                    for c in 0..ci {
+                        d[c] += s[c * co];
                     }
                 }
-                let input: &[f32] = if li == 0 { &ws.x0 } else { &ws.conv_a[li - 1] };
-                let in_g = &input[s0 * l.pixels() * l.cin..(s0 + g) * l.pixels() * l.cin];
-                im2col(in_g, g, l.h, l.w, l.cin, &mut ws.col);
-                // dW (cout x k) += dz (cout x cols) * col^T (cols x k)
-                matmul(
-                    cm_mut(&mut grad[l.w_off..l.w_off + l.cout * l.k()], l.k(), l.cout)
-                        .transpose_mut(),
-                    Accum::Add,
-                    cm(&ws.dz, l.cout, cols),
-                    cm(&ws.col, l.k(), cols).transpose(),
-                    1.0f32,
-                    Par::Seq,
-                );
-                if li > 0 {
-                    // dcol (k x cols) = W^T (k x cout) * dz
-                    matmul(
-                        cm_mut(&mut ws.col, l.k(), cols),
-                        Accum::Replace,
-                        cm(wt, l.k(), l.cout),
-                        cm(&ws.dz, l.cout, cols),
-                        1.0f32,
-                        Par::Seq,
-                    );
-                    let da_prev = &mut ws.conv_da[li - 1][s0 * l.pixels() * l.cin..];
-                    col2im_add(&ws.col, g, l.h, l.w, l.cin, da_prev);
-                }
-                s0 += g;
             }
         }
-        base = end;
     }
 }
 
@@ -1299,7 +1377,8 @@ pub fn split_ranges(n: usize, parts: usize) -> impl Iterator<Item = std::ops::Ra
 }
 
 /// Forward of `n` samples on the calling thread through `ws` in chunks of its capacity;
-/// normalised outputs into `out` (`outputs` per sample).
+/// normalised outputs into `out` (`outputs` per sample). Inference only: the workspace does
+/// not keep the activations a [`backward`] would need.
 pub fn forward_chunks(
     net: &Network,
     params: &[f32],
@@ -1314,7 +1393,7 @@ pub fn forward_chunks(
     let mut s0 = 0;
     while s0 < n {
         let c = ws.capacity().min(n - s0);
-        let y = forward(
+        let y = forward_impl(
             net,
             params,
             scaling,
@@ -1323,6 +1402,7 @@ pub fn forward_chunks(
             c,
             ws,
             None,
+            false,
         );
         out[s0 * no..(s0 + c) * no].copy_from_slice(y);
         s0 += c;
@@ -1370,4 +1450,349 @@ pub fn forward_batch(
             forward_chunks(net, params, scaling, g, s, len, ws, mine);
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    //! The conv kernels (SIMD where this CPU has them, and portable) against the naive NCHW
+    //! oracles of [`crate::reference`]: every channel count with a specialised kernel, some
+    //! without, odd image sizes; and whole networks with every pooling on odd sizes, the
+    //! SIMD kernels against the portable ones and the f64 reference forward.
+    use super::kernels::{self, DwArgs, FwdArgs, Isa};
+    use super::*;
+    use crate::model::Model;
+    use crate::reference::{self, RefModel};
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32) / (1u64 << 24) as f32 - 0.5
+    }
+
+    fn random(n: usize, seed: &mut u64) -> Vec<f64> {
+        (0..n).map(|_| lcg(seed) as f64).collect()
+    }
+
+    /// One NCHW image `[c][h][w]` as a padded x-major image with slack.
+    fn to_padded(x: &[f64], c: usize, h: usize, w: usize) -> Vec<f32> {
+        let mut v = vec![0.0; ((w + 2) * (h + 2) + kernels::SLACK_PIXELS) * c];
+        for ch in 0..c {
+            for i in 0..h {
+                for j in 0..w {
+                    v[((j + 1) * (h + 2) + i + 1) * c + ch] = x[(ch * h + i) * w + j] as f32;
+                }
+            }
+        }
+        v
+    }
+
+    /// An x-major `[x][y][c]` image as NCHW.
+    fn from_xmajor(v: &[f32], c: usize, h: usize, w: usize) -> Vec<f64> {
+        let mut out = vec![0.0; c * h * w];
+        for ch in 0..c {
+            for i in 0..h {
+                for j in 0..w {
+                    out[(ch * h + i) * w + j] = v[(j * h + i) * c + ch] as f64;
+                }
+            }
+        }
+        out
+    }
+
+    fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn conv_kernels_match_the_naive_oracle() {
+        let mut combos: Vec<(usize, usize)> =
+            [1, 8, 16, 32, 64].iter().flat_map(|&ci| [8, 16, 32, 64].map(|co| (ci, co))).collect();
+        // Channel counts without a specialised kernel on one side or both.
+        combos.extend([(3, 5), (2, 8), (8, 12), (24, 16), (16, 3)]);
+        let sizes = [(1, 1), (3, 1), (2, 4), (7, 3), (13, 5), (20, 5), (25, 2), (40, 10)];
+        let mut seed = 1;
+        let mut simd_runs = 0;
+        for &(ci, co) in &combos {
+            for &(h, w) in &sizes {
+                let x = random(ci * h * w, &mut seed);
+                let wt = random(co * ci * 9, &mut seed); // PyTorch [o][c][kh][kw]
+                let b = random(co, &mut seed);
+                let dy = random(co * h * w, &mut seed);
+                let mut want_y = reference::conv2d_direct(&x, ci, h, w, &wt, &b, co);
+                for v in &mut want_y {
+                    *v = v.max(0.0);
+                }
+                let want_dx = reference::conv2d_input_grad(&dy, co, h, w, &wt, ci);
+                let want_dw = reference::conv2d_weight_grad(&x, ci, h, w, &dy, co);
+                let (xp, dyp) = (to_padded(&x, ci, h, w), to_padded(&dy, co, h, w));
+                // The engine's parameter layout [o][kh][kw][c].
+                let mut wp_params = vec![0.0f32; 9 * ci * co];
+                for o in 0..co {
+                    for c in 0..ci {
+                        for kh in 0..3 {
+                            for kw in 0..3 {
+                                wp_params[((o * 3 + kh) * 3 + kw) * ci + c] =
+                                    wt[((o * ci + c) * 3 + kh) * 3 + kw] as f32;
+                            }
+                        }
+                    }
+                }
+                let b32: Vec<f32> = b.iter().map(|&v| v as f32).collect();
+                let variants = [Isa::Portable, Isa::Avx2, Isa::Best].map(|isa| {
+                    let fwd = kernels::select_fwd(ci, co, isa);
+                    (fwd, kernels::select_fwd(co, ci, isa), kernels::select_dw(ci, co, isa))
+                });
+                for (fwd, dx, dw) in variants {
+                    let portable = kernels::FwdSel::PORTABLE.name;
+                    simd_runs +=
+                        [fwd.name, dx.name, dw.name].iter().filter(|&&n| n != portable).count();
+                    let what =
+                        format!("{ci}->{co} on {h}x{w}, {}/{}/{}", fwd.name, dx.name, dw.name);
+                    // Forward with bias and ReLU; NaN marks outputs never written.
+                    let mut wp = vec![0.0; fwd.layout.len(ci, co)];
+                    fwd.layout.pack_forward(&wp_params, ci, co, &mut wp);
+                    let mut out = vec![f32::NAN; h * w * co];
+                    run_fwd(
+                        fwd,
+                        FwdArgs {
+                            input: &xp,
+                            weights: &wp,
+                            bias: Some(&b32),
+                            h,
+                            w,
+                            ci,
+                            co,
+                            out: &mut out,
+                            offset: 0,
+                            col_stride: h * co,
+                            pool2x1: None,
+                        },
+                    );
+                    let d = max_abs_diff(&from_xmajor(&out, co, h, w), &want_y);
+                    assert!(d < 1e-4, "forward {what}: max abs diff {d}");
+                    // The same into the interior of a padded image: the border stays intact.
+                    let mut img = vec![7.0f32; (w + 2) * (h + 2) * co];
+                    run_fwd(
+                        fwd,
+                        FwdArgs {
+                            input: &xp,
+                            weights: &wp,
+                            bias: Some(&b32),
+                            h,
+                            w,
+                            ci,
+                            co,
+                            out: &mut img,
+                            offset: (h + 3) * co,
+                            col_stride: (h + 2) * co,
+                            pool2x1: None,
+                        },
+                    );
+                    for j in 0..w + 2 {
+                        for i in 0..h + 2 {
+                            let px = &img[(j * (h + 2) + i) * co..][..co];
+                            if j == 0 || i == 0 || j == w + 1 || i == h + 1 {
+                                assert!(px.iter().all(|&v| v == 7.0), "border {what}");
+                            } else {
+                                assert_eq!(px, &out[((j - 1) * h + i - 1) * co..][..co], "{what}");
+                            }
+                        }
+                    }
+                    // Fused 2 x 1 pooling = the separate pass over `out`, values and codes.
+                    if fwd.pools_2x1 && h >= 2 {
+                        let l = ConvShape {
+                            cin: ci,
+                            cout: co,
+                            h,
+                            w,
+                            ho: h / 2,
+                            wo: w,
+                            pool: Pool::P2x1,
+                            w_off: 0,
+                            b_off: 0,
+                        };
+                        let mut want = vec![7.0f32; l.out_image() * co];
+                        let mut want_codes = vec![9u8; l.out_pixels() * co];
+                        max_pool(&out, &l, &mut want, &mut want_codes);
+                        let mut got = vec![7.0f32; l.out_image() * co];
+                        let mut codes = vec![9u8; l.out_pixels() * co];
+                        run_fwd(
+                            fwd,
+                            FwdArgs {
+                                input: &xp,
+                                weights: &wp,
+                                bias: Some(&b32),
+                                h,
+                                w,
+                                ci,
+                                co,
+                                out: &mut got,
+                                offset: (l.ho + 3) * co,
+                                col_stride: (l.ho + 2) * co,
+                                pool2x1: Some(&mut codes),
+                            },
+                        );
+                        assert_eq!(got, want, "fused pooling {what}");
+                        assert_eq!(codes, want_codes, "fused pooling codes {what}");
+                    }
+                    // Input gradient: the flipped kernel on the padded output gradient.
+                    let mut wd = vec![0.0; dx.layout.len(co, ci)];
+                    dx.layout.pack_input_grad(&wp_params, ci, co, &mut wd);
+                    let mut gx = vec![f32::NAN; h * w * ci];
+                    run_fwd(
+                        dx,
+                        FwdArgs {
+                            input: &dyp,
+                            weights: &wd,
+                            bias: None,
+                            h,
+                            w,
+                            ci: co,
+                            co: ci,
+                            out: &mut gx,
+                            offset: 0,
+                            col_stride: h * ci,
+                            pool2x1: None,
+                        },
+                    );
+                    let d = max_abs_diff(&from_xmajor(&gx, ci, h, w), &want_dx);
+                    assert!(d < 1e-4, "input gradient {what}: max abs diff {d}");
+                    // Weight gradient, accumulated onto 1.0.
+                    let mut g = vec![1.0f32; 9 * ci * co];
+                    run_dw(dw, DwArgs { input: &xp, dz: &dyp, h, w, ci, co, dw: &mut g });
+                    let mut got = vec![0.0; 9 * ci * co];
+                    for o in 0..co {
+                        for c in 0..ci {
+                            for kh in 0..3 {
+                                for kw in 0..3 {
+                                    got[((o * ci + c) * 3 + kh) * 3 + kw] =
+                                        g[((kw * 3 + kh) * ci + c) * co + o] as f64 - 1.0;
+                                }
+                            }
+                        }
+                    }
+                    let d = max_abs_diff(&got, &want_dw);
+                    assert!(d < 1e-4, "weight gradient {what}: max abs diff {d}");
+                }
+            }
+        }
+        println!("{simd_runs} SIMD kernel runs checked");
+        if kernels::select_fwd(16, 16, Isa::Best).name != kernels::FwdSel::PORTABLE.name {
+            assert!(simd_runs >= 700, "the SIMD kernels must be exercised on this CPU");
+        }
+    }
+
+    /// A network with every pooling, floors on odd sizes and specialised channel counts.
+    fn odd_network() -> (Network, Vec<f32>) {
+        let config = NetworkConfig {
+            input_height: 13,
+            input_width: 7,
+            side_inputs: 3,
+            conv: vec![
+                ConvSpec { out_channels: 8, pool: Pool::P2x1 }, // 13x7 -> 6x7
+                ConvSpec { out_channels: 16, pool: Pool::P2x2 }, // -> 3x3
+                ConvSpec { out_channels: 32, pool: Pool::None }, // 3x3
+                ConvSpec { out_channels: 64, pool: Pool::P2x1 }, // -> 1x3
+                ConvSpec { out_channels: 8, pool: Pool::None }, // 1x3
+                ConvSpec { out_channels: 16, pool: Pool::None }, // 1x3
+            ],
+            dense_hidden: vec![6],
+            outputs: 2,
+            dropout_keep: 0.6,
+            output_activation: OutputActivation::Tanh,
+        };
+        let net = Network::new(config).unwrap();
+        let mut p = net.init_params(3);
+        let mut seed = 5;
+        for t in net.tensors() {
+            if t.name.ends_with(".bias") {
+                for v in &mut p[t.offset..t.offset + t.len()] {
+                    *v = 0.2 * lcg(&mut seed);
+                }
+            }
+        }
+        (net, p)
+    }
+
+    #[test]
+    fn simd_and_portable_networks_match_the_reference_forward_and_each_other() {
+        let (net, params) = odd_network();
+        let norm = Normalization::standard(net.config(), Default::default());
+        let scaling = InputScaling::new(&norm);
+        let n = 5;
+        let mut seed = 9;
+        let grid: Vec<f32> =
+            (0..n * net.grid_len()).map(|_| 120.0 * (lcg(&mut seed) + 0.5)).collect();
+        let side: Vec<f32> = (0..n * net.side_len()).map(|_| 2.0 * lcg(&mut seed)).collect();
+        let d_out: Vec<f32> = (0..n * 2).map(|_| lcg(&mut seed)).collect();
+        let mut portable = Workspace::with_kernels(&net, n, KernelChoice::Portable);
+        assert!(!portable.kernel_summary().contains("avx"));
+        let ctx = Some(DropoutCtx { seed: 1, step: 2, first_sample: 0 });
+        let yp = forward(&net, &params, &scaling, &grid, &side, n, &mut portable, ctx).to_vec();
+        let mut gp = vec![0.0f32; net.param_count()];
+        backward(&net, &params, &d_out, n, &mut portable, true, &mut gp);
+        for isa in [KernelChoice::Avx2, KernelChoice::Auto] {
+            let mut ws = Workspace::with_kernels(&net, n, isa);
+            println!("{isa:?}: {}", ws.kernel_summary());
+            let y = forward(&net, &params, &scaling, &grid, &side, n, &mut ws, ctx).to_vec();
+            let mut g = vec![0.0f32; net.param_count()];
+            backward(&net, &params, &d_out, n, &mut ws, true, &mut g);
+            let dy = y.iter().zip(&yp).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(dy < 1e-5, "{isa:?}: outputs differ by {dy}");
+            for t in net.tensors() {
+                let (a, p) = (&g[t.offset..t.offset + t.len()], &gp[t.offset..t.offset + t.len()]);
+                let scale = p.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let d = a.iter().zip(p).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                assert!(scale > 0.0, "{}: no gradient reaches this tensor", t.name);
+                assert!(d <= 1e-4 * scale, "{isa:?} {}: gradients differ by {d} ({scale})", t.name);
+            }
+        }
+        let mut auto = Workspace::new(&net, n);
+        // Without dropout against the f64 reference forward, and batch 1 against batch n.
+        let model = Model::new(net.clone(), params.clone(), norm, "test").unwrap();
+        let r = RefModel::from_bytes(&model.to_bytes(&[], &[])).unwrap();
+        let yb = forward(&net, &params, &scaling, &grid, &side, n, &mut auto, None).to_vec();
+        let mut one = Workspace::new(&net, 1);
+        for s in 0..n {
+            let g = &grid[s * net.grid_len()..(s + 1) * net.grid_len()];
+            let sd = &side[s * net.side_len()..(s + 1) * net.side_len()];
+            let y1 = forward(&net, &params, &scaling, g, sd, 1, &mut one, None);
+            let want = r.forward(g, sd);
+            for i in 0..2 {
+                assert!((y1[i] - yb[s * 2 + i]).abs() < 1e-6, "batch 1 vs batch {n}");
+                let phys = model.normalization().denormalize_output(i, y1[i]) as f64;
+                let (lo, hi) = model.output_range(i);
+                let d = (phys - want[i]).abs() / (hi - lo) as f64;
+                assert!(d < 1e-5, "sample {s} output {i}: relative diff {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn new_parameters_on_the_same_workspace_are_packed_again() {
+        let (net, p1) = odd_network();
+        let mut p2 = p1.clone();
+        let l = net.conv_layers()[2];
+        p2[l.w_off + 5] += 0.25; // one conv weight
+        p2[l.b_off] -= 0.1; // one conv bias
+        let scaling = InputScaling::identity(net.side_len());
+        let n = 2;
+        let mut seed = 3;
+        let grid: Vec<f32> = (0..n * net.grid_len()).map(|_| lcg(&mut seed) + 0.5).collect();
+        let side: Vec<f32> = (0..n * net.side_len()).map(|_| lcg(&mut seed)).collect();
+        let d_out = [0.3f32, -0.2, 0.1, 0.4];
+        let run = |ws: &mut Workspace, p: &[f32]| {
+            let y = forward(&net, p, &scaling, &grid, &side, n, ws, None).to_vec();
+            let mut g = vec![0.0f32; net.param_count()];
+            backward(&net, p, &d_out, n, ws, false, &mut g);
+            (y, g)
+        };
+        let mut reused = Workspace::new(&net, n);
+        let first = run(&mut reused, &p1);
+        let changed = run(&mut reused, &p2);
+        let fresh = run(&mut Workspace::new(&net, n), &p2);
+        assert_ne!(first.0, changed.0, "the changed weights must change the output");
+        assert_eq!(changed, fresh, "a reused workspace must give a fresh one's bits");
+        assert_eq!(run(&mut reused, &p1), first, "and back");
+    }
 }

@@ -179,3 +179,75 @@ pub fn max_pool(x: &[f64], c: usize, h: usize, w: usize, ph: usize, pw: usize) -
     }
     y
 }
+
+/// Input gradient of [`conv2d_direct`] (same padding, NCHW single sample): from the output
+/// gradient `dy` (`[cout][h][w]`), `dx[c][i][j] = sum_{o,kh,kw} w[o][c][kh][kw] *
+/// dy[o][i-kh+1][j-kw+1]` (zero outside the image).
+pub fn conv2d_input_grad(
+    dy: &[f64],
+    cout: usize,
+    h: usize,
+    w: usize,
+    wt: &[f64],
+    cin: usize,
+) -> Vec<f64> {
+    let mut dx = vec![0.0; cin * h * w];
+    for c in 0..cin {
+        for i in 0..h {
+            for j in 0..w {
+                let mut acc = 0.0;
+                for o in 0..cout {
+                    for kh in 0..3 {
+                        for kw in 0..3 {
+                            let (si, sj) =
+                                (i as isize - kh as isize + 1, j as isize - kw as isize + 1);
+                            if si < 0 || sj < 0 || si >= h as isize || sj >= w as isize {
+                                continue;
+                            }
+                            acc += wt[((o * cin + c) * 3 + kh) * 3 + kw]
+                                * dy[(o * h + si as usize) * w + sj as usize];
+                        }
+                    }
+                }
+                dx[(c * h + i) * w + j] = acc;
+            }
+        }
+    }
+    dx
+}
+
+/// Weight gradient of [`conv2d_direct`] (PyTorch layout `[cout][cin][3][3]`): from the input
+/// `x` (`[cin][h][w]`) and the output gradient `dy` (`[cout][h][w]`),
+/// `dw[o][c][kh][kw] = sum_{i,j} dy[o][i][j] * x[c][i+kh-1][j+kw-1]`.
+pub fn conv2d_weight_grad(
+    x: &[f64],
+    cin: usize,
+    h: usize,
+    w: usize,
+    dy: &[f64],
+    cout: usize,
+) -> Vec<f64> {
+    let mut dw = vec![0.0; cout * cin * 9];
+    for o in 0..cout {
+        for c in 0..cin {
+            for kh in 0..3 {
+                for kw in 0..3 {
+                    let mut acc = 0.0;
+                    for i in 0..h {
+                        for j in 0..w {
+                            let (si, sj) =
+                                (i as isize + kh as isize - 1, j as isize + kw as isize - 1);
+                            if si < 0 || sj < 0 || si >= h as isize || sj >= w as isize {
+                                continue;
+                            }
+                            acc += dy[(o * h + i) * w + j]
+                                * x[(c * h + si as usize) * w + sj as usize];
+                        }
+                    }
+                    dw[((o * cin + c) * 3 + kh) * 3 + kw] = acc;
+                }
+            }
+        }
+    }
+    dw
+}

@@ -1,0 +1,1037 @@
+//! Direct 3x3 convolution kernels on the engine's padded, column-major image layout.
+//!
+//! # Layout
+//! One image of a layer is stored *x-major* and zero-padded: `[x + 1][y + 1][channel]` with
+//! `x` in `0..w` (scans), `y` in `0..h` (beams), so the padded image has `(w + 2) * (h + 2)`
+//! pixels of `c` channels and the border pixels are always zero. In this layout the three
+//! vertical taps of a pixel's three-pixel column window are `3 * c` *contiguous* floats, and
+//! the pixels of one image column are `c` floats apart.
+//!
+//! # The kernels
+//! * [`FwdKernel`]: `out[x][y][o] = sum_{kw, kh, c} w[kw][kh][c][o] * in[x + kw][y + kh][c]`
+//!   (padded input coordinates), optionally followed by bias and ReLU. The forward pass of a
+//!   layer, and, with the kernel flipped and transposed, its input gradient (the transposed
+//!   convolution is the same operation on the zero-padded output gradient).
+//! * [`DwKernel`]: `dw[kw][kh][c][o] += sum_{x, y} in[x + kw][y + kh][c] * dz[x][y][o]`, the
+//!   weight gradient.
+//!
+//! The SIMD kernels keep a tile of `P` output pixels of one image column times all output
+//! channels in registers (output channels are the vector lanes). Each input value is
+//! broadcast once and used for the three vertical taps it feeds, so a tile needs about one
+//! load per three fused multiply-adds and runs at a large fraction of the FMA peak; no
+//! im2col matrix is ever built. They exist for 1, 8, 16, 32 or 64 input channels and 8, 16,
+//! 32 or 64 output channels, in AVX-512 (16 lanes; 8 output channels use a 16-lane kernel
+//! that computes two image columns at once) and AVX2 + FMA (8 lanes, smaller tiles) builds,
+//! chosen at run time. Every kernel has a portable fallback with the same interface (plain
+//! loops over the same layout, several times slower), used on other CPUs and for other
+//! channel counts.
+
+/// Rows of slack every padded image buffer carries after its last image, in pixels: a SIMD
+/// tile that reaches past the bottom of the image (a partial tile of an image whose height is
+/// not a multiple of the tile) reads up to this many pixels beyond the padded image. The
+/// values read there only feed outputs that are discarded.
+pub(super) const SLACK_PIXELS: usize = 24;
+
+/// Arguments of a [`FwdKernel`] call on one image.
+#[derive(Debug)]
+pub(super) struct FwdArgs<'a> {
+    /// Padded input image `[(w + 2)][(h + 2)][ci]`, followed by at least
+    /// `SLACK_PIXELS * ci` more readable floats.
+    pub input: &'a [f32],
+    /// Weights in the kernel's [`WeightLayout`] (`Standard`: `[kw][kh][ci][co]`).
+    pub weights: &'a [f32],
+    /// `Some(bias)` (`co` floats): the output is `max(0, conv + bias)`; `None`: the plain sum.
+    pub bias: Option<&'a [f32]>,
+    /// Output image height (= input height without padding).
+    pub h: usize,
+    /// Output image width.
+    pub w: usize,
+    /// Input channels.
+    pub ci: usize,
+    /// Output channels.
+    pub co: usize,
+    /// Output: pixel `(x, y)` is `out[offset + x * col_stride + y * co ..][..co]` (with
+    /// `pool2x1`: pooled pixel `(x, yo)`, `yo < h / 2`).
+    pub out: &'a mut [f32],
+    /// See `out`.
+    pub offset: usize,
+    /// See `out`.
+    pub col_stride: usize,
+    /// `Some(codes)`: fused 2 x 1 max pooling after bias and ReLU (only for kernels with
+    /// [`FwdSel::pools_2x1`], and with a bias): `out` receives the maximum of beams 2 yo and
+    /// 2 yo + 1, and `codes[(x * (h / 2) + yo) * co + o]` which one it was (0 or 2, the
+    /// first on ties), as the engine's max pooling does.
+    pub pool2x1: Option<&'a mut [u8]>,
+}
+
+/// Arguments of a [`DwKernel`] call on one image.
+#[derive(Debug)]
+pub(super) struct DwArgs<'a> {
+    /// Padded input image `[(w + 2)][(h + 2)][ci]`.
+    pub input: &'a [f32],
+    /// Padded output gradient `[(w + 2)][(h + 2)][co]` with a zero border.
+    pub dz: &'a [f32],
+    /// Image height.
+    pub h: usize,
+    /// Image width.
+    pub w: usize,
+    /// Input channels.
+    pub ci: usize,
+    /// Output channels.
+    pub co: usize,
+    /// Accumulated weight gradient `[kw][kh][ci][co]`.
+    pub dw: &'a mut [f32],
+}
+
+/// A forward-style convolution kernel. Unsafe to call: the caller must have checked the
+/// argument sizes with [`check_fwd`] for the kernel's [`WeightLayout`], and the kernel must
+/// come from [`select_fwd`] (which checked the CPU features it needs) or be [`fwd_portable`].
+pub(super) type FwdKernel = unsafe fn(&mut FwdArgs<'_>);
+
+/// How a forward-style kernel wants its weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum WeightLayout {
+    /// `[kw][kh][ci][co]`.
+    Standard,
+    /// For 8 output channels computed two image columns at a time in 16 lanes:
+    /// `[d][kh][ci][16]` for column offsets `d` in `0..4`, lane `l < 8` holding the weight of
+    /// tap `kw = d`, output channel `l`, and lane `8 + l` that of tap `kw = d - 1` (zero
+    /// where the tap does not exist).
+    PairedColumns,
+}
+
+impl WeightLayout {
+    /// Floats of a packed weight tensor.
+    pub(super) fn len(self, ci: usize, co: usize) -> usize {
+        match self {
+            WeightLayout::Standard => 9 * ci * co,
+            WeightLayout::PairedColumns => 4 * 3 * ci * 16,
+        }
+    }
+
+    /// Packs a conv layer's weights, stored `[o][kh][kw][c]` in `src` (`co * 9 * ci` floats,
+    /// the engine's parameter layout), into `dst` (`self.len(ci, co)` floats) for the
+    /// forward kernel `ci -> co`.
+    pub(super) fn pack_forward(self, src: &[f32], ci: usize, co: usize, dst: &mut [f32]) {
+        let src = &src[..9 * ci * co];
+        match self {
+            WeightLayout::Standard => {
+                let dst = &mut dst[..9 * ci * co];
+                for (o, per_o) in src.chunks_exact(9 * ci).enumerate() {
+                    for kh in 0..3 {
+                        for kw in 0..3 {
+                            let s = &per_o[(kh * 3 + kw) * ci..][..ci];
+                            let d = dst[(kw * 3 + kh) * ci * co + o..].iter_mut().step_by(co);
+                            for (d, &v) in d.zip(s) {
+                                *d = v;
+                            }
+                        }
+                    }
+                }
+            }
+            WeightLayout::PairedColumns => {
+                self.pack_paired(ci, |kw, kh, c, o| src[((o * 3 + kh) * 3 + kw) * ci + c], dst)
+            }
+        }
+    }
+
+    /// Packs the input-gradient weights of a conv layer `cin -> cout` (stored `[o][kh][kw][c]`
+    /// in `src`) for the forward-style kernel `cout -> cin` on the output gradient: flipped
+    /// taps, `(kw, kh, o, c) = src[o][2 - kh][2 - kw][c]`.
+    pub(super) fn pack_input_grad(self, src: &[f32], cin: usize, cout: usize, dst: &mut [f32]) {
+        let src = &src[..9 * cin * cout];
+        match self {
+            WeightLayout::Standard => {
+                let dst = &mut dst[..9 * cin * cout];
+                for (o, per_o) in src.chunks_exact(9 * cin).enumerate() {
+                    for kh in 0..3 {
+                        for kw in 0..3 {
+                            let s = &per_o[(kh * 3 + kw) * cin..][..cin];
+                            dst[(((2 - kw) * 3 + (2 - kh)) * cout + o) * cin..][..cin]
+                                .copy_from_slice(s);
+                        }
+                    }
+                }
+            }
+            WeightLayout::PairedColumns => self.pack_paired(
+                cout,
+                |kw, kh, o, c| src[((o * 3 + (2 - kh)) * 3 + (2 - kw)) * cin + c],
+                dst,
+            ),
+        }
+    }
+
+    /// [`WeightLayout::PairedColumns`] from `get(kw, kh, input channel, output channel)`.
+    #[inline]
+    fn pack_paired(
+        self,
+        ci: usize,
+        get: impl Fn(usize, usize, usize, usize) -> f32,
+        dst: &mut [f32],
+    ) {
+        for d in 0..4 {
+            for kh in 0..3 {
+                for c in 0..ci {
+                    let v = &mut dst[((d * 3 + kh) * ci + c) * 16..][..16];
+                    for (lane, x) in v.iter_mut().enumerate() {
+                        let kw = if lane < 8 { d } else { d.wrapping_sub(1) };
+                        *x = if kw < 3 { get(kw, kh, c, lane % 8) } else { 0.0 };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A selected forward-style kernel and the weight layout it reads.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct FwdSel {
+    /// The kernel.
+    pub kernel: FwdKernel,
+    /// Its weight layout.
+    pub layout: WeightLayout,
+    /// Its name: instruction set (and variant).
+    pub name: &'static str,
+    /// Whether it can fuse 2 x 1 max pooling ([`FwdArgs::pool2x1`]).
+    pub pools_2x1: bool,
+}
+
+impl FwdSel {
+    /// The portable kernel.
+    pub(super) const PORTABLE: FwdSel = FwdSel {
+        kernel: fwd_portable,
+        layout: WeightLayout::Standard,
+        name: "portable",
+        pools_2x1: false,
+    };
+}
+
+/// A selected weight-gradient kernel.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct DwSel {
+    /// The kernel.
+    pub kernel: DwKernel,
+    /// Its name: instruction set.
+    pub name: &'static str,
+}
+
+impl DwSel {
+    /// The portable kernel.
+    pub(super) const PORTABLE: DwSel = DwSel { kernel: dw_portable, name: "portable" };
+}
+/// A weight-gradient kernel; same contract as [`FwdKernel`] with [`check_dw`], [`select_dw`]
+/// (or [`dw_portable`]).
+pub(super) type DwKernel = unsafe fn(&mut DwArgs<'_>);
+
+/// Panics unless every access a kernel reading weights in `layout` makes for `a` is inside
+/// its slices.
+#[inline]
+pub(super) fn check_fwd(a: &FwdArgs<'_>, layout: WeightLayout, pools_2x1: bool) {
+    assert!(a.pool2x1.is_none() || pools_2x1, "this kernel does not pool");
+    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
+    assert!(h > 0 && w > 0 && ci > 0 && co > 0, "empty convolution");
+    assert!(a.input.len() >= ((w + 2) * (h + 2) + SLACK_PIXELS) * ci, "conv input too short");
+    assert!(a.weights.len() >= layout.len(ci, co), "conv weights too short");
+    assert!(layout == WeightLayout::Standard || co == 8, "paired columns need 8 channels");
+    assert!(a.bias.is_none_or(|b| b.len() >= co), "conv bias too short");
+    let rows = if a.pool2x1.is_some() { h / 2 } else { h };
+    assert!(a.col_stride >= rows * co, "conv output columns overlap");
+    assert!(a.out.len() >= a.offset + (w - 1) * a.col_stride + rows * co, "conv output too short");
+    if let Some(codes) = &a.pool2x1 {
+        assert!(rows > 0 && a.bias.is_some(), "fused pooling needs 2 rows and a bias");
+        assert!(codes.len() >= w * rows * co, "pooling codes too short");
+    }
+}
+
+/// Panics unless every access a kernel makes for `a` is inside its slices.
+#[inline]
+pub(super) fn check_dw(a: &DwArgs<'_>) {
+    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
+    assert!(h > 0 && w > 0 && ci > 0 && co > 0, "empty convolution");
+    assert!(a.input.len() >= (w + 2) * (h + 2) * ci, "conv input too short");
+    assert!(a.dz.len() >= (w + 2) * (h + 2) * co, "conv output gradient too short");
+    assert!(a.dw.len() >= 9 * ci * co, "conv weight gradient too short");
+}
+
+/// Portable forward-style convolution (any channel counts).
+pub(super) fn fwd_portable(a: &mut FwdArgs<'_>) {
+    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
+    let cs = (h + 2) * ci;
+    for x in 0..w {
+        for y in 0..h {
+            let o = &mut a.out[a.offset + x * a.col_stride + y * co..][..co];
+            o.fill(0.0);
+            for kw in 0..3 {
+                // The three vertical taps (kh, c) of padded column x + kw are contiguous.
+                let xin = &a.input[(x + kw) * cs + y * ci..][..3 * ci];
+                let wk = &a.weights[kw * 3 * ci * co..][..3 * ci * co];
+                for (k, &xv) in xin.iter().enumerate() {
+                    for (ov, &wv) in o.iter_mut().zip(&wk[k * co..(k + 1) * co]) {
+                        *ov += xv * wv;
+                    }
+                }
+            }
+            if let Some(b) = a.bias {
+                for (ov, &bv) in o.iter_mut().zip(b) {
+                    *ov = (*ov + bv).max(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// Portable weight gradient (any channel counts).
+pub(super) fn dw_portable(a: &mut DwArgs<'_>) {
+    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
+    for x in 0..w {
+        for y in 0..h {
+            let d = &a.dz[((x + 1) * (h + 2) + y + 1) * co..][..co];
+            for kw in 0..3 {
+                let xin = &a.input[((x + kw) * (h + 2) + y) * ci..][..3 * ci];
+                let dwk = &mut a.dw[kw * 3 * ci * co..][..3 * ci * co];
+                for (k, &xv) in xin.iter().enumerate() {
+                    for (g, &dv) in dwk[k * co..(k + 1) * co].iter_mut().zip(d) {
+                        *g += xv * dv;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Which instruction set kernels may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Isa {
+    /// The best this CPU has: AVX-512, else AVX2 + FMA, else portable code.
+    Best,
+    /// AVX2 + FMA at most (what a CPU without AVX-512 runs; for tests).
+    Avx2,
+    /// Portable code only.
+    Portable,
+}
+
+/// The fastest forward-style kernel `isa` allows on this CPU for `ci -> co` channels (the
+/// portable one when nothing faster applies).
+pub(super) fn select_fwd(ci: usize, co: usize, isa: Isa) -> FwdSel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa == Isa::Best
+            && x86::has_avx512()
+            && let Some(k) = x86::fwd_avx512(ci, co)
+        {
+            return k;
+        }
+        if isa != Isa::Portable
+            && x86::has_avx2()
+            && let Some(k) = x86::fwd_avx2(ci, co)
+        {
+            return k;
+        }
+    }
+    let _ = (ci, co, isa);
+    FwdSel::PORTABLE
+}
+
+/// Whether the engine's elementwise passes may run their AVX-512 copies (the CPU has the
+/// features of the AVX-512 kernels).
+pub(super) fn simd_elementwise() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        x86::has_avx512()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The fastest weight-gradient kernel `isa` allows on this CPU for `ci -> co` channels (the
+/// portable one when nothing faster applies).
+pub(super) fn select_dw(ci: usize, co: usize, isa: Isa) -> DwSel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa == Isa::Best
+            && x86::has_avx512()
+            && let Some(kernel) = x86::dw_avx512(ci, co)
+        {
+            return DwSel { kernel, name: "avx512" };
+        }
+        if isa != Isa::Portable
+            && x86::has_avx2()
+            && let Some(kernel) = x86::dw_avx2(ci, co)
+        {
+            return DwSel { kernel, name: "avx2" };
+        }
+    }
+    let _ = (ci, co, isa);
+    DwSel::PORTABLE
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::{
+        __m128i, __m256, __m512, _CMP_EQ_OQ, _mm_storel_epi64, _mm_storeu_si128,
+        _mm_unpackhi_epi64, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_max_ps,
+        _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps, _mm512_add_ps, _mm512_cmp_ps_mask,
+        _mm512_cvtepi32_epi8, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_maskz_set1_epi32,
+        _mm512_max_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+    };
+
+    use std::arch::x86_64::_mm512_mask_storeu_ps;
+
+    use super::{DwArgs, DwKernel, FwdArgs, FwdKernel, FwdSel, WeightLayout};
+
+    /// Whether the AVX-512 kernels may run (AVX-512 F + VL, and AVX2 + FMA for the 8-lane
+    /// vectors).
+    pub(super) fn has_avx512() -> bool {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    /// Whether the AVX2 kernels may run (AVX2 + FMA).
+    pub(super) fn has_avx2() -> bool {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    /// A SIMD vector of `LANES` f32.
+    ///
+    /// # Safety
+    /// The methods may only be called on a CPU with the features of the implementation
+    /// (AVX-512 F for [`Zmm`], AVX2 + FMA for [`Ymm`]), from code compiled with them enabled
+    /// (they are always inlined into the `#[target_feature]` entry points below), and with
+    /// pointers valid for `LANES` floats.
+    unsafe trait Vector: Copy {
+        const LANES: usize;
+        unsafe fn zero() -> Self;
+        unsafe fn load(p: *const f32) -> Self;
+        unsafe fn store(p: *mut f32, v: Self);
+        /// All lanes = `*p`.
+        unsafe fn splat(p: *const f32) -> Self;
+        /// `a * b + c`, one rounding.
+        unsafe fn fmadd(a: Self, b: Self, c: Self) -> Self;
+        unsafe fn add(a: Self, b: Self) -> Self;
+        unsafe fn max(a: Self, b: Self) -> Self;
+        /// Stores `LANES` bytes at `p`: 0 where `first == max`, 2 elsewhere.
+        unsafe fn store_codes_2x1(p: *mut u8, first: Self, max: Self);
+    }
+
+    /// 16 lanes (AVX-512).
+    #[derive(Clone, Copy)]
+    struct Zmm(__m512);
+    /// 8 lanes (AVX2; with AVX-512 VL enabled the compiler may use all 32 registers).
+    #[derive(Clone, Copy)]
+    struct Ymm(__m256);
+
+    // SAFETY: every method is a single AVX-512 F intrinsic; the trait's contract (CPU
+    // feature, valid pointers) is the intrinsic's.
+    unsafe impl Vector for Zmm {
+        const LANES: usize = 16;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            // SAFETY: trait contract.
+            Zmm(unsafe { _mm512_setzero_ps() })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            // SAFETY: trait contract (16 readable floats at p).
+            Zmm(unsafe { _mm512_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: Self) {
+            // SAFETY: trait contract (16 writable floats at p).
+            unsafe { _mm512_storeu_ps(p, v.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(p: *const f32) -> Self {
+            // SAFETY: trait contract (p readable).
+            Zmm(unsafe { _mm512_set1_ps(*p) })
+        }
+        #[inline(always)]
+        unsafe fn fmadd(a: Self, b: Self, c: Self) -> Self {
+            // SAFETY: trait contract.
+            Zmm(unsafe { _mm512_fmadd_ps(a.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        unsafe fn add(a: Self, b: Self) -> Self {
+            // SAFETY: trait contract.
+            Zmm(unsafe { _mm512_add_ps(a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn max(a: Self, b: Self) -> Self {
+            // SAFETY: trait contract.
+            Zmm(unsafe { _mm512_max_ps(a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn store_codes_2x1(p: *mut u8, first: Self, max: Self) {
+            // SAFETY: trait contract (16 writable bytes at p).
+            unsafe { _mm_storeu_si128(p.cast(), codes_2x1(first, max)) }
+        }
+    }
+
+    /// The 16 codes of [`Vector::store_codes_2x1`] as bytes.
+    #[inline(always)]
+    unsafe fn codes_2x1(first: Zmm, max: Zmm) -> __m128i {
+        // SAFETY: AVX-512 F is the caller's contract.
+        unsafe {
+            let not_first = !_mm512_cmp_ps_mask::<_CMP_EQ_OQ>(first.0, max.0);
+            _mm512_cvtepi32_epi8(_mm512_maskz_set1_epi32(not_first, 2))
+        }
+    }
+
+    // SAFETY: every method is a single AVX or FMA intrinsic; the trait's contract (CPU
+    // feature, valid pointers) is the intrinsic's.
+    unsafe impl Vector for Ymm {
+        const LANES: usize = 8;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            // SAFETY: trait contract.
+            Ymm(unsafe { _mm256_setzero_ps() })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            // SAFETY: trait contract (8 readable floats at p).
+            Ymm(unsafe { _mm256_loadu_ps(p) })
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: Self) {
+            // SAFETY: trait contract (8 writable floats at p).
+            unsafe { _mm256_storeu_ps(p, v.0) }
+        }
+        #[inline(always)]
+        unsafe fn splat(p: *const f32) -> Self {
+            // SAFETY: trait contract (p readable).
+            Ymm(unsafe { _mm256_set1_ps(*p) })
+        }
+        #[inline(always)]
+        unsafe fn fmadd(a: Self, b: Self, c: Self) -> Self {
+            // SAFETY: trait contract.
+            Ymm(unsafe { _mm256_fmadd_ps(a.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        unsafe fn add(a: Self, b: Self) -> Self {
+            // SAFETY: trait contract.
+            Ymm(unsafe { _mm256_add_ps(a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn max(a: Self, b: Self) -> Self {
+            // SAFETY: trait contract.
+            Ymm(unsafe { _mm256_max_ps(a.0, b.0) })
+        }
+        #[inline(always)]
+        unsafe fn store_codes_2x1(p: *mut u8, first: Self, max: Self) {
+            // Not on a hot path (the AVX2 kernels do not fuse pooling): plain code.
+            let (mut f, mut m) = ([0.0f32; 8], [0.0f32; 8]);
+            // SAFETY: trait contract (8 writable bytes at p); the arrays hold 8 floats.
+            unsafe {
+                Self::store(f.as_mut_ptr(), first);
+                Self::store(m.as_mut_ptr(), max);
+                for i in 0..8 {
+                    *p.add(i) = if f[i] == m[i] { 0 } else { 2 };
+                }
+            }
+        }
+    }
+
+    /// `unroll!(i < N; M, { body })`: `body` once for each literal `i` in `0..M` (M = 3, 4,
+    /// 8 or 24) below the constant `N`. Guarantees that register tiles indexed by `i` are
+    /// fully unrolled, so they live in registers (LLVM does not fully unroll loops this large
+    /// by itself). `M` bounds the expansion: nested uses multiply.
+    macro_rules! unroll {
+        ($i:ident < $n:expr; 3, $body:block) => {
+            unroll!(@ $i, $n, $body, 0 1 2)
+        };
+        ($i:ident < $n:expr; 4, $body:block) => {
+            unroll!(@ $i, $n, $body, 0 1 2 3)
+        };
+        ($i:ident < $n:expr; 8, $body:block) => {
+            unroll!(@ $i, $n, $body, 0 1 2 3 4 5 6 7)
+        };
+        ($i:ident < $n:expr; 24, $body:block) => {
+            unroll!(@ $i, $n, $body, 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22 23)
+        };
+        (@ $i:ident, $n:expr, $body:block, $($k:literal)*) => {
+            $(
+                if $k < $n {
+                    let $i: usize = $k;
+                    $body
+                }
+            )*
+        };
+    }
+
+    /// Forward-style kernel body: `NV` vectors of output channels, tiles of `P <= 22` rows of
+    /// one image column, `CI` input channels.
+    ///
+    /// # Safety
+    /// `V`'s features are available, `a` passed `check_fwd`, `a.ci == CI` and
+    /// `a.co == NV * V::LANES`.
+    #[inline(always)]
+    unsafe fn fwd_body<V: Vector, const CI: usize, const NV: usize, const P: usize>(
+        a: &mut FwdArgs<'_>,
+    ) {
+        const { assert!(P + 2 <= 24 && NV <= 4) };
+        let co = NV * V::LANES;
+        debug_assert!(a.ci == CI && a.co == co);
+        let (h, w) = (a.h, a.w);
+        let cs = (h + 2) * CI;
+        let inp = a.input.as_ptr();
+        let wt = a.weights.as_ptr();
+        let out = a.out.as_mut_ptr();
+        let relu = a.bias.is_some();
+        let ho = h / 2;
+        let codes = a.pool2x1.as_mut().map(|c| c.as_mut_ptr());
+        const { assert!(P.is_multiple_of(2)) };
+        // SAFETY: `check_fwd` bounds every access below: the tile of rows y0..y0 + P of
+        // column x reads padded rows y0..y0 + P + 2 of columns x..x + 3, at most
+        // (P - 1) * CI floats past the padded image, inside the input's slack
+        // (P <= SLACK_PIXELS); weights are read at < 9 * CI * co; outputs are written only
+        // for the tile's rows below h (pooled: below h / 2, codes likewise), inside `out`
+        // and the codes as checked; V's features are the caller's contract.
+        unsafe {
+            let mut bias = [V::zero(); NV];
+            if let Some(b) = a.bias {
+                unroll!(v < NV; 4, {
+                    bias[v] = V::load(b.as_ptr().add(v * V::LANES));
+                });
+            }
+            for x in 0..w {
+                let mut y0 = 0;
+                while y0 < h {
+                    let mut acc = [[V::zero(); NV]; P];
+                    for kw in 0..3 {
+                        let col = inp.add((x + kw) * cs + y0 * CI);
+                        let wk = wt.add(kw * 3 * CI * co);
+                        for c in 0..CI {
+                            let mut wv = [[V::zero(); NV]; 3];
+                            unroll!(dy < 3; 3, {
+                                unroll!(v < NV; 4, {
+                                    wv[dy][v] = V::load(wk.add((dy * CI + c) * co + v * V::LANES));
+                                });
+                            });
+                            // Input row j of the window feeds output row j - dy for dy = 0..3.
+                            unroll!(j < P + 2; 24, {
+                                let b = V::splat(col.add(j * CI + c));
+                                unroll!(dy < 3; 3, {
+                                    if j >= dy && j - dy < P {
+                                        unroll!(v < NV; 4, {
+                                            acc[j - dy][v] = V::fmadd(b, wv[dy][v], acc[j - dy][v]);
+                                        });
+                                    }
+                                });
+                            });
+                        }
+                    }
+                    if let Some(codes) = codes {
+                        // Fused 2 x 1 pooling: rows 2j, 2j + 1 of the tile (y0 and P even).
+                        let yo0 = y0 / 2;
+                        let o = out.add(a.offset + x * a.col_stride + yo0 * co);
+                        let q = codes.add((x * ho + yo0) * co);
+                        let valid = ho.saturating_sub(yo0).min(P / 2);
+                        unroll!(j < P / 2; 24, {
+                            if j < valid {
+                                unroll!(v < NV; 4, {
+                                    let t0 = V::max(V::add(acc[2 * j][v], bias[v]), V::zero());
+                                    let t1 = V::max(V::add(acc[2 * j + 1][v], bias[v]), V::zero());
+                                    let m = V::max(t0, t1);
+                                    V::store(o.add(j * co + v * V::LANES), m);
+                                    V::store_codes_2x1(q.add(j * co + v * V::LANES), t0, m);
+                                });
+                            }
+                        });
+                    } else {
+                        let o = out.add(a.offset + x * a.col_stride + y0 * co);
+                        let valid = (h - y0).min(P);
+                        unroll!(i < P; 24, {
+                            if i < valid {
+                                unroll!(v < NV; 4, {
+                                    let mut r = acc[i][v];
+                                    if relu {
+                                        r = V::max(V::add(r, bias[v]), V::zero());
+                                    }
+                                    V::store(o.add(i * co + v * V::LANES), r);
+                                });
+                            }
+                        });
+                    }
+                    y0 += P;
+                }
+            }
+        }
+    }
+
+    /// Weight-gradient kernel body: `NV` vectors of output channels; each pass over the
+    /// image accumulates `KWB` horizontal taps x `CB` input channels x the 3 vertical taps in
+    /// registers, streaming down each image column with the last three output-gradient rows
+    /// kept in registers (each input value is broadcast once for its three vertical taps).
+    ///
+    /// # Safety
+    /// `V`'s features are available, `a` passed `check_dw`, `a.ci == CI`,
+    /// `a.co == NV * V::LANES`, `KWB` divides 3 and `CB` divides `CI`.
+    #[inline(always)]
+    unsafe fn dw_body<
+        V: Vector,
+        const CI: usize,
+        const NV: usize,
+        const KWB: usize,
+        const CB: usize,
+    >(
+        a: &mut DwArgs<'_>,
+    ) {
+        const { assert!(NV <= 4 && CB <= 8 && KWB <= 3) };
+        let co = NV * V::LANES;
+        debug_assert!(
+            a.ci == CI && a.co == co && 3_usize.is_multiple_of(KWB) && CI.is_multiple_of(CB)
+        );
+        let (h, w) = (a.h, a.w);
+        let (csx, csz) = ((h + 2) * CI, (h + 2) * co);
+        let inp = a.input.as_ptr();
+        let dz = a.dz.as_ptr();
+        let dw = a.dw.as_mut_ptr();
+        // SAFETY: `check_dw` bounds every access: input pixels (x + kw, r) with x < w,
+        // kw < 3, r <= h are inside the padded image, channel c0 + ci < CI; dz pixels
+        // (x + 1, 0..=h + 1) are inside the padded gradient; dw indices are < 9 * CI * co.
+        // V's features are the caller's contract.
+        unsafe {
+            let load_row = |p: *const f32| {
+                let mut d = [V::zero(); NV];
+                unroll!(v < NV; 4, {
+                    d[v] = V::load(p.add(v * V::LANES));
+                });
+                d
+            };
+            for kw0 in (0..3).step_by(KWB) {
+                for c0 in (0..CI).step_by(CB) {
+                    let mut acc = [[[[V::zero(); NV]; 3]; CB]; KWB];
+                    // One input row r (padded) against output rows r, r - 1, r - 2 (dz rows
+                    // d0, d1, d2) for kh = 0, 1, 2.
+                    macro_rules! row {
+                        ($x:expr, $r:expr, $d0:expr, $d1:expr, $d2:expr) => {
+                            unroll!(kwi < KWB; 3, {
+                                let xr = inp.add(($x + kw0 + kwi) * csx + $r * CI + c0);
+                                unroll!(ci < CB; 8, {
+                                    let b = V::splat(xr.add(ci));
+                                    unroll!(v < NV; 4, {
+                                        let t = &mut acc[kwi][ci];
+                                        t[0][v] = V::fmadd(b, $d0[v], t[0][v]);
+                                        t[1][v] = V::fmadd(b, $d1[v], t[1][v]);
+                                        t[2][v] = V::fmadd(b, $d2[v], t[2][v]);
+                                    });
+                                });
+                            });
+                        };
+                    }
+                    for x in 0..w {
+                        // dz padded row i + 1 is output row i; rows -1 and h are zero.
+                        let dzc = dz.add((x + 1) * csz);
+                        let mut ra = load_row(dzc); // output row r - 2
+                        let mut rb = load_row(dzc.add(co)); // output row r - 1
+                        let mut r = 1;
+                        // Three rows per iteration: the three gradient rows rotate roles
+                        // without register moves.
+                        while r + 2 <= h {
+                            let rc = load_row(dzc.add((r + 1) * co));
+                            row!(x, r, rc, rb, ra);
+                            let rd = load_row(dzc.add((r + 2) * co));
+                            row!(x, r + 1, rd, rc, rb);
+                            let re = load_row(dzc.add((r + 3) * co));
+                            row!(x, r + 2, re, rd, rc);
+                            (ra, rb) = (rd, re);
+                            r += 3;
+                        }
+                        while r <= h {
+                            let rc = load_row(dzc.add((r + 1) * co));
+                            row!(x, r, rc, rb, ra);
+                            (ra, rb) = (rb, rc);
+                            r += 1;
+                        }
+                    }
+                    unroll!(kwi < KWB; 3, {
+                        unroll!(ci < CB; 8, {
+                            unroll!(kh < 3; 3, {
+                                let p = dw.add((((kw0 + kwi) * 3 + kh) * CI + c0 + ci) * co);
+                                unroll!(v < NV; 4, {
+                                    let q = p.add(v * V::LANES);
+                                    V::store(q, V::add(V::load(q), acc[kwi][ci][kh][v]));
+                                });
+                            });
+                        });
+                    });
+                }
+            }
+        }
+    }
+
+    /// Forward-style kernel body for 8 output channels ([`WeightLayout::PairedColumns`]):
+    /// lanes 0-7 hold output column x, lanes 8-15 column x + 1, so one broadcast of input
+    /// column x + d feeds tap d of column x and tap d - 1 of column x + 1 (4 column offsets
+    /// for 3 taps: 3/4 of the lanes do useful work, against 1/2 with 8-lane vectors).
+    ///
+    /// # Safety
+    /// AVX-512 F is available, `a` passed `check_fwd` for `PairedColumns`, `a.ci == CI` and
+    /// `a.co == 8`.
+    #[inline(always)]
+    unsafe fn fwd_pair_body<const CI: usize, const P: usize>(a: &mut FwdArgs<'_>) {
+        const { assert!(P + 2 <= 24) };
+        debug_assert!(a.ci == CI && a.co == 8);
+        let (h, w) = (a.h, a.w);
+        let cs = (h + 2) * CI;
+        let inp = a.input.as_ptr();
+        let wt = a.weights.as_ptr();
+        let out = a.out.as_mut_ptr();
+        let relu = a.bias.is_some();
+        let ho = h / 2;
+        let codes = a.pool2x1.as_mut().map(|c| c.as_mut_ptr());
+        const { assert!(P.is_multiple_of(2)) };
+        // SAFETY: as in `fwd_body`; in addition, column offset d = 3 (the padded column
+        // x + 3) is read only when x + 1 < w, i.e. inside the padded image, the paired
+        // weights hold 4 * 3 * CI * 16 floats (`check_fwd`), and the second half of a tile is
+        // stored (masked, lanes 8-15 only) 8 floats before pixel (x + 1, y), i.e. exactly at
+        // that pixel's 8 floats, only when x + 1 < w.
+        unsafe {
+            let mut bias = Zmm::zero();
+            if let Some(b) = a.bias {
+                let mut both = [0.0f32; 16];
+                both[..8].copy_from_slice(&b[..8]);
+                both[8..].copy_from_slice(&b[..8]);
+                bias = Zmm::load(both.as_ptr());
+            }
+            let mut x = 0;
+            while x < w {
+                let pair = x + 1 < w;
+                let offsets = if pair { 4 } else { 3 };
+                let mut y0 = 0;
+                while y0 < h {
+                    let mut acc = [Zmm::zero(); P];
+                    for d in 0..offsets {
+                        let col = inp.add((x + d) * cs + y0 * CI);
+                        let wk = wt.add(d * 3 * CI * 16);
+                        for c in 0..CI {
+                            let mut wv = [Zmm::zero(); 3];
+                            unroll!(dy < 3; 3, {
+                                wv[dy] = Zmm::load(wk.add((dy * CI + c) * 16));
+                            });
+                            unroll!(j < P + 2; 24, {
+                                let b = Zmm::splat(col.add(j * CI + c));
+                                unroll!(dy < 3; 3, {
+                                    if j >= dy && j - dy < P {
+                                        acc[j - dy] = Zmm::fmadd(b, wv[dy], acc[j - dy]);
+                                    }
+                                });
+                            });
+                        }
+                    }
+                    if let Some(codes) = codes {
+                        // Fused 2 x 1 pooling: rows 2j, 2j + 1 of the tile (y0 and P even).
+                        let yo0 = y0 / 2;
+                        let o0 = out.add(a.offset + x * a.col_stride + yo0 * 8);
+                        let q0 = codes.add((x * ho + yo0) * 8);
+                        let valid = ho.saturating_sub(yo0).min(P / 2);
+                        unroll!(j < P / 2; 24, {
+                            if j < valid {
+                                let t0 = Zmm::max(Zmm::add(acc[2 * j], bias), Zmm::zero());
+                                let t1 = Zmm::max(Zmm::add(acc[2 * j + 1], bias), Zmm::zero());
+                                let m = Zmm::max(t0, t1);
+                                let code = codes_2x1(t0, m);
+                                let p = o0.add(j * 8);
+                                _mm512_mask_storeu_ps(p, 0x00ff, m.0);
+                                _mm_storel_epi64(q0.add(j * 8).cast(), code);
+                                if pair {
+                                    _mm512_mask_storeu_ps(p.add(a.col_stride).sub(8), 0xff00, m.0);
+                                    let q1 = q0.add(ho * 8 + j * 8);
+                                    _mm_storel_epi64(q1.cast(), _mm_unpackhi_epi64(code, code));
+                                }
+                            }
+                        });
+                    } else {
+                        let o0 = out.add(a.offset + x * a.col_stride + y0 * 8);
+                        let valid = (h - y0).min(P);
+                        unroll!(i < P; 24, {
+                            if i < valid {
+                                let mut r = acc[i];
+                                if relu {
+                                    r = Zmm::max(Zmm::add(r, bias), Zmm::zero());
+                                }
+                                let p = o0.add(i * 8);
+                                _mm512_mask_storeu_ps(p, 0x00ff, r.0);
+                                if pair {
+                                    _mm512_mask_storeu_ps(p.add(a.col_stride).sub(8), 0xff00, r.0);
+                                }
+                            }
+                        });
+                    }
+                    y0 += P;
+                }
+                x += 2;
+            }
+        }
+    }
+
+    /// # Safety
+    /// AVX-512 F + VL, AVX2 and FMA are available; see `fwd_pair_body`.
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    unsafe fn fwd_pair_entry<const CI: usize, const P: usize>(a: &mut FwdArgs<'_>) {
+        // SAFETY: forwarded contract.
+        unsafe { fwd_pair_body::<CI, P>(a) }
+    }
+
+    /// # Safety
+    /// AVX-512 F + VL, AVX2 and FMA are available; see `fwd_body`.
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    unsafe fn fwd_entry<V: Vector, const CI: usize, const NV: usize, const P: usize>(
+        a: &mut FwdArgs<'_>,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { fwd_body::<V, CI, NV, P>(a) }
+    }
+
+    /// # Safety
+    /// AVX-512 F + VL, AVX2 and FMA are available; see `dw_body`.
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    unsafe fn dw_entry<
+        V: Vector,
+        const CI: usize,
+        const NV: usize,
+        const KWB: usize,
+        const CB: usize,
+    >(
+        a: &mut DwArgs<'_>,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { dw_body::<V, CI, NV, KWB, CB>(a) }
+    }
+
+    /// The AVX-512 forward kernel for `ci -> co` (caller checked `has_avx512`).
+    pub(super) fn fwd_avx512(ci: usize, co: usize) -> Option<FwdSel> {
+        let std = |kernel: FwdKernel| FwdSel {
+            kernel,
+            layout: WeightLayout::Standard,
+            name: "avx512",
+            pools_2x1: true,
+        };
+        let paired = |kernel: FwdKernel| FwdSel {
+            kernel,
+            layout: WeightLayout::PairedColumns,
+            name: "avx512-paired",
+            pools_2x1: true,
+        };
+        macro_rules! by_co {
+            ($ci:literal) => {
+                match co {
+                    8 => Some(paired(fwd_pair_entry::<$ci, 20>)),
+                    16 => Some(std(fwd_entry::<Zmm, $ci, 1, 20>)),
+                    32 => Some(std(fwd_entry::<Zmm, $ci, 2, 10>)),
+                    64 => Some(std(fwd_entry::<Zmm, $ci, 4, 4>)),
+                    _ => None,
+                }
+            };
+        }
+        match ci {
+            1 => by_co!(1),
+            8 => by_co!(8),
+            16 => by_co!(16),
+            32 => by_co!(32),
+            64 => by_co!(64),
+            _ => None,
+        }
+    }
+
+    /// The AVX-512 weight-gradient kernel for `ci -> co` (caller checked `has_avx512`).
+    pub(super) fn dw_avx512(ci: usize, co: usize) -> Option<DwKernel> {
+        macro_rules! by_co {
+            ($ci:literal, $kwb:literal, $cb1:literal, $cb2:literal) => {
+                match co {
+                    8 => Some(dw_entry::<Ymm, $ci, 1, $kwb, $cb1> as DwKernel),
+                    16 => Some(dw_entry::<Zmm, $ci, 1, $kwb, $cb1> as DwKernel),
+                    32 => Some(dw_entry::<Zmm, $ci, 2, $kwb, $cb2> as DwKernel),
+                    64 => Some(dw_entry::<Zmm, $ci, 4, 1, 1> as DwKernel),
+                    _ => None,
+                }
+            };
+        }
+        // Up to 24 accumulators per pass (3 vertical taps x horizontal taps x input channels
+        // x vectors) next to the 4 live rows of output gradient (measured best; 64 output
+        // channels keep 12 so that 16 gradient registers fit).
+        match ci {
+            // One input channel: all three horizontal taps per pass.
+            1 => by_co!(1, 3, 1, 1),
+            8 => by_co!(8, 1, 8, 4),
+            16 => by_co!(16, 1, 8, 4),
+            32 => by_co!(32, 1, 8, 4),
+            64 => by_co!(64, 1, 8, 4),
+            _ => None,
+        }
+    }
+
+    /// # Safety
+    /// AVX2 and FMA are available; see `fwd_body`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fwd_entry_avx2<const CI: usize, const NV: usize, const P: usize>(
+        a: &mut FwdArgs<'_>,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { fwd_body::<Ymm, CI, NV, P>(a) }
+    }
+
+    /// # Safety
+    /// AVX2 and FMA are available; see `dw_body`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn dw_entry_avx2<const CI: usize, const NV: usize, const KWB: usize, const CB: usize>(
+        a: &mut DwArgs<'_>,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe { dw_body::<Ymm, CI, NV, KWB, CB>(a) }
+    }
+
+    /// The AVX2 forward kernel for `ci -> co` (caller checked `has_avx2`): 8-lane vectors,
+    /// tiles sized for 16 registers.
+    pub(super) fn fwd_avx2(ci: usize, co: usize) -> Option<FwdSel> {
+        let std = |kernel: FwdKernel| FwdSel {
+            kernel,
+            layout: WeightLayout::Standard,
+            name: "avx2",
+            pools_2x1: false,
+        };
+        macro_rules! by_co {
+            ($ci:literal) => {
+                match co {
+                    8 => Some(std(fwd_entry_avx2::<$ci, 1, 10>)),
+                    16 => Some(std(fwd_entry_avx2::<$ci, 2, 4>)),
+                    32 => Some(std(fwd_entry_avx2::<$ci, 4, 2>)),
+                    _ => None,
+                }
+            };
+        }
+        match ci {
+            1 => by_co!(1),
+            8 => by_co!(8),
+            16 => by_co!(16),
+            32 => by_co!(32),
+            64 => by_co!(64),
+            _ => None,
+        }
+    }
+
+    /// The AVX2 weight-gradient kernel for `ci -> co` (caller checked `has_avx2`).
+    pub(super) fn dw_avx2(ci: usize, co: usize) -> Option<DwKernel> {
+        macro_rules! by_co {
+            ($ci:literal, $kwb:literal, $cb:literal) => {
+                match co {
+                    8 => Some(dw_entry_avx2::<$ci, 1, $kwb, $cb> as DwKernel),
+                    16 => Some(dw_entry_avx2::<$ci, 2, 1, 1> as DwKernel),
+                    32 => Some(dw_entry_avx2::<$ci, 4, 1, 1> as DwKernel),
+                    _ => None,
+                }
+            };
+        }
+        match ci {
+            1 => by_co!(1, 3, 1),
+            8 => by_co!(8, 1, 2),
+            16 => by_co!(16, 1, 2),
+            32 => by_co!(32, 1, 2),
+            64 => by_co!(64, 1, 2),
+            _ => None,
+        }
+    }
+}

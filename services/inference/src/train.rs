@@ -3,9 +3,10 @@
 //!
 //! Each thread takes a contiguous part of the batch, runs forward + backward in chunks of
 //! [`TrainOptions::chunk`] samples with its own workspace and gradient buffer; the buffers
-//! are summed in thread order before the Adam update. With the same seed, data and thread
-//! count, training is bit-for-bit reproducible (dropout masks are a hash of the seed, the
-//! step and the sample's index in the batch, so they do not depend on the split either).
+//! are then summed in thread order and Adam applied, each thread on its own contiguous range
+//! of parameters. With the same seed, data and thread count, training is bit-for-bit
+//! reproducible (dropout masks are a hash of the seed, the step and the sample's index in the
+//! batch, so they do not depend on the split either).
 
 use std::path::Path;
 
@@ -227,29 +228,51 @@ impl Trainer {
         if !loss.is_finite() {
             return Err(TrainError::NonFiniteLoss { step: self.step });
         }
-        // Sum the per-thread gradients in thread order, then Adam.
-        let (first, rest) = self.grads.split_first_mut().expect(">= 1 thread");
-        for g in rest.iter() {
-            for (a, b) in first.iter_mut().zip(g) {
-                *a += b;
-            }
-        }
         self.step += 1;
+        self.sum_gradients_and_update();
+        Ok(loss)
+    }
+
+    /// Sums the per-thread gradients in thread order and applies one Adam update, each pool
+    /// thread on its own contiguous range of parameters (every parameter sees exactly the
+    /// operations of a serial loop, so the result does not depend on the split).
+    fn sum_gradients_and_update(&mut self) {
         let o = &self.options;
         let t = self.step as i32;
         let bc1 = 1.0 - o.beta1.powi(t);
         let bc2 = 1.0 - o.beta2.powi(t);
         let step_size = o.learning_rate / bc1;
         let inv_sqrt_bc2 = 1.0 / bc2.sqrt();
-        for i in 0..self.params.len() {
-            let g = first[i];
-            let m = o.beta1 * self.adam_m[i] + (1.0 - o.beta1) * g;
-            let v = o.beta2 * self.adam_v[i] + (1.0 - o.beta2) * g * g;
-            self.adam_m[i] = m;
-            self.adam_v[i] = v;
-            self.params[i] -= step_size * m / (v.sqrt() * inv_sqrt_bc2 + o.epsilon);
-        }
-        Ok(loss)
+        let (beta1, beta2, epsilon) = (o.beta1, o.beta2, o.epsilon);
+        let (first, rest) = self.grads.split_first_mut().expect(">= 1 thread");
+        let rest: &[Vec<f32>] = rest;
+        let n = self.params.len();
+        let (mut p, mut m, mut v, mut g) =
+            (&mut self.params[..], &mut self.adam_m[..], &mut self.adam_v[..], &mut first[..]);
+        self.pool.scope(|scope| {
+            for r in engine::split_ranges(n, self.workers.len()) {
+                let (pr, pt) = std::mem::take(&mut p).split_at_mut(r.len());
+                let (mr, mt) = std::mem::take(&mut m).split_at_mut(r.len());
+                let (vr, vt) = std::mem::take(&mut v).split_at_mut(r.len());
+                let (gr, gt) = std::mem::take(&mut g).split_at_mut(r.len());
+                (p, m, v, g) = (pt, mt, vt, gt);
+                scope.spawn(move |_| {
+                    for other in rest {
+                        for (a, b) in gr.iter_mut().zip(&other[r.clone()]) {
+                            *a += b;
+                        }
+                    }
+                    for i in 0..pr.len() {
+                        let gi = gr[i];
+                        let mi = beta1 * mr[i] + (1.0 - beta1) * gi;
+                        let vi = beta2 * vr[i] + (1.0 - beta2) * gi * gi;
+                        mr[i] = mi;
+                        vr[i] = vi;
+                        pr[i] -= step_size * mi / (vi.sqrt() * inv_sqrt_bc2 + epsilon);
+                    }
+                });
+            }
+        });
     }
 
     /// MSE in normalised output space of the current weights on a data set (no dropout,

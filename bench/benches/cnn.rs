@@ -1,20 +1,26 @@
-//! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks),
-//! batched forward throughput, and one training step (forward + backward + Adam) at batch
-//! 256 and 5000 on 1 and 2 threads. After each group a summary line prints the achieved
-//! GFLOP/s next to the FLOP count (criterion's mean per iteration is used).
+//! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks), the
+//! convolution layers of that forward alone (all of them, and each layer), batched forward
+//! throughput, and one training step (forward + backward + Adam) at batch 256 and 5000 on 1
+//! and 2 threads. After each measurement a `SUMMARY` line on stderr prints the achieved
+//! GFLOP/s next to the FLOP count and the peak, from a median of repeated timings taken
+//! after criterion's run.
 //!
-//! Run: `cargo bench -p uuv-bench --bench cnn` (about 1-2 minutes); a subset with e.g.
-//! `cargo bench -p uuv-bench --bench cnn -- forward_b1`.
+//! Run: `cargo bench -p uuv-bench --bench cnn` (about 2 minutes); a subset with e.g.
+//! `cargo bench -p uuv-bench --bench cnn -- forward_b1` (groups: `forward_b1`, `conv_b1`,
+//! `forward_batched`, `train_step`).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use uuv_inference::engine::{Network, NetworkConfig};
+use uuv_inference::engine::{self, Network, NetworkConfig};
 use uuv_inference::model::{CommandLimits, Model, Normalization};
 use uuv_inference::train::{TrainOptions, Trainer};
 
-/// Peak f32 FMA throughput measured on this machine (shared/MEASURED.md), GFLOP/s.
+/// Peak f32 FMA throughput measured on this machine (shared/MEASURED.md), GFLOP/s: the
+/// reference of the "% of peak" figures and of the engine's targets. It is conservative: a
+/// plain AVX-512 FMA loop reached ~210 GFLOP/s on one core while the other was busy (turbo),
+/// so a single conv layer can show more than 100 %.
 const PEAK_1_CORE: f64 = 149.0;
 const PEAK_2_CORES: f64 = 262.0;
 
@@ -91,6 +97,63 @@ fn forward_b1(c: &mut Criterion) {
     g.finish();
 }
 
+/// FLOPs of conv layer `li` for one sample (2 per multiply-add).
+fn conv_flops(net: &Network, li: usize) -> f64 {
+    let l = &net.conv_layers()[li];
+    (2 * l.pixels() * l.k() * l.cout) as f64
+}
+
+fn conv_b1(c: &mut Criterion) {
+    if !selected("conv_b1") {
+        return;
+    }
+    let mut g = c.benchmark_group("conv_b1");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    for (name, config) in
+        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
+    {
+        let model = Model::random(config, 1).unwrap();
+        let net = model.network().clone();
+        let (grid, _, _) = data(&net, 1, 2);
+        let mut ws = model.workspace();
+        let (p, sc) = (model.params(), model.scaling());
+        eprintln!("kernels ({name}): {}", ws.kernel_summary());
+        g.bench_function(BenchmarkId::new(name, "all"), |b| {
+            b.iter(|| engine::conv_forward(&net, p, sc, black_box(&grid), 1, &mut ws))
+        });
+        let t = median_time(2001, || engine::conv_forward(&net, p, sc, &grid, 1, &mut ws));
+        let total: f64 = (0..net.conv_layers().len()).map(|li| conv_flops(&net, li)).sum();
+        summary(
+            &format!("conv layers of the batch-1 forward, {name} (1 thread)"),
+            total,
+            t,
+            PEAK_1_CORE,
+        );
+        for li in 0..net.conv_layers().len() {
+            let l = net.conv_layers()[li];
+            g.bench_function(BenchmarkId::new(name, format!("conv{}", li + 1)), |b| {
+                b.iter(|| engine::conv_layer_forward(&net, li, 0..1, &mut ws))
+            });
+            let t = median_time(2001, || engine::conv_layer_forward(&net, li, 0..1, &mut ws));
+            summary(
+                &format!(
+                    "conv{} {name} {}->{} on {}x{} pool {:?} (1 thread)",
+                    li + 1,
+                    l.cin,
+                    l.cout,
+                    l.h,
+                    l.w,
+                    l.pool
+                ),
+                conv_flops(&net, li),
+                t,
+                PEAK_1_CORE,
+            );
+        }
+    }
+    g.finish();
+}
+
 fn forward_batched(c: &mut Criterion) {
     if !selected("forward_batched") {
         return;
@@ -105,6 +168,14 @@ fn forward_batched(c: &mut Criterion) {
     {
         let net = Network::new(config.clone()).unwrap();
         let (grid, side, _) = data(&net, n, 3);
+        // The batch-1 latency of the same network, for the per-sample comparison.
+        let b1 = {
+            let model = Model::random(config.clone(), 1).unwrap();
+            let mut ws = model.workspace();
+            let mut out = [0.0f32; 2];
+            let (g1, s1) = (&grid[..net.grid_len()], &side[..net.side_len()]);
+            median_time(2001, || model.forward(&mut ws, g1, s1, &mut out))
+        };
         for threads in [1usize, 2] {
             let norm = Normalization::standard(&config, CommandLimits::default());
             let options = TrainOptions { threads, ..TrainOptions::default() };
@@ -118,8 +189,10 @@ fn forward_batched(c: &mut Criterion) {
             let peak = if threads == 1 { PEAK_1_CORE } else { PEAK_2_CORES };
             summary(
                 &format!(
-                    "forward batch {n} {name} ({threads} threads, {:.0} samples/s)",
-                    n as f64 / t.as_secs_f64()
+                    "forward batch {n} {name} ({threads} threads, {:.0} samples/s, {:.1} us/sample; batch-1 latency {:.1} us)",
+                    n as f64 / t.as_secs_f64(),
+                    t.as_secs_f64() * 1e6 / n as f64,
+                    b1.as_secs_f64() * 1e6
                 ),
                 (net.forward_flops() * n as u64) as f64,
                 t,
@@ -179,5 +252,5 @@ fn train_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, forward_b1, forward_batched, train_step);
+criterion_group!(benches, forward_b1, conv_b1, forward_batched, train_step);
 criterion_main!(benches);

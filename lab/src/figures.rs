@@ -442,6 +442,7 @@ pub fn training_curves_png(
             .configure_mesh()
             .x_desc("iteration")
             .y_desc("MSE (normalised outputs)")
+            .x_label_formatter(&|v| format!("{v:.0}"))
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .label_style((FONT, 12))
             .axis_desc_style((FONT, 14))
@@ -523,6 +524,7 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
                     String::new()
                 }
             })
+            .y_label_formatter(&|v| format!("{v:.0}"))
             .label_style((FONT, 12))
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
@@ -625,6 +627,7 @@ pub fn category_lines_png(
         })
         .x_desc(x_desc)
         .y_desc(y_desc)
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .label_style((FONT, 13))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()

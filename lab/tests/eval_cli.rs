@@ -209,10 +209,7 @@ fn compare_draws_several_evaluations_and_rejects_bad_input() {
     assert!(g1["group"].as_str().unwrap().ends_with("at 2.00 m/s"), "{g1}");
     let cell =
         format!("{}: {:.1} %", g1["group"].as_str().unwrap(), g1["success_pct"].as_f64().unwrap());
-    assert!(
-        stdout.contains("s: ") && stdout.contains(&format!("g: ")) && stdout.contains(&cell),
-        "{stdout}"
-    );
+    assert!(stdout.contains("s: ") && stdout.contains("g: ") && stdout.contains(&cell), "{stdout}");
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     let e = fails(&run(&[
         "compare",

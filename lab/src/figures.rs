@@ -75,6 +75,33 @@ pub fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) 
     FigureError::Draw(e.to_string())
 }
 
+/// Writes a finished figure to its file.
+fn present<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    path: &Path,
+) -> Result<(), FigureError> {
+    root.present().map_err(|e| FigureError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// Draws the legend of a chart's labelled series, in the one style of every figure.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    font_px: u32,
+) -> Result<(), FigureError> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font((FONT, font_px))
+        .draw()
+        .map_err(draw_err)
+}
+
 /// Registers the committed font under [`FONT`] (once per process; later calls are free).
 pub fn register_font() -> Result<(), FigureError> {
     static DONE: OnceLock<Result<(), String>> = OnceLock::new();
@@ -278,19 +305,9 @@ where
         let mut chart = map_chart(&root, world.map(), caption)?;
         draw_map(&mut chart, world)?;
         overlay(&mut chart)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 13)?;
     }
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    present(&root, path)?;
     Ok(())
 }
 
@@ -343,14 +360,7 @@ pub fn mission_png(
         for s in series {
             draw_track(&mut chart, &s.track, s.color, &s.label)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font((FONT, 12))
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     }
     {
         let t_max =
@@ -385,19 +395,9 @@ pub fn mission_png(
                     PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font((FONT, 12))
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     }
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    present(&root, path)?;
     Ok(())
 }
 
@@ -451,10 +451,7 @@ pub fn training_curves_png(
             .map_err(draw_err)?;
         chart.draw_series(LineSeries::new(pts, color.stroke_width(2))).map_err(draw_err)?;
     }
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    present(&root, path)?;
     Ok(())
 }
 
@@ -564,19 +561,9 @@ pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(),
             .legend(move |(x, y)| {
                 Rectangle::new([(x, y - 5), (x + 14, y + 5)], paper.stroke_width(2))
             });
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 12))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     }
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    present(&root, path)?;
     Ok(())
 }
 
@@ -647,18 +634,8 @@ pub fn category_lines_png(
             .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
             .map_err(draw_err)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((FONT, 12))
-        .position(SeriesLabelPosition::MiddleLeft)
-        .draw()
-        .map_err(draw_err)?;
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    legend(&mut chart, SeriesLabelPosition::MiddleLeft, 12)?;
+    present(&root, path)?;
     Ok(())
 }
 
@@ -698,9 +675,6 @@ pub fn tracks_grid_png(
         draw_map(&mut chart, &world)?;
         draw_track(&mut chart, &p.track, TRACK_COLOR, "track")?;
     }
-    root.present().map_err(|e| FigureError::Output {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    present(&root, path)?;
     Ok(())
 }

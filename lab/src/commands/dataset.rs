@@ -2,11 +2,10 @@
 
 use std::path::PathBuf;
 
+use super::common::Setup;
+
 use anyhow::{Context, bail};
-use uuv_control::ControllerConfig;
-use uuv_dynamics::VehicleParams;
 use uuv_lab::dataset::{DEFAULT_SHARD_SAMPLES, GenerateEnv, RoundConfig, generate_round};
-use uuv_lab::expert::ExpertConfig;
 use uuv_sonar::fls::SonarConfig;
 
 /// Arguments of `uuv-lab dataset`.
@@ -41,7 +40,7 @@ pub struct Args {
     #[arg(long, default_value_t = 30)]
     pub obstacles: usize,
     /// How many obstacles of every learning map move (default 0: the paper's static maps;
-    /// e.g. `--obstacles 60 --moving 30` for the dynamic-trained study model, docs/training.md).
+    /// e.g. `--obstacles 60 --moving 30` for the dynamic-training study, docs/evaluation.md).
     #[arg(long, default_value_t = 0)]
     pub moving: usize,
     /// Speed of the moving obstacles, m/s (default 8 kn).
@@ -50,15 +49,9 @@ pub struct Args {
     /// Samples per shard file.
     #[arg(long, default_value_t = DEFAULT_SHARD_SAMPLES)]
     pub shard_samples: usize,
-    /// Expert configuration TOML (keys of `ExpertConfig`, docs/expert.md); default: built in.
-    #[arg(long)]
-    pub expert_config: Option<PathBuf>,
-    /// Vehicle TOML file.
-    #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
-    pub vehicle: PathBuf,
-    /// Controller TOML file.
-    #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
-    pub control: PathBuf,
+    /// Vehicle, controller and expert configuration.
+    #[command(flatten)]
+    pub setup: super::common::SetupArgs,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -69,11 +62,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.rounds == 0 {
         bail!("--rounds must be at least 1");
     }
-    let vehicle = VehicleParams::load(&args.vehicle)
-        .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
-    let control = ControllerConfig::load(&args.control)
-        .with_context(|| format!("loading controller config {}", args.control.display()))?;
-    let expert = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
+    let Setup { vehicle, control, expert } = args.setup.load()?;
     let env =
         GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: !args.quiet };
     let existing = args.out.join(uuv_lab::dataset::MANIFEST_FILE).exists();

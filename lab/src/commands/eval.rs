@@ -4,12 +4,12 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
-use uuv_control::ControllerConfig;
-use uuv_dynamics::VehicleParams;
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, classical_by_name};
 use uuv_lab::eval::{self, ReportMeta};
-use uuv_lab::expert::{Expert, ExpertConfig};
+
+use super::common::Setup;
+use uuv_lab::expert::Expert;
 use uuv_lab::mission::{MissionPolicy, MissionSetup, SensorOnly};
 use uuv_sonar::fls::SonarConfig;
 
@@ -60,16 +60,9 @@ pub struct Args {
     /// Output folder (created if missing); default `target/eval/<policy>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Vehicle TOML file.
-    #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
-    pub vehicle: PathBuf,
-    /// Expert configuration TOML for `--policy expert` (keys of `ExpertConfig`,
-    /// docs/expert.md); default: built in.
-    #[arg(long)]
-    pub expert_config: Option<PathBuf>,
-    /// Controller TOML file.
-    #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
-    pub control: PathBuf,
+    /// Vehicle, controller and expert configuration.
+    #[command(flatten)]
+    pub setup: super::common::SetupArgs,
     /// Worker threads running missions (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -77,12 +70,8 @@ pub struct Args {
 
 type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
 
-fn factory(
-    args: &Args,
-    vehicle: &VehicleParams,
-    control: &ControllerConfig,
-) -> anyhow::Result<Factory> {
-    let cruise = vehicle.cruise_speed_mps as f32;
+fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
+    let cruise = setup.vehicle.cruise_speed_mps as f32;
     Ok(match args.policy.as_str() {
         "cnn" => {
             let m = Model::load(&args.model)
@@ -95,8 +84,7 @@ fn factory(
             })
         }
         "expert" => {
-            let (v, c) = (vehicle.clone(), control.clone());
-            let e = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
+            let (v, c, e) = (setup.vehicle.clone(), setup.control.clone(), setup.expert.clone());
             Box::new(move || Box::new(Expert::new(e.clone(), &v, &c)) as Box<dyn MissionPolicy>)
         }
         other => {
@@ -113,15 +101,12 @@ fn factory(
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let vehicle = VehicleParams::load(&args.vehicle)
-        .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
-    let control = ControllerConfig::load(&args.control)
-        .with_context(|| format!("loading controller config {}", args.control.display()))?;
+    let setup = args.setup.load()?;
     if args.scenarios.is_none() && (args.obstacles.is_empty() || args.maps == 0) {
         bail!("--obstacles and --maps must name at least one map");
     }
     let cases = match &args.scenarios {
-        Some(dir) => eval::scenario_cases(dir, vehicle.hull_radius_m)?,
+        Some(dir) => eval::scenario_cases(dir, setup.vehicle.hull_radius_m)?,
         None => {
             let moving: Vec<eval::MovingSpec> = if args.moving > 0 {
                 args.moving_speed_mps
@@ -134,14 +119,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eval::statistical_cases(&args.obstacles, args.maps, args.first_map, &moving)?
         }
     };
-    let make = factory(&args, &vehicle, &control)?;
+    let make = factory(&args, &setup)?;
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/eval").join(&args.policy));
     std::fs::create_dir_all(&out)
         .with_context(|| format!("creating output folder {}", out.display()))?;
     let base = MissionSetup {
         scenario: cases[0].scenario.clone(),
-        vehicle,
-        control,
+        vehicle: setup.vehicle,
+        control: setup.control,
         sonar: SonarConfig::default(),
         sonar_seed: 0,
     };

@@ -2,6 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
+use super::common::Setup;
+
 use anyhow::{Context, bail};
 use uuv_control::ControllerConfig;
 use uuv_dynamics::VehicleParams;
@@ -39,16 +41,9 @@ pub struct Args {
     /// Model file for `--policy cnn`.
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
-    /// Vehicle TOML file.
-    #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
-    pub vehicle: PathBuf,
-    /// Expert configuration TOML for `--policy expert` (keys of `ExpertConfig`,
-    /// docs/expert.md); default: built in.
-    #[arg(long)]
-    pub expert_config: Option<PathBuf>,
-    /// Controller TOML file.
-    #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
-    pub control: PathBuf,
+    /// Vehicle, controller and expert configuration.
+    #[command(flatten)]
+    pub setup: super::common::SetupArgs,
     /// Seed of the sonar noise (noise is off by default, so this only matters with noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -125,12 +120,8 @@ pub fn make_policy(
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let vehicle = VehicleParams::load(&args.vehicle)
-        .with_context(|| format!("loading vehicle {}", args.vehicle.display()))?;
-    let control = ControllerConfig::load(&args.control)
-        .with_context(|| format!("loading controller config {}", args.control.display()))?;
+    let Setup { vehicle, control, expert } = args.setup.load()?;
     let scenario = load_scenario(&args.scenario, vehicle.hull_radius_m)?;
-    let expert = ExpertConfig::load_or_default(args.expert_config.as_deref())?;
     let cruise = if scenario.start.speed_mps > 0.0 {
         scenario.start.speed_mps
     } else {

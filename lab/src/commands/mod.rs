@@ -1,5 +1,6 @@
 //! One module per subcommand: argument parsing and wiring to the library, nothing else.
 
+pub mod common;
 pub mod compare;
 pub mod dataset;
 pub mod dynamics;

@@ -63,7 +63,7 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // One line: the outermost context first, then each cause.
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", shared_types::ipc::error_line(e.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

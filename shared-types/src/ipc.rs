@@ -956,10 +956,27 @@ pub fn tick_time_s(cycle: u64, tick: u32) -> f64 {
     }
 }
 
+/// One line for an error and its causes, `outer: cause: cause`, leaving out a cause whose
+/// text the line already ends with (error types that print their source in their own
+/// message would otherwise repeat it).
+pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut line = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let text = c.to_string();
+        if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+        cause = c.source();
+    }
+    line
+}
+
 /// The `main` of every service binary: sets up `tracing` on stderr (level from `RUST_LOG`,
 /// `info` by default; colour only on a terminal), runs the service and turns an error into
-/// one `error: ...` line (with its causes, `{:#}`) and a failure exit code.
-pub fn run_service<E: core::fmt::Display>(
+/// one `error: ...` line (with its causes, [`error_line`]) and a failure exit code.
+pub fn run_service<E: AsRef<dyn std::error::Error + Send + Sync + 'static>>(
     run: impl FnOnce() -> Result<std::process::ExitCode, E>,
 ) -> std::process::ExitCode {
     tracing_subscriber::fmt()
@@ -973,7 +990,7 @@ pub fn run_service<E: core::fmt::Display>(
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(e.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }
@@ -983,6 +1000,34 @@ pub fn run_service<E: core::fmt::Display>(
 mod tests {
     use super::*;
     use crate::{ClockTick, Guidance};
+
+    #[derive(Debug)]
+    struct Wrapped(std::io::Error, bool);
+    impl std::fmt::Display for Wrapped {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            if self.1 {
+                write!(f, "reading x.toml: {}", self.0)
+            } else {
+                write!(f, "reading x.toml")
+            }
+        }
+    }
+    impl std::error::Error for Wrapped {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn error_line_names_every_cause_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        // A message that already ends with its source is not repeated ...
+        assert_eq!(error_line(&Wrapped(io(), true)), "reading x.toml: no such file");
+        // ... one that does not gets it appended.
+        assert_eq!(error_line(&Wrapped(io(), false)), "reading x.toml: no such file");
+        let plain = io();
+        assert_eq!(error_line(&plain), "no such file");
+    }
 
     fn unique_run(tag: &str) -> RunIpc {
         let id = format!(

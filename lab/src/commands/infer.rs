@@ -133,7 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Err(e) => {
                 bad += 1;
-                eprintln!("error: line {n}: {e:#}");
+                eprintln!("error: line {n}: {}", shared_types::ipc::error_line(e.as_ref()));
             }
         }
     }

@@ -195,7 +195,7 @@ fn main() -> ExitCode {
     match r {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", shared_types::ipc::error_line(e.as_ref()));
             ExitCode::FAILURE
         }
     }

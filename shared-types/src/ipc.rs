@@ -647,6 +647,23 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         self.drain(f)
     }
 
+    /// [`Inbox::take`] into a fixed buffer, oldest first; returns how many `buf` now holds.
+    /// Samples past `buf.len()` are drained and dropped (a buffer of [`SUBSCRIBER_BUFFER`]
+    /// holds everything one wake of a default subscriber can bring).
+    pub fn take_into(&self, buf: &mut [T]) -> Result<usize, IpcError>
+    where
+        T: Copy,
+    {
+        let mut n = 0;
+        self.take(|v| {
+            if let Some(slot) = buf.get_mut(n) {
+                *slot = *v;
+                n += 1;
+            }
+        })?;
+        Ok(n)
+    }
+
     /// Dead-publisher notifications seen so far.
     pub fn dead_notifiers(&self) -> u64 {
         self.dead_notifiers.get()
@@ -1113,6 +1130,14 @@ mod tests {
             let n = inbox.take(|t| got.push(t.cycle)).expect("take");
             assert_eq!(n, 3);
             assert_eq!(got, vec![0, 1, 2]);
+            // take_into: oldest first into a fixed buffer; what does not fit is drained too.
+            for k in 10..15 {
+                outbox.publish(ClockTick { cycle: k, ..Default::default() }).expect("publish");
+            }
+            let mut buf = [ClockTick::default(); 3];
+            assert_eq!(inbox.take_into(&mut buf).expect("take_into"), 3);
+            assert_eq!(buf.map(|t| t.cycle), [10, 11, 12]);
+            assert_eq!(inbox.take_into(&mut buf).expect("take_into"), 0, "overflow was drained");
             assert_eq!(run.node_liveness("ipc-test").expect("list"), NodeLiveness::Alive);
             assert_eq!(run.node_liveness("nobody").expect("list"), NodeLiveness::Absent);
             assert!(!run.leftovers().is_empty(), "a live run has files");

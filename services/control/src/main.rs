@@ -138,20 +138,8 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
         // Data first, clock second: a state or guidance of cycle k is published only after
         // tick k, so whatever data we hold, its tick is already in the clock queue (draining
         // the clock first could miss a tick whose data then arrives in the same wake).
-        let mut ns = 0;
-        vs_in.take(|v| {
-            if ns < states.len() {
-                states[ns] = *v;
-                ns += 1;
-            }
-        })?;
-        let mut ng = 0;
-        guid_in.take(|g| {
-            if ng < guidance.len() {
-                guidance[ng] = *g;
-                ng += 1;
-            }
-        })?;
+        let ns = vs_in.take_into(&mut states)?;
+        let ng = guid_in.take_into(&mut guidance)?;
         let mut stop = false;
         let mut ticks = [ClockTick::default(); ipc::SUBSCRIBER_BUFFER];
         let mut nt = 0;

@@ -151,13 +151,7 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
             cycle_ns = 0;
             vs_out.publish(message(cycle, 0, &state))?;
         }
-        let mut na = 0;
-        act_in.take(|x| {
-            if na < acts.len() {
-                acts[na] = *x;
-                na += 1;
-            }
-        })?;
+        let na = act_in.take_into(&mut acts)?;
         for x in &acts[..na] {
             let thrust = Thrust { tau_u: x.tau_u_n, tau_r: x.tau_r_nm };
             if x.cycle != cycle

@@ -118,13 +118,7 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
             core.fault_at(k);
             pending = Some(k);
         }
-        let mut ns = 0;
-        vs_in.take(|v| {
-            if ns < states.len() {
-                states[ns] = *v;
-                ns += 1;
-            }
-        })?;
+        let ns = vs_in.take_into(&mut states)?;
         for v in &states[..ns] {
             if v.tick == 0 {
                 decision_state = Some(*v);

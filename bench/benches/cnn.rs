@@ -1,7 +1,7 @@
-//! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks), the
-//! convolution layers of that forward alone (all of them, and each layer), batched forward
-//! throughput, and one training step (forward + backward + Adam) at batch 256 and 5000 on 1
-//! and 2 threads. After each measurement a `SUMMARY` line on stderr prints the achieved
+//! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks, and the
+//! default network on the portable im2col + faer path), the convolution layers of that
+//! forward alone (all of them, and each layer), batched forward throughput, and one training
+//! step (forward + backward + Adam) at batch 256 and 5000 on 1 and 2 threads. After each measurement a `SUMMARY` line on stderr prints the achieved
 //! GFLOP/s next to the FLOP count and the peak, from a median of repeated timings taken
 //! after criterion's run.
 //!
@@ -13,7 +13,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use uuv_inference::engine::{self, Network, NetworkConfig};
+use uuv_inference::engine::{self, KernelChoice, Network, NetworkConfig, Workspace};
 use uuv_inference::model::{CommandLimits, Model, Normalization};
 use uuv_inference::train::{TrainOptions, Trainer};
 
@@ -66,19 +66,28 @@ fn summary(what: &str, flops_per_iter: f64, time: Duration, peak: f64) {
     );
 }
 
+/// The batch-1 networks and kernels: the default and paper-sized networks on the fastest
+/// kernels of this CPU, and the default network on the portable path every CPU has
+/// ([`KernelChoice::Portable`]).
+fn variants() -> [(&'static str, NetworkConfig, KernelChoice); 3] {
+    [
+        ("default", NetworkConfig::default(), KernelChoice::Auto),
+        ("default_portable", NetworkConfig::default(), KernelChoice::Portable),
+        ("paper_sized", NetworkConfig::paper_sized(), KernelChoice::Auto),
+    ]
+}
+
 fn forward_b1(c: &mut Criterion) {
     if !selected("forward_b1") {
         return;
     }
     let mut g = c.benchmark_group("forward_b1");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, config) in
-        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
-    {
+    for (name, config, kernels) in variants() {
         let model = Model::random(config, 1).unwrap();
         let net = model.network().clone();
         let (grid, side, _) = data(&net, 1, 2);
-        let mut ws = model.workspace();
+        let mut ws = Workspace::with_kernels(&net, 1, kernels);
         let mut out = [0.0f32; 2];
         g.bench_function(name, |b| {
             b.iter(|| {
@@ -109,13 +118,11 @@ fn conv_b1(c: &mut Criterion) {
     }
     let mut g = c.benchmark_group("conv_b1");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, config) in
-        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
-    {
+    for (name, config, kernels) in variants() {
         let model = Model::random(config, 1).unwrap();
         let net = model.network().clone();
         let (grid, _, _) = data(&net, 1, 2);
-        let mut ws = model.workspace();
+        let mut ws = Workspace::with_kernels(&net, 1, kernels);
         let (p, sc) = (model.params(), model.scaling());
         eprintln!("kernels ({name}): {}", ws.kernel_summary());
         g.bench_function(BenchmarkId::new(name, "all"), |b| {
@@ -163,22 +170,20 @@ fn forward_batched(c: &mut Criterion) {
         .warm_up_time(Duration::from_millis(500))
         .sample_size(10);
     let n = 2048;
-    for (name, config) in
-        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())]
-    {
+    for (name, config, kernels) in variants() {
         let net = Network::new(config.clone()).unwrap();
         let (grid, side, _) = data(&net, n, 3);
         // The batch-1 latency of the same network, for the per-sample comparison.
         let b1 = {
             let model = Model::random(config.clone(), 1).unwrap();
-            let mut ws = model.workspace();
+            let mut ws = Workspace::with_kernels(&net, 1, kernels);
             let mut out = [0.0f32; 2];
             let (g1, s1) = (&grid[..net.grid_len()], &side[..net.side_len()]);
             median_time(2001, || model.forward(&mut ws, g1, s1, &mut out))
         };
         for threads in [1usize, 2] {
             let norm = Normalization::standard(&config, CommandLimits::default());
-            let options = TrainOptions { threads, ..TrainOptions::default() };
+            let options = TrainOptions { threads, kernels, ..TrainOptions::default() };
             let mut tr = Trainer::new(config.clone(), norm, options, 1).unwrap();
             let mut out = vec![0.0f32; n * 2];
             g.throughput(Throughput::Elements(n as u64));
@@ -211,9 +216,7 @@ fn train_step(c: &mut Criterion) {
     g.measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(10);
-    let configs =
-        [("default", NetworkConfig::default()), ("paper_sized", NetworkConfig::paper_sized())];
-    for (name, config) in configs {
+    for (name, config, kernels) in variants() {
         let net = Network::new(config.clone()).unwrap();
         for batch in [256usize, 5000] {
             if name == "paper_sized" && batch == 5000 {
@@ -222,8 +225,12 @@ fn train_step(c: &mut Criterion) {
             let (grid, side, y) = data(&net, batch, 4);
             for threads in [1usize, 2] {
                 let norm = Normalization::standard(&config, CommandLimits::default());
-                let options =
-                    TrainOptions { threads, learning_rate: 1e-4, ..TrainOptions::default() };
+                let options = TrainOptions {
+                    threads,
+                    learning_rate: 1e-4,
+                    kernels,
+                    ..TrainOptions::default()
+                };
                 let mut tr = Trainer::new(config.clone(), norm, options, 1).unwrap();
                 g.throughput(Throughput::Elements(batch as u64));
                 g.bench_with_input(

@@ -1,6 +1,7 @@
 //! Runs training steps of the default network in a loop, for profilers:
 //! `cargo build --release -p uuv-bench --example train_profile` then
-//! `perf record -g target/release/examples/train_profile [threads] [batch] [steps] [chunk]`.
+//! `perf record -g target/release/examples/train_profile [threads] [batch] [steps] [chunk]
+//! [auto|avx2|portable]` (the last: the convolution kernels, default `auto`).
 //!
 //! Prints the median wall time per sample and, on Linux, the process CPU time per sample
 //! (user + system over all threads, from `/proc/self/stat`): on a machine shared with other
@@ -8,7 +9,7 @@
 
 use std::time::Instant;
 
-use uuv_inference::engine::{Network, NetworkConfig};
+use uuv_inference::engine::{KernelChoice, Network, NetworkConfig};
 use uuv_inference::model::{CommandLimits, Normalization};
 use uuv_inference::train::{TrainOptions, Trainer};
 
@@ -23,8 +24,15 @@ fn process_cpu_seconds() -> Option<f64> {
 }
 
 fn main() {
-    let args: Vec<usize> =
-        std::env::args().skip(1).map(|a| a.parse().expect("integer argument")).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let kernels = match args.get(4).map(String::as_str) {
+        None | Some("auto") => KernelChoice::Auto,
+        Some("avx2") => KernelChoice::Avx2,
+        Some("portable") => KernelChoice::Portable,
+        Some(other) => panic!("kernels must be auto, avx2 or portable, not {other:?}"),
+    };
+    args.truncate(4);
+    let args: Vec<usize> = args.iter().map(|a| a.parse().expect("integer argument")).collect();
     let threads = args.first().copied().unwrap_or(1);
     let batch = args.get(1).copied().unwrap_or(5000);
     let steps = args.get(2).copied().unwrap_or(10);
@@ -40,7 +48,8 @@ fn main() {
     let side: Vec<f32> = (0..batch * net.side_len()).map(|_| next()).collect();
     let y: Vec<f32> = (0..batch * net.outputs()).map(|_| next() - 0.5).collect();
     let norm = Normalization::standard(&config, CommandLimits::default());
-    let options = TrainOptions { threads, chunk, learning_rate: 1e-4, ..TrainOptions::default() };
+    let options =
+        TrainOptions { threads, chunk, learning_rate: 1e-4, kernels, ..TrainOptions::default() };
     let mut tr = Trainer::new(config, norm, options, 1).expect("trainer");
     tr.train_step(&grid, &side, &y, batch).expect("warm-up step");
     let cpu0 = process_cpu_seconds();

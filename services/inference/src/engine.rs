@@ -6,8 +6,10 @@
 //! `h` scan `t` is `grid[s * H * W + h * W + t]`. Internally conv activations are
 //! zero-padded, *x-major*, channels-last images (`[sample][scan + 1][beam + 1][channel]`):
 //! the three vertical taps of a pixel are contiguous, so a 3x3 convolution is a direct kernel
-//! over the image (the private `kernels` module: AVX-512 or AVX2 chosen at run time, portable
-//! fallback), without an im2col matrix. The flatten before the first
+//! over the image, without an im2col matrix (the private `kernels` module: AVX-512 or AVX2
+//! chosen at run time), or, on other CPUs and for channel counts without such a kernel, the
+//! portable path: im2col + one faer GEMM per image into preallocated buffers (the private
+//! `gemm` module). The flatten before the first
 //! dense layer is done in PyTorch's C, H, W order, so the dense weights are exactly
 //! PyTorch's `fc1.weight`.
 //!
@@ -30,6 +32,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::Normalization;
 
+mod gemm;
 mod kernels;
 
 /// Number of input channels of the grid (one: the range).
@@ -514,18 +517,21 @@ fn splitmix64(mut z: u64) -> u64 {
 }
 
 /// Which convolution kernels a [`Workspace`] runs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum KernelChoice {
-    /// Per layer, the fastest kernels this CPU has (detected at run time): AVX-512, else
-    /// AVX2 + FMA, for 1, 8, 16, 32 or 64 input channels and 8, 16, 32 or 64 output channels
-    /// (AVX2: up to 32), the portable ones otherwise.
+    /// Per layer, the fastest kernels this CPU has (detected at run time): direct AVX-512,
+    /// else AVX2 + FMA kernels for 1, 8, 16, 32 or 64 input channels and 8, 16, 32 or 64
+    /// output channels (AVX2: up to 32), the portable path otherwise.
     #[default]
     Auto,
-    /// AVX2 + FMA kernels at most, even on a CPU with AVX-512 (what a CPU without AVX-512
-    /// runs, about half as fast); for tests and comparisons.
+    /// Direct AVX2 + FMA kernels at most, even on a CPU with AVX-512 (what a CPU without
+    /// AVX-512 runs, about half as fast), the portable path otherwise; for tests and
+    /// comparisons.
     Avx2,
-    /// The portable kernels only, whatever the CPU (what a CPU without AVX2 runs, several
-    /// times slower); for tests and comparisons.
+    /// The portable path only, whatever the CPU: im2col + faer GEMM (what a CPU without AVX2,
+    /// e.g. an ARM vehicle computer, runs; faer uses that CPU's own SIMD); for tests and
+    /// comparisons.
     Portable,
 }
 
@@ -587,6 +593,9 @@ pub struct Workspace {
     dense_dz: Vec<Vec<f32>>,
     /// Backward: gradient w.r.t. the dense input.
     dense_dx: Vec<f32>,
+    /// Scratch of the layers on the portable path (im2col matrix and GEMM product, the
+    /// largest any of their calls needs); empty when every layer has a direct kernel.
+    scratch: Vec<f32>,
 }
 
 impl Workspace {
@@ -611,11 +620,16 @@ impl Workspace {
         let (mut conv_r, mut conv_a, mut w_fwd, mut w_dx) = (vec![], vec![], vec![], vec![]);
         let mut conv_argmax = vec![];
         let (mut conv_dw, mut conv_dz, mut conv_da) = (vec![], vec![], vec![]);
-        for l in &net.conv {
+        let mut scratch = 0;
+        for (li, l) in net.conv.iter().enumerate() {
             let fwd = kernels::select_fwd(l.cin, l.cout, isa);
             let dx = kernels::select_fwd(l.cout, l.cin, isa);
             let dw = kernels::select_dw(l.cin, l.cout, isa);
             ks.push(LayerKernels { fwd, dx, dw });
+            let (h, w, ci, co) = (l.h, l.w, l.cin, l.cout);
+            let dx_scratch = if li > 0 { dx.scratch(h, w, co, ci) } else { 0 };
+            scratch = scratch.max(fwd.scratch(h, w, ci, co)).max(dx_scratch);
+            scratch = scratch.max(dw.scratch(h, w, ci, co));
             let wlen = l.cout * l.k();
             let pooled = l.pool != Pool::None;
             conv_r.push(if pooled { vec![0.0; l.pixels() * l.cout] } else { Vec::new() });
@@ -652,6 +666,7 @@ impl Workspace {
             dense_out: net.dense.iter().map(|l| vec![0.0; n * l.dout]).collect(),
             dense_dz: net.dense.iter().map(|l| vec![0.0; n * l.dout]).collect(),
             dense_dx: vec![0.0; n * din0],
+            scratch: vec![0.0; scratch],
         };
         // Warm-up on zeros (values irrelevant).
         let params = vec![0.0; net.param_count];
@@ -697,17 +712,17 @@ fn cm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
 /// Runs a forward-style kernel after checking its arguments.
 #[inline]
 fn run_fwd(k: kernels::FwdSel, mut a: kernels::FwdArgs<'_>) {
-    kernels::check_fwd(&a, k.layout, k.pools_2x1);
+    kernels::check_fwd(&a, &k);
     // SAFETY: `k` comes from `LayerKernels`, i.e. from `select_fwd` (which checked the CPU
     // features it needs and matched its channel counts to this layer's) or is the portable
-    // kernel; `check_fwd` just checked every slice it touches for its weight layout.
+    // path; `check_fwd` just checked every slice it touches for its weight layout.
     unsafe { (k.kernel)(&mut a) }
 }
 
 /// Runs a weight-gradient kernel after checking its arguments.
 #[inline]
 fn run_dw(k: kernels::DwSel, mut a: kernels::DwArgs<'_>) {
-    kernels::check_dw(&a);
+    kernels::check_dw(&a, &k);
     // SAFETY: as in `run_fwd`, with `select_dw` and `check_dw`.
     unsafe { (k.kernel)(&mut a) }
 }
@@ -873,7 +888,7 @@ pub fn conv_layer_forward(
     for s in samples {
         let inp = &input[s * l.in_image() * ci..];
         let img = &mut out_a[s * l.out_image() * co..];
-        let args = |out, offset, col_stride, pool2x1| kernels::FwdArgs {
+        let args = |out, offset, col_stride, pool2x1, scratch| kernels::FwdArgs {
             input: inp,
             weights,
             bias: Some(bias),
@@ -885,18 +900,19 @@ pub fn conv_layer_forward(
             offset,
             col_stride,
             pool2x1,
+            scratch,
         };
         // Into the interior of the padded output image, `[x + 1][y + 1]`.
         let (interior, col) = ((l.ho + 3) * co, (l.ho + 2) * co);
         if l.pool == Pool::None {
-            run_fwd(k, args(img, interior, col, None));
+            run_fwd(k, args(img, interior, col, None, &mut ws.scratch));
         } else {
             let arg = &mut ws.conv_argmax[li][s * l.out_pixels() * co..][..l.out_pixels() * co];
             if l.pool == Pool::P2x1 && k.pools_2x1 {
-                run_fwd(k, args(img, interior, col, Some(arg)));
+                run_fwd(k, args(img, interior, col, Some(arg), &mut ws.scratch));
             } else {
                 let r = &mut ws.conv_r[li];
-                run_fwd(k, args(r, 0, l.h * co, None));
+                run_fwd(k, args(r, 0, l.h * co, None, &mut ws.scratch));
                 max_pool(r, l, img, arg);
             }
         }
@@ -1330,6 +1346,7 @@ pub fn backward(
                     ci,
                     co,
                     dw: &mut ws.conv_dw[li],
+                    scratch: &mut ws.scratch,
                 },
             );
             if li > 0 {
@@ -1347,6 +1364,7 @@ pub fn backward(
                         offset: 0,
                         col_stride: l.h * ci,
                         pool2x1: None,
+                        scratch: &mut ws.scratch,
                     },
                 );
             }
@@ -1454,10 +1472,11 @@ pub fn forward_batch(
 
 #[cfg(test)]
 mod tests {
-    //! The conv kernels (SIMD where this CPU has them, and portable) against the naive NCHW
-    //! oracles of [`crate::reference`]: every channel count with a specialised kernel, some
-    //! without, odd image sizes; and whole networks with every pooling on odd sizes, the
-    //! SIMD kernels against the portable ones and the f64 reference forward.
+    //! The conv kernels (direct SIMD where this CPU has them, and the portable im2col + faer
+    //! path) against the naive NCHW oracles of [`crate::reference`]: every channel count with
+    //! a specialised kernel, some without, odd image sizes; and whole networks with every
+    //! pooling on odd sizes, the SIMD kernels against the portable path and the f64
+    //! reference forward.
     use super::kernels::{self, DwArgs, FwdArgs, Isa};
     use super::*;
     use crate::model::Model;
@@ -1538,6 +1557,8 @@ mod tests {
                     }
                 }
                 let b32: Vec<f32> = b.iter().map(|&v| v as f32).collect();
+                // Enough for the portable path in both directions (unused by the others).
+                let mut scratch = vec![0.0f32; gemm::scratch_len(h, w, ci.max(co), ci.max(co))];
                 let variants = [Isa::Portable, Isa::Avx2, Isa::Best].map(|isa| {
                     let fwd = kernels::select_fwd(ci, co, isa);
                     (fwd, kernels::select_fwd(co, ci, isa), kernels::select_dw(ci, co, isa))
@@ -1566,6 +1587,7 @@ mod tests {
                             offset: 0,
                             col_stride: h * co,
                             pool2x1: None,
+                            scratch: &mut scratch,
                         },
                     );
                     let d = max_abs_diff(&from_xmajor(&out, co, h, w), &want_y);
@@ -1586,6 +1608,7 @@ mod tests {
                             offset: (h + 3) * co,
                             col_stride: (h + 2) * co,
                             pool2x1: None,
+                            scratch: &mut scratch,
                         },
                     );
                     for j in 0..w + 2 {
@@ -1630,6 +1653,7 @@ mod tests {
                                 offset: (l.ho + 3) * co,
                                 col_stride: (l.ho + 2) * co,
                                 pool2x1: Some(&mut codes),
+                                scratch: &mut scratch,
                             },
                         );
                         assert_eq!(got, want, "fused pooling {what}");
@@ -1653,13 +1677,15 @@ mod tests {
                             offset: 0,
                             col_stride: h * ci,
                             pool2x1: None,
+                            scratch: &mut scratch,
                         },
                     );
                     let d = max_abs_diff(&from_xmajor(&gx, ci, h, w), &want_dx);
                     assert!(d < 1e-4, "input gradient {what}: max abs diff {d}");
                     // Weight gradient, accumulated onto 1.0.
                     let mut g = vec![1.0f32; 9 * ci * co];
-                    run_dw(dw, DwArgs { input: &xp, dz: &dyp, h, w, ci, co, dw: &mut g });
+                    let scratch = &mut scratch;
+                    run_dw(dw, DwArgs { input: &xp, dz: &dyp, h, w, ci, co, dw: &mut g, scratch });
                     let mut got = vec![0.0; 9 * ci * co];
                     for o in 0..co {
                         for c in 0..ci {
@@ -1726,7 +1752,9 @@ mod tests {
         let side: Vec<f32> = (0..n * net.side_len()).map(|_| 2.0 * lcg(&mut seed)).collect();
         let d_out: Vec<f32> = (0..n * 2).map(|_| lcg(&mut seed)).collect();
         let mut portable = Workspace::with_kernels(&net, n, KernelChoice::Portable);
-        assert!(!portable.kernel_summary().contains("avx"));
+        let summary = portable.kernel_summary();
+        assert!(!summary.contains("avx"), "{summary}");
+        assert_eq!(summary.matches(kernels::PORTABLE_NAME).count(), 3 * 6 - 1, "{summary}");
         let ctx = Some(DropoutCtx { seed: 1, step: 2, first_sample: 0 });
         let yp = forward(&net, &params, &scaling, &grid, &side, n, &mut portable, ctx).to_vec();
         let mut gp = vec![0.0f32; net.param_count()];

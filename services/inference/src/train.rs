@@ -13,7 +13,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{
-    self, ConfigError, DropoutCtx, InputScaling, Network, NetworkConfig, Workspace,
+    self, ConfigError, DropoutCtx, InputScaling, KernelChoice, Network, NetworkConfig, Workspace,
 };
 use crate::model::{self, Model, ModelError, Normalization, OPTIMIZER_PREFIX};
 
@@ -33,6 +33,8 @@ pub struct TrainOptions {
     pub threads: usize,
     /// Samples per forward/backward chunk of a thread.
     pub chunk: usize,
+    /// Convolution kernels of the worker threads (`auto`: the fastest this CPU has).
+    pub kernels: KernelChoice,
 }
 
 impl Default for TrainOptions {
@@ -44,6 +46,7 @@ impl Default for TrainOptions {
             epsilon: 1e-8,
             threads: 2,
             chunk: engine::DEFAULT_CHUNK,
+            kernels: KernelChoice::Auto,
         }
     }
 }
@@ -136,6 +139,7 @@ impl Trainer {
         let params = probe.params().to_vec();
         let threads = options.threads.max(1);
         let chunk = options.chunk.max(1);
+        let kernels = options.kernels;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("uuv-train-{i}"))
@@ -143,7 +147,8 @@ impl Trainer {
             .build()
             .expect("spawning training threads");
         let net = &network;
-        let workers: Vec<Workspace> = pool.broadcast(|_| Workspace::new(net, chunk));
+        let workers: Vec<Workspace> =
+            pool.broadcast(|_| Workspace::with_kernels(net, chunk, kernels));
         let n = network.param_count();
         let (adam_m, adam_v, step) = adam.unwrap_or_else(|| (vec![0.0; n], vec![0.0; n], 0));
         Ok(Self {

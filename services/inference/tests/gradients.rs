@@ -8,8 +8,8 @@
 //! `||g_analytic - g_numeric|| / (||g_analytic|| + ||g_numeric||)` over the checked entries.
 
 use uuv_inference::engine::{
-    self, ConvSpec, DropoutCtx, InputScaling, Network, NetworkConfig, OutputActivation, Pool,
-    Workspace,
+    self, ConvSpec, DropoutCtx, InputScaling, KernelChoice, Network, NetworkConfig,
+    OutputActivation, Pool, Workspace,
 };
 use uuv_inference::model::{Model, Normalization};
 use uuv_inference::reference::RefModel;
@@ -78,10 +78,23 @@ fn check(
     loss_kind: fn(usize) -> Loss,
     per_tensor: usize,
 ) -> f64 {
+    check_with(name, config, n, loss_kind, per_tensor, KernelChoice::Auto)
+}
+
+/// [`check`] on the given convolution kernels.
+fn check_with(
+    name: &str,
+    config: NetworkConfig,
+    n: usize,
+    loss_kind: fn(usize) -> Loss,
+    per_tensor: usize,
+    kernels: KernelChoice,
+) -> f64 {
     let model = test_model(config, 42);
     let net = model.network().clone();
     let (grid, side) = inputs(&net, n, 7);
-    let mut ws = Workspace::new(&net, n);
+    let mut ws = Workspace::with_kernels(&net, n, kernels);
+    println!("{name}: kernels {}", ws.kernel_summary());
     let y = engine::forward(&net, model.params(), model.scaling(), &grid, &side, n, &mut ws, None)
         .to_vec();
     let loss = loss_kind(y.len());
@@ -213,6 +226,15 @@ fn gradcheck_dense_hidden_layers_and_tanh_output() {
 fn gradcheck_whole_default_network_mse() {
     // 3 samples: exercises the multi-sample conv groups and the dense chunk GEMMs.
     let worst = check("default+mse", NetworkConfig::default(), 3, mse, 24);
+    assert!(worst < 1e-3, "{worst}");
+}
+
+#[test]
+fn gradcheck_whole_default_network_on_the_portable_path() {
+    // The same on im2col + faer (the small networks above, with channel counts no direct
+    // kernel has, run it already; this covers 1, 8, 16 and 32 channels).
+    let worst =
+        check_with("default+mse", NetworkConfig::default(), 3, mse, 24, KernelChoice::Portable);
     assert!(worst < 1e-3, "{worst}");
 }
 

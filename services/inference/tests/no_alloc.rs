@@ -6,7 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use shared_types::Pose;
-use uuv_inference::engine::NetworkConfig;
+use uuv_inference::engine::{KernelChoice, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, Observation, Policy};
 
@@ -38,17 +38,20 @@ static GLOBAL: Counting = Counting;
 fn batch1_forward_and_cnn_decide_allocate_nothing() {
     for config in [NetworkConfig::default(), NetworkConfig::paper_sized()] {
         let model = Model::random(config, 5).unwrap();
-        let mut ws = model.workspace();
         let grid = vec![37.0f32; 800];
         let side = vec![0.1f32; 22];
-        let mut out = [0.0f32; 2];
-        let before = ALLOCS.load(Ordering::SeqCst);
-        for _ in 0..50 {
-            model.forward(&mut ws, &grid, &side, &mut out);
+        // The fastest kernels of this CPU, and the portable path (im2col + faer).
+        for kernels in [KernelChoice::Auto, KernelChoice::Portable] {
+            let mut ws = Workspace::with_kernels(model.network(), 1, kernels);
+            let mut out = [0.0f32; 2];
+            let before = ALLOCS.load(Ordering::SeqCst);
+            for _ in 0..50 {
+                model.forward(&mut ws, &grid, &side, &mut out);
+            }
+            let n = ALLOCS.load(Ordering::SeqCst) - before;
+            assert_eq!(n, 0, "batch-1 forward ({kernels:?}) allocated {n} times");
+            assert!(out[0].is_finite());
         }
-        let n = ALLOCS.load(Ordering::SeqCst) - before;
-        assert_eq!(n, 0, "batch-1 forward allocated {n} times");
-        assert!(out[0].is_finite());
 
         let mut policy = CnnPolicy::new(model).unwrap();
         let mut ranges = [120.0f32; 80];

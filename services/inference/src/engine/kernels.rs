@@ -22,9 +22,8 @@
 //! im2col matrix is ever built. They exist for 1, 8, 16, 32 or 64 input channels and 8, 16,
 //! 32 or 64 output channels, in AVX-512 (16 lanes; 8 output channels use a 16-lane kernel
 //! that computes two image columns at once) and AVX2 + FMA (8 lanes, smaller tiles) builds,
-//! chosen at run time. Every kernel has a portable fallback with the same interface (plain
-//! loops over the same layout, several times slower), used on other CPUs and for other
-//! channel counts.
+//! chosen at run time. Other CPUs and other channel counts run the portable path behind the
+//! same interface, im2col + faer GEMM ([`super::gemm`]).
 
 /// Rows of slack every padded image buffer carries after its last image, in pixels: a SIMD
 /// tile that reaches past the bottom of the image (a partial tile of an image whose height is
@@ -62,6 +61,9 @@ pub(super) struct FwdArgs<'a> {
     /// 2 yo + 1, and `codes[(x * (h / 2) + yo) * co + o]` which one it was (0 or 2, the
     /// first on ties), as the engine's max pooling does.
     pub pool2x1: Option<&'a mut [u8]>,
+    /// Preallocated scratch of a kernel that needs it ([`FwdSel::scratch`] floats, the
+    /// portable path); the direct kernels ignore it (may be empty).
+    pub scratch: &'a mut [f32],
 }
 
 /// Arguments of a [`DwKernel`] call on one image.
@@ -81,11 +83,13 @@ pub(super) struct DwArgs<'a> {
     pub co: usize,
     /// Accumulated weight gradient `[kw][kh][ci][co]`.
     pub dw: &'a mut [f32],
+    /// Preallocated scratch, as [`FwdArgs::scratch`] ([`DwSel::scratch`] floats).
+    pub scratch: &'a mut [f32],
 }
 
 /// A forward-style convolution kernel. Unsafe to call: the caller must have checked the
-/// argument sizes with [`check_fwd`] for the kernel's [`WeightLayout`], and the kernel must
-/// come from [`select_fwd`] (which checked the CPU features it needs) or be [`fwd_portable`].
+/// argument sizes with [`check_fwd`] for the kernel's [`FwdSel`], and the kernel must come
+/// from [`select_fwd`] (which checked the CPU features it needs) or be the portable one.
 pub(super) type FwdKernel = unsafe fn(&mut FwdArgs<'_>);
 
 /// How a forward-style kernel wants its weights.
@@ -194,17 +198,28 @@ pub(super) struct FwdSel {
     pub name: &'static str,
     /// Whether it can fuse 2 x 1 max pooling ([`FwdArgs::pool2x1`]).
     pub pools_2x1: bool,
+    /// Whether it needs [`FwdArgs::scratch`] ([`FwdSel::scratch`] floats).
+    pub needs_scratch: bool,
 }
 
 impl FwdSel {
-    /// The portable kernel.
+    /// The portable path: im2col + faer GEMM.
     pub(super) const PORTABLE: FwdSel = FwdSel {
-        kernel: fwd_portable,
+        kernel: super::gemm::fwd,
         layout: WeightLayout::Standard,
-        name: "portable",
-        pools_2x1: false,
+        name: PORTABLE_NAME,
+        pools_2x1: true,
+        needs_scratch: true,
     };
+
+    /// Scratch floats a call on an `h x w` image needs (`ci -> co` channels).
+    pub(super) fn scratch(&self, h: usize, w: usize, ci: usize, co: usize) -> usize {
+        if self.needs_scratch { super::gemm::scratch_len(h, w, ci, co) } else { 0 }
+    }
 }
+
+/// Name of the portable path in kernel summaries.
+pub(super) const PORTABLE_NAME: &str = "im2col+faer";
 
 /// A selected weight-gradient kernel.
 #[derive(Clone, Copy, Debug)]
@@ -213,23 +228,34 @@ pub(super) struct DwSel {
     pub kernel: DwKernel,
     /// Its name: instruction set.
     pub name: &'static str,
+    /// Whether it needs [`DwArgs::scratch`] ([`DwSel::scratch`] floats).
+    pub needs_scratch: bool,
 }
 
 impl DwSel {
-    /// The portable kernel.
-    pub(super) const PORTABLE: DwSel = DwSel { kernel: dw_portable, name: "portable" };
+    /// The portable path: im2col + faer GEMM.
+    pub(super) const PORTABLE: DwSel =
+        DwSel { kernel: super::gemm::dw, name: PORTABLE_NAME, needs_scratch: true };
+
+    /// Scratch floats a call on an `h x w` image needs (`ci -> co` channels).
+    pub(super) fn scratch(&self, h: usize, w: usize, ci: usize, co: usize) -> usize {
+        if self.needs_scratch { super::gemm::scratch_len(h, w, ci, co) } else { 0 }
+    }
 }
-/// A weight-gradient kernel; same contract as [`FwdKernel`] with [`check_dw`], [`select_dw`]
-/// (or [`dw_portable`]).
+
+/// A weight-gradient kernel; same contract as [`FwdKernel`] with [`check_dw`] and
+/// [`select_dw`] (or the portable one).
 pub(super) type DwKernel = unsafe fn(&mut DwArgs<'_>);
 
 /// Panics unless every access a kernel reading weights in `layout` makes for `a` is inside
 /// its slices.
 #[inline]
-pub(super) fn check_fwd(a: &FwdArgs<'_>, layout: WeightLayout, pools_2x1: bool) {
-    assert!(a.pool2x1.is_none() || pools_2x1, "this kernel does not pool");
+pub(super) fn check_fwd(a: &FwdArgs<'_>, k: &FwdSel) {
+    let layout = k.layout;
+    assert!(a.pool2x1.is_none() || k.pools_2x1, "this kernel does not pool");
     let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
     assert!(h > 0 && w > 0 && ci > 0 && co > 0, "empty convolution");
+    assert!(a.scratch.len() >= k.scratch(h, w, ci, co), "conv scratch too short");
     assert!(a.input.len() >= ((w + 2) * (h + 2) + SLACK_PIXELS) * ci, "conv input too short");
     assert!(a.weights.len() >= layout.len(ci, co), "conv weights too short");
     assert!(layout == WeightLayout::Standard || co == 8, "paired columns need 8 channels");
@@ -245,68 +271,23 @@ pub(super) fn check_fwd(a: &FwdArgs<'_>, layout: WeightLayout, pools_2x1: bool) 
 
 /// Panics unless every access a kernel makes for `a` is inside its slices.
 #[inline]
-pub(super) fn check_dw(a: &DwArgs<'_>) {
+pub(super) fn check_dw(a: &DwArgs<'_>, k: &DwSel) {
     let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
     assert!(h > 0 && w > 0 && ci > 0 && co > 0, "empty convolution");
+    assert!(a.scratch.len() >= k.scratch(h, w, ci, co), "conv scratch too short");
     assert!(a.input.len() >= (w + 2) * (h + 2) * ci, "conv input too short");
     assert!(a.dz.len() >= (w + 2) * (h + 2) * co, "conv output gradient too short");
     assert!(a.dw.len() >= 9 * ci * co, "conv weight gradient too short");
 }
 
-/// Portable forward-style convolution (any channel counts).
-pub(super) fn fwd_portable(a: &mut FwdArgs<'_>) {
-    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
-    let cs = (h + 2) * ci;
-    for x in 0..w {
-        for y in 0..h {
-            let o = &mut a.out[a.offset + x * a.col_stride + y * co..][..co];
-            o.fill(0.0);
-            for kw in 0..3 {
-                // The three vertical taps (kh, c) of padded column x + kw are contiguous.
-                let xin = &a.input[(x + kw) * cs + y * ci..][..3 * ci];
-                let wk = &a.weights[kw * 3 * ci * co..][..3 * ci * co];
-                for (k, &xv) in xin.iter().enumerate() {
-                    for (ov, &wv) in o.iter_mut().zip(&wk[k * co..(k + 1) * co]) {
-                        *ov += xv * wv;
-                    }
-                }
-            }
-            if let Some(b) = a.bias {
-                for (ov, &bv) in o.iter_mut().zip(b) {
-                    *ov = (*ov + bv).max(0.0);
-                }
-            }
-        }
-    }
-}
-
-/// Portable weight gradient (any channel counts).
-pub(super) fn dw_portable(a: &mut DwArgs<'_>) {
-    let (h, w, ci, co) = (a.h, a.w, a.ci, a.co);
-    for x in 0..w {
-        for y in 0..h {
-            let d = &a.dz[((x + 1) * (h + 2) + y + 1) * co..][..co];
-            for kw in 0..3 {
-                let xin = &a.input[((x + kw) * (h + 2) + y) * ci..][..3 * ci];
-                let dwk = &mut a.dw[kw * 3 * ci * co..][..3 * ci * co];
-                for (k, &xv) in xin.iter().enumerate() {
-                    for (g, &dv) in dwk[k * co..(k + 1) * co].iter_mut().zip(d) {
-                        *g += xv * dv;
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Which instruction set kernels may use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Isa {
-    /// The best this CPU has: AVX-512, else AVX2 + FMA, else portable code.
+    /// The best this CPU has: AVX-512, else AVX2 + FMA, else the portable path.
     Best,
     /// AVX2 + FMA at most (what a CPU without AVX-512 runs; for tests).
     Avx2,
-    /// Portable code only.
+    /// The portable path only (im2col + faer).
     Portable,
 }
 
@@ -354,13 +335,13 @@ pub(super) fn select_dw(ci: usize, co: usize, isa: Isa) -> DwSel {
             && x86::has_avx512()
             && let Some(kernel) = x86::dw_avx512(ci, co)
         {
-            return DwSel { kernel, name: "avx512" };
+            return DwSel { kernel, name: "avx512", needs_scratch: false };
         }
         if isa != Isa::Portable
             && x86::has_avx2()
             && let Some(kernel) = x86::dw_avx2(ci, co)
         {
-            return DwSel { kernel, name: "avx2" };
+            return DwSel { kernel, name: "avx2", needs_scratch: false };
         }
     }
     let _ = (ci, co, isa);
@@ -909,12 +890,14 @@ mod x86 {
             layout: WeightLayout::Standard,
             name: "avx512",
             pools_2x1: true,
+            needs_scratch: false,
         };
         let paired = |kernel: FwdKernel| FwdSel {
             kernel,
             layout: WeightLayout::PairedColumns,
             name: "avx512-paired",
             pools_2x1: true,
+            needs_scratch: false,
         };
         macro_rules! by_co {
             ($ci:literal) => {
@@ -992,6 +975,7 @@ mod x86 {
             layout: WeightLayout::Standard,
             name: "avx2",
             pools_2x1: false,
+            needs_scratch: false,
         };
         macro_rules! by_co {
             ($ci:literal) => {

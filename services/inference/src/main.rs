@@ -48,7 +48,9 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut policy: Box<dyn Policy> = if a.policy == "cnn" {
         let model = Model::load(&a.model)
             .with_context(|| format!("loading model {}", a.model.display()))?;
-        Box::new(CnnPolicy::new(model).with_context(|| format!("model {}", a.model.display()))?)
+        let cnn = CnnPolicy::new(model).with_context(|| format!("model {}", a.model.display()))?;
+        tracing::info!(kernels = %cnn.kernel_summary(), "CNN convolution kernels");
+        Box::new(cnn)
     } else {
         let vehicle = uuv_dynamics::VehicleParams::load(&a.vehicle)
             .with_context(|| format!("loading vehicle {}", a.vehicle.display()))?;

@@ -151,6 +151,12 @@ impl CnnPolicy {
         &self.model
     }
 
+    /// Which convolution kernels the decisions run, per layer (see
+    /// [`crate::engine::Workspace::kernel_summary`]); allocates, for logs.
+    pub fn kernel_summary(&self) -> String {
+        self.ws.kernel_summary()
+    }
+
     /// The current history.
     pub fn history(&self) -> &PolicyHistory {
         &self.history

@@ -1,11 +1,11 @@
 //! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks, and the
 //! default network on the portable im2col + faer path), the convolution layers of that
 //! forward alone (all of them, and each layer), batched forward throughput, and one training
-//! step (forward + backward + Adam) at batch 256 and 5000 on 1 and 2 threads. After each measurement a `SUMMARY` line on stderr prints the achieved
-//! GFLOP/s next to the FLOP count and the peak, from a median of repeated timings taken
-//! after criterion's run.
+//! step (forward + backward + Adam) at batch 256 and 5000 on 1 and 2 threads. After each
+//! measurement a `SUMMARY` line on stderr prints the achieved GFLOP/s next to the FLOP count
+//! and the peak, from a median of repeated timings taken after criterion's run.
 //!
-//! Run: `cargo bench -p uuv-bench --bench cnn` (about 2 minutes); a subset with e.g.
+//! Run: `cargo bench -p uuv-bench --bench cnn` (about 3.5 minutes); a subset with e.g.
 //! `cargo bench -p uuv-bench --bench cnn -- forward_b1` (groups: `forward_b1`, `conv_b1`,
 //! `forward_batched`, `train_step`).
 

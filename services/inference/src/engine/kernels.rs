@@ -247,8 +247,8 @@ impl DwSel {
 /// [`select_dw`] (or the portable one).
 pub(super) type DwKernel = unsafe fn(&mut DwArgs<'_>);
 
-/// Panics unless every access a kernel reading weights in `layout` makes for `a` is inside
-/// its slices.
+/// Panics unless every access the kernel `k` makes for `a` (its weight layout, pooling and
+/// scratch included) is inside the slices of `a`.
 #[inline]
 pub(super) fn check_fwd(a: &FwdArgs<'_>, k: &FwdSel) {
     let layout = k.layout;

@@ -8,28 +8,34 @@ out = ["# Measured results", "",
 "used for learning), noise-free sonar, 600 s limit. Decision time: the policy's `decide()` only, one core per",
 "mission, two missions at a time on this 2-core machine.", "",
 "Commands (release build, from the repository root):", "", "```sh"]
-for p in ["cnn", "expert", "gap", "straight"]:
-    out.append(f"uuv-lab eval --obstacles 30,50,80 --maps 300 --policy {p} --out results/{p}")
-out += ["uuv-lab eval --scenarios scenarios --policy cnn --out results/cnn-scenarios",
-        "uuv-lab eval --scenarios scenarios --policy expert --out results/expert-scenarios", "```", "",
+# Result folder -> (policy, extra arguments).
+RUNS = {"cnn": ("cnn", ""), "cnn-paper-scale": ("cnn", " --model models/paper-scale.safetensors"),
+        "expert": ("expert", ""), "gap": ("gap", ""), "straight": ("straight", "")}
+for d, (p, extra) in RUNS.items():
+    out.append(f"uuv-lab eval --obstacles 30,50,80 --maps 300 --policy {p}{extra} --out results/{d}")
+for d in ["cnn", "cnn-paper-scale", "expert"]:
+    p, extra = RUNS[d]
+    out.append(f"uuv-lab eval --scenarios scenarios --policy {p}{extra} --out results/{d}-scenarios")
+out += ["```", "",
 "| policy | obstacles | success | avg decision time | avg path cost | collisions | timeouts | out of map | mean abs yaw change | yaw reversals / km | closest approach | wall time (900 missions) |",
 "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 for n in (30, 50, 80):
     s, t, c = P[n]
     out.append(f"| paper (Table 1) | {n} | {s} % | {t} ms | {c} m | | | | | | | |")
-names = {"cnn": "CNN (models/default.safetensors)", "expert": "expert (privileged planner)", "gap": "classical: gap follower", "straight": "classical: straight to target"}
-for p in ["cnn", "expert", "gap", "straight"]:
+names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "gap": "classical: gap follower", "straight": "classical: straight to target"}
+for p in RUNS:
     r = json.load(open(f"results/{p}/results.json"))
     for g in r["groups"]:
         pc = "-" if g["mean_path_cost_m"] is None else f'{g["mean_path_cost_m"]:.1f} m'
         out.append(f'| {names[p]} | {g["obstacles"]} | {g["success_pct"]:.1f} % | {g["mean_decision_ms"]:.4f} ms | {pc} | {g["collisions"]} | {g["timeouts"]} | {g["out_of_map"]} | {g["mean_abs_yaw_delta_deg"]:.2f} deg | {g["yaw_reversals_per_km"]:.2f} | {g["min_clearance_m"]:.1f} m | {r["wall_s"]:.1f} s |')
 out += ["", "Designed scenarios (`scenarios/`; the CNN was trained on 30-obstacle static maps only):", "",
 "| policy | scenario | outcome | path | duration | closest approach | mean decision time |", "|---|---|---|---:|---:|---:|---:|"]
-for p in ["cnn", "expert"]:
+for p in ["cnn", "cnn-paper-scale", "expert"]:
     r = json.load(open(f"results/{p}-scenarios/results.json"))
     for m in r["missions"]:
         out.append(f'| {p} | {m["scenario"]} | {m["outcome"]} | {m["path_length_m"]:.1f} m | {m["duration_s"]:.0f} s | {m["min_clearance_m"]:.1f} m | {m["mean_decision_ns"]/1e6:.4f} ms |')
 DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
+       ("cnn-paper-scale", "CNN, paper scale (models/paper-scale.safetensors, static-trained)", " --model models/paper-scale.safetensors"),
        ("expert", "expert (knows every velocity; near obstacles at any bearing)", ""),
        ("expert-swath-only", "expert, swath only (velocities of what the swath showed)", " --expert-config config/expert/swath-only.toml"),
        ("expert-assume-static", "expert, blind to velocities (plans a static world)", " --expert-config config/expert/assume-static.toml"),

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Trains the shipped model models/$NAME.safetensors from scratch: an expert round and three
+# Trains a shipped model models/$NAME.safetensors from scratch: an expert round and three
 # DAgger rounds of imitation data on 30-obstacle learning maps, three intermediate students and
-# the final training run, then copies the model, its loss log and its figure into models/.
+# the final training run, then copies the model, its loss log, its figure and its provenance
+# into models/.
 #
-#   scripts/train-default.sh            # session scale, ~10 min on 2 cores (docs/training.md)
-#   scripts/train-default.sh --paper    # the paper's scale: 1,000,000 samples, batch 5000,
-#                                       # 10,000 iterations (many hours here)
+#   scripts/train-default.sh            # models/default.*: session scale, ~10 min on 2 cores
+#                                       # (docs/training.md)
+#   scripts/train-default.sh --paper    # models/paper-scale.*: the paper's scale, 1,000,000
+#                                       # samples, batch 5000, 10,000 iterations (~40 min here)
 #   scripts/train-default.sh --dynamic  # a study, not the shipped model: the same pipeline on
 #                                       # maps with 60 obstacles of which 30 move at 8 kn; the
 #                                       # model stays in target/train-dynamic/final/
@@ -27,6 +29,9 @@ for arg in "$@"; do
     *) echo "usage: $0 [--paper] [--dynamic]" >&2; exit 2 ;;
   esac
 done
+if [[ $SCALE == paper && $NAME == default ]]; then
+  NAME=paper-scale
+fi
 
 if [[ $SCALE == paper ]]; then
   R0=400000; R1=200000; R2=200000; R3=200000   # 1,000,000 samples in total
@@ -70,9 +75,9 @@ if [[ $NAME == dynamic ]]; then
   echo "study model: $WORK/final/model.safetensors ($(stat -c %s "$WORK/final/model.safetensors") bytes), pipeline $((end - start)) s"
   exit 0
 fi
-cp "$WORK/final/model.safetensors" models/default.safetensors
-cp "$WORK/final/training.csv" models/default-training.csv
-cp "$WORK/final/training.png" models/default-training.png
+cp "$WORK/final/model.safetensors" "models/$NAME.safetensors"
+cp "$WORK/final/training.csv" "models/$NAME-training.csv"
+cp "$WORK/final/training.png" "models/$NAME-training.png"
 {
   echo "{"
   echo "  \"script\": \"scripts/train-default.sh${*:+ $*}\","
@@ -83,5 +88,5 @@ cp "$WORK/final/training.png" models/default-training.png
   echo "  \"train_config\": $(cat "$WORK/final/train-config.json"),"
   echo "  \"train_summary\": $(cat "$WORK/final/train-summary.json")"
   echo "}"
-} > models/default-provenance.json
-echo "models/default.safetensors: $(stat -c %s models/default.safetensors) bytes, pipeline $((end - start)) s"
+} > "models/$NAME-provenance.json"
+echo "models/$NAME.safetensors: $(stat -c %s "models/$NAME.safetensors") bytes, pipeline $((end - start)) s"

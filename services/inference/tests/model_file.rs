@@ -243,3 +243,40 @@ fn missing_file_error_names_the_path() {
     assert!(matches!(e, ModelError::Read { .. }));
     assert!(e.to_string().contains("does-not-exist.safetensors"));
 }
+
+#[test]
+fn every_committed_model_loads_and_matches_its_reference_forward() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 2, "models/ holds default and paper-scale: {files:?}");
+    for path in files {
+        let model = Model::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert_eq!(model.network().config(), &NetworkConfig::default(), "{}", path.display());
+        let r = RefModel::from_bytes(&std::fs::read(&path).unwrap()).unwrap();
+        let mut ws = model.workspace();
+        // An open sea, then a wall ahead at 30 m; the target ahead.
+        for range in [120.0f32, 30.0] {
+            let grid = vec![range; 800];
+            let mut side = vec![0.0f32; 22];
+            side[1] = 600.0; // target distance
+            let mut out = [0.0f32; 2];
+            model.forward(&mut ws, &grid, &side, &mut out);
+            let want = r.forward(&grid, &side);
+            for i in 0..2 {
+                let (lo, hi) = model.output_range(i);
+                assert!((lo..=hi).contains(&out[i]), "{}: output {i} = {}", path.display(), out[i]);
+                let d = (out[i] as f64 - want[i]).abs() / (hi - lo) as f64;
+                assert!(
+                    d < 1e-5,
+                    "{}: output {i} differs from the reference by {d}",
+                    path.display()
+                );
+            }
+        }
+    }
+}

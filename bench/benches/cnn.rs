@@ -10,19 +10,33 @@
 //! `forward_batched`, `train_step`).
 
 use std::hint::black_box;
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use uuv_inference::engine::{self, KernelChoice, Network, NetworkConfig, Workspace};
+use uuv_bench::peak::fma_peak_gflops;
+use uuv_inference::engine::{self, KernelChoice, KernelFamily, Network, NetworkConfig, Workspace};
 use uuv_inference::model::{CommandLimits, Model, Normalization};
 use uuv_inference::train::{TrainOptions, Trainer};
 
-/// Peak f32 FMA throughput measured on this machine (shared/MEASURED.md), GFLOP/s: the
-/// reference of the "% of peak" figures and of the engine's targets. It is conservative: a
-/// plain AVX-512 FMA loop reached ~210 GFLOP/s on one core while the other was busy (turbo),
-/// so a single conv layer can show more than 100 %.
-const PEAK_1_CORE: f64 = 149.0;
-const PEAK_2_CORES: f64 = 262.0;
+/// Peak f32 FMA throughput of `threads` cores for the vectors of `family`, GFLOP/s, measured
+/// once on this machine at the first use (`uuv_bench::peak`): the reference of the "% of peak"
+/// figures.
+fn peak(family: KernelFamily, threads: usize) -> f64 {
+    static PEAKS: OnceLock<Vec<(KernelFamily, f64, f64)>> = OnceLock::new();
+    let peaks = PEAKS.get_or_init(|| {
+        let peaks: Vec<_> = KernelFamily::supported_families()
+            .into_iter()
+            .map(|f| (f, fma_peak_gflops(f, 1).unwrap(), fma_peak_gflops(f, 2).unwrap()))
+            .collect();
+        for (f, p1, p2) in &peaks {
+            eprintln!("measured FMA peak {f}: {p1:.1} GFLOP/s on 1 thread, {p2:.1} on 2");
+        }
+        peaks
+    });
+    let &(_, p1, p2) = peaks.iter().find(|p| p.0 == family).expect("a supported family");
+    if threads == 1 { p1 } else { p2 }
+}
 
 fn data(net: &Network, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut s = seed;
@@ -100,7 +114,7 @@ fn forward_b1(c: &mut Criterion) {
             &format!("forward batch-1 {name} (1 thread)"),
             net.forward_flops() as f64,
             t,
-            PEAK_1_CORE,
+            peak(kernels.family(), 1),
         );
     }
     g.finish();
@@ -134,7 +148,7 @@ fn conv_b1(c: &mut Criterion) {
             &format!("conv layers of the batch-1 forward, {name} (1 thread)"),
             total,
             t,
-            PEAK_1_CORE,
+            peak(kernels.family(), 1),
         );
         for li in 0..net.conv_layers().len() {
             let l = net.conv_layers()[li];
@@ -154,7 +168,7 @@ fn conv_b1(c: &mut Criterion) {
                 ),
                 conv_flops(&net, li),
                 t,
-                PEAK_1_CORE,
+                peak(kernels.family(), 1),
             );
         }
     }
@@ -191,7 +205,7 @@ fn forward_batched(c: &mut Criterion) {
                 b.iter(|| tr.predict(&grid, &side, n, &mut out).unwrap())
             });
             let t = median_time(5, || tr.predict(&grid, &side, n, &mut out).unwrap());
-            let peak = if threads == 1 { PEAK_1_CORE } else { PEAK_2_CORES };
+            let pk = peak(kernels.family(), threads);
             summary(
                 &format!(
                     "forward batch {n} {name} ({threads} threads, {:.0} samples/s, {:.1} us/sample; batch-1 latency {:.1} us)",
@@ -201,7 +215,7 @@ fn forward_batched(c: &mut Criterion) {
                 ),
                 (net.forward_flops() * n as u64) as f64,
                 t,
-                peak,
+                pk,
             );
         }
     }
@@ -241,7 +255,7 @@ fn train_step(c: &mut Criterion) {
                 let t = median_time(5, || {
                     tr.train_step(&grid, &side, &y, batch).unwrap();
                 });
-                let peak = if threads == 1 { PEAK_1_CORE } else { PEAK_2_CORES };
+                let pk = peak(kernels.family(), threads);
                 let per_sample = t.as_secs_f64() / batch as f64;
                 summary(
                     &format!(
@@ -251,7 +265,7 @@ fn train_step(c: &mut Criterion) {
                     ),
                     (net.train_flops() * batch as u64) as f64,
                     t,
-                    peak,
+                    pk,
                 );
             }
         }

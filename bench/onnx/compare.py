@@ -7,8 +7,10 @@ against the numpy reference of docs/model-format.md, and times single-threaded b
 inference (median and p99 over many runs).
 
 Usage (needs `pip install numpy safetensors onnx onnxruntime`):
-    python3 bench/onnx/compare.py models/default.safetensors [--runs 5000]
-Compare with `cargo bench -p uuv-bench --bench cnn -- forward_b1`.
+    python3 bench/onnx/compare.py models/default.safetensors [--runs 5000] [--json]
+`--json` also prints one JSON line (median, p99, the Python call overhead measured on an
+Identity graph with the same inputs, ONNX Runtime's version) for `bench/isa.sh`, which runs
+this next to the engine's per-ISA figures in one invocation.
 """
 import argparse
 import json
@@ -73,6 +75,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("model")
     ap.add_argument("--runs", type=int, default=5000)
+    ap.add_argument("--json", action="store_true", help="also print one JSON line")
     args = ap.parse_args()
     tensors, arch, norm = load(args.model)
     model = build(tensors, arch)
@@ -93,16 +96,35 @@ def main():
     out = sess.run(None, feeds)[0]
     lo, hi = np.array(norm["output_min"]), np.array(norm["output_max"])
     print("onnx output (yaw_delta_rad, speed_mps):", lo + (out[0] + 1.0) / 2.0 * (hi - lo))
+    t = timed(sess, feeds, args.runs)
+    print(f"ONNX Runtime {ort.__version__}, 1 thread, batch 1: median {np.median(t):.1f} us, "
+          f"p99 {np.percentile(t, 99):.1f} us over {args.runs} runs")
+    # What one sess.run costs beyond the graph: an Identity graph on the same two inputs.
+    ident = helper.make_model(helper.make_graph(
+        [helper.make_node("Identity", ["side"], ["out"])], "call_overhead",
+        [helper.make_tensor_value_info("grid", TensorProto.FLOAT, [1, 1, h, w]),
+         helper.make_tensor_value_info("side", TensorProto.FLOAT, [1, arch["side_inputs"]])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, arch["side_inputs"]])]),
+        opset_imports=[helper.make_opsetid("", 17)])
+    isess = ort.InferenceSession(ident.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    overhead = float(np.median(timed(isess, feeds, args.runs)))
+    print(f"call overhead (Identity graph, same inputs): median {overhead:.1f} us")
+    if args.json:
+        print(json.dumps({"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
+                          "call_overhead_us": overhead, "runs": args.runs,
+                          "version": ort.__version__}))
+
+
+def timed(sess, feeds, runs):
+    """Per-call wall times (us) of `runs` calls after 200 warm-up calls."""
     for _ in range(200):
         sess.run(None, feeds)
     t = []
-    for _ in range(args.runs):
+    for _ in range(runs):
         s = time.perf_counter_ns()
         sess.run(None, feeds)
         t.append(time.perf_counter_ns() - s)
-    t = np.array(t) / 1e3
-    print(f"ONNX Runtime {ort.__version__}, 1 thread, batch 1: median {np.median(t):.1f} us, "
-          f"p99 {np.percentile(t, 99):.1f} us over {args.runs} runs")
+    return np.array(t) / 1e3
 
 
 if __name__ == "__main__":

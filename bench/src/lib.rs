@@ -1,1 +1,4 @@
-//! Benchmarks live in `benches/`; this library holds shared fixtures.
+//! Benchmarks live in `benches/`; this library holds what they share: the measured FMA peak
+//! of the machine ([`peak`]).
+
+pub mod peak;

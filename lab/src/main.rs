@@ -3,11 +3,12 @@
 
 mod commands;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Subcommand};
+use uuv_inference::engine::process_kernels;
 
 /// The offline lab of the UUV obstacle-avoidance runtime: inspection, missions, datasets,
 /// training and evaluation.
-#[derive(Debug, Parser)]
+#[derive(Debug, clap::Parser)]
 #[command(name = "uuv-lab", version, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
@@ -36,6 +37,8 @@ enum Command {
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
     Plot(commands::plot::Args),
+    /// Print the CNN kernel families this CPU supports and the one this process runs.
+    Kernels(commands::kernels::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -46,7 +49,21 @@ fn main() -> std::process::ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    // `uuv-lab infer --help` names the kernel family this machine runs, and why.
+    let note = match process_kernels() {
+        Ok(s) => format!("CNN convolution kernels on this machine: {s}."),
+        Err(e) => format!("CNN convolution kernels: {e} (every CNN command refuses to start)."),
+    };
+    let command = Cli::command().mut_subcommand("infer", |c| {
+        let help = c.get_after_help().map(|h| h.to_string()).unwrap_or_default();
+        c.after_help(format!("{help}\n\n{note}"))
+    });
+    let cli = Cli::from_arg_matches(&command.get_matches()).unwrap_or_else(|e| e.exit());
+    // A bad UUV_CNN_KERNELS is an error at start, whatever the command.
+    if let Err(e) = process_kernels() {
+        eprintln!("error: CNN kernel family: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Sonar(a) => commands::sonar::run(a),
         Command::Dynamics(a) => commands::dynamics::run(a),
@@ -58,6 +75,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => commands::eval::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
+        Command::Kernels(a) => commands::kernels::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

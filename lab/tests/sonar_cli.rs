@@ -12,7 +12,12 @@ fn repo() -> PathBuf {
 }
 
 fn run(args: &[&str]) -> Output {
-    Command::new(BIN).args(args).current_dir(repo()).output().expect("spawn uuv-lab")
+    Command::new(BIN)
+        .args(args)
+        .current_dir(repo())
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("spawn uuv-lab")
 }
 
 fn tmp(name: &str, text: &str) -> PathBuf {

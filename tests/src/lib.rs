@@ -142,6 +142,10 @@ impl Supervisor {
             .arg(run_dir)
             .args(["--no-build", "--no-figures"])
             .env_remove("CARGO")
+            // The tests read the children's info lines and inject faults themselves: a
+            // developer's RUST_LOG or UUV_FAULT must not change what they see.
+            .env("RUST_LOG", "info")
+            .env_remove("UUV_FAULT")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(log)

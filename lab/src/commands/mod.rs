@@ -6,6 +6,7 @@ pub mod dataset;
 pub mod dynamics;
 pub mod eval;
 pub mod infer;
+pub mod kernels;
 pub mod mission;
 pub mod plot;
 pub mod scenario;

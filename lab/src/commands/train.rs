@@ -68,6 +68,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.validate(std::path::Path::new("command line"))?;
     let data = train::load_dataset_dir(&args.data)?;
     tracing::info!(samples = data.len(), data = %args.data.display(), "dataset loaded");
+    let kernels = uuv_inference::engine::process_kernels()?;
+    tracing::info!(%kernels, "CNN kernel family");
     let bar = indicatif::ProgressBar::new(cfg.iterations).with_style(
         indicatif::ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} iterations ({eta} left) {msg}",

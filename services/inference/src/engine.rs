@@ -516,23 +516,227 @@ fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// A family of convolution kernels: the hand-written direct kernels of one instruction set,
+/// or the portable path. Every family computes the same function (tested against the naive
+/// oracles of [`crate::reference`] and against each other); they differ in speed and in the
+/// CPUs that can run them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KernelFamily {
+    /// im2col + one faer GEMM per image and layer (faer uses this CPU's own SIMD); runs on
+    /// every CPU, e.g. an ARM vehicle computer.
+    Portable,
+    /// Direct kernels on AVX2 + FMA (8 lanes) where the channel counts have one (1, 8, 16,
+    /// 32 or 64 in, 8, 16 or 32 out), the portable path for the other layers.
+    Avx2,
+    /// Direct kernels on AVX-512 F + VL (16 lanes) where the channel counts have one, else
+    /// AVX2, else the portable path.
+    Avx512,
+}
+
+/// The environment variable that forces the kernel family of every CNN workspace of a
+/// process (`avx512`, `avx2`, `portable` or `auto`); read once, at the first use.
+pub const KERNELS_ENV: &str = "UUV_CNN_KERNELS";
+
+impl KernelFamily {
+    /// Every family, slowest first.
+    pub const ALL: [KernelFamily; 3] =
+        [KernelFamily::Portable, KernelFamily::Avx2, KernelFamily::Avx512];
+
+    /// The name used in [`KERNELS_ENV`], logs and benchmark output.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelFamily::Portable => "portable",
+            KernelFamily::Avx2 => "avx2",
+            KernelFamily::Avx512 => "avx512",
+        }
+    }
+
+    /// The CPU features the family needs, for messages.
+    pub fn needs(self) -> &'static str {
+        match self {
+            KernelFamily::Portable => "nothing",
+            KernelFamily::Avx2 => "AVX2 + FMA",
+            KernelFamily::Avx512 => "AVX-512 F + VL, AVX2 + FMA",
+        }
+    }
+
+    /// Whether this CPU can run the family (detected at run time).
+    pub fn supported(self) -> bool {
+        match self {
+            KernelFamily::Portable => true,
+            KernelFamily::Avx2 => kernels::cpu_has_avx2(),
+            KernelFamily::Avx512 => kernels::cpu_has_avx512(),
+        }
+    }
+
+    /// The families this CPU can run, slowest first (always starts with `Portable`).
+    pub fn supported_families() -> Vec<KernelFamily> {
+        Self::ALL.into_iter().filter(|f| f.supported()).collect()
+    }
+
+    /// The fastest family this CPU can run.
+    pub fn best() -> KernelFamily {
+        *Self::supported_families().last().expect("portable is always supported")
+    }
+
+    fn isa(self) -> kernels::Isa {
+        match self {
+            KernelFamily::Portable => kernels::Isa::Portable,
+            KernelFamily::Avx2 => kernels::Isa::Avx2,
+            KernelFamily::Avx512 => kernels::Isa::Avx512,
+        }
+    }
+}
+
+impl std::fmt::Display for KernelFamily {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A bad [`KERNELS_ENV`] value.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum KernelEnvError {
+    /// Not one of the names.
+    #[error("{KERNELS_ENV}={value:?}: expected avx512, avx2, portable or auto")]
+    Unknown {
+        /// The value found.
+        value: String,
+    },
+    /// A family this CPU cannot run.
+    #[error("{KERNELS_ENV}={family}: this CPU lacks {} (it supports: {})", family.needs(), supported_names())]
+    Unsupported {
+        /// The family asked for.
+        family: KernelFamily,
+    },
+}
+
+fn supported_names() -> String {
+    KernelFamily::supported_families().iter().map(|f| f.name()).collect::<Vec<_>>().join(", ")
+}
+
+/// Why a process runs the kernel family it runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelSource {
+    /// Forced by [`KERNELS_ENV`].
+    Env,
+    /// The fastest family this CPU supports ([`KERNELS_ENV`] unset, empty or `auto`).
+    Detected,
+}
+
+/// The kernel family of this process and why ([`process_kernels`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KernelSelection {
+    /// The family every [`KernelChoice::Auto`] workspace runs.
+    pub family: KernelFamily,
+    /// Why.
+    pub source: KernelSource,
+}
+
+impl std::fmt::Display for KernelSelection {
+    /// E.g. `avx2 (the fastest this CPU supports: AVX2 + FMA; no AVX-512)` or
+    /// `portable (forced by UUV_CNN_KERNELS=portable; this CPU supports portable, avx2)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let supported = supported_names();
+        match self.source {
+            KernelSource::Env => write!(
+                f,
+                "{} (forced by {KERNELS_ENV}={}; this CPU supports {supported})",
+                self.family, self.family
+            ),
+            KernelSource::Detected => {
+                let missing = match self.family {
+                    KernelFamily::Avx512 => "",
+                    KernelFamily::Avx2 => "; no AVX-512 F + VL",
+                    KernelFamily::Portable => "; no AVX2 + FMA",
+                };
+                write!(
+                    f,
+                    "{} (the fastest this CPU supports: {}{missing}; set {KERNELS_ENV} to force one of: {supported})",
+                    self.family,
+                    self.family.needs()
+                )
+            }
+        }
+    }
+}
+
+/// Parses a [`KERNELS_ENV`] value (`None`: unset) against this CPU.
+pub fn parse_kernel_env(value: Option<&str>) -> Result<KernelSelection, KernelEnvError> {
+    let v = value.map(str::trim).unwrap_or("");
+    if v.is_empty() || v.eq_ignore_ascii_case("auto") {
+        return Ok(KernelSelection {
+            family: KernelFamily::best(),
+            source: KernelSource::Detected,
+        });
+    }
+    let family = KernelFamily::ALL
+        .into_iter()
+        .find(|f| v.eq_ignore_ascii_case(f.name()))
+        .ok_or_else(|| KernelEnvError::Unknown { value: v.to_string() })?;
+    if !family.supported() {
+        return Err(KernelEnvError::Unsupported { family });
+    }
+    Ok(KernelSelection { family, source: KernelSource::Env })
+}
+
+/// The kernel family of this process: [`KERNELS_ENV`] if set (read once, at the first call),
+/// else the fastest this CPU supports. Binaries call it at start-up and refuse to start on an
+/// error; a [`KernelChoice::Auto`] workspace made despite an error runs the fastest family.
+pub fn process_kernels() -> Result<KernelSelection, KernelEnvError> {
+    static SELECTION: std::sync::OnceLock<Result<KernelSelection, KernelEnvError>> =
+        std::sync::OnceLock::new();
+    SELECTION
+        .get_or_init(|| {
+            let value = std::env::var_os(KERNELS_ENV).map(|v| v.to_string_lossy().into_owned());
+            parse_kernel_env(value.as_deref())
+        })
+        .clone()
+}
+
 /// Which convolution kernels a [`Workspace`] runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum KernelChoice {
-    /// Per layer, the fastest kernels this CPU has (detected at run time): direct AVX-512,
-    /// else AVX2 + FMA kernels for 1, 8, 16, 32 or 64 input channels and 8, 16, 32 or 64
-    /// output channels (AVX2: up to 32), the portable path otherwise.
+    /// The process's family ([`process_kernels`]: [`KERNELS_ENV`], else the fastest this
+    /// CPU supports).
     #[default]
     Auto,
-    /// Direct AVX2 + FMA kernels at most, even on a CPU with AVX-512 (what a CPU without
-    /// AVX-512 runs, about half as fast), the portable path otherwise; for tests and
-    /// comparisons.
+    /// AVX-512 at most, whatever [`KERNELS_ENV`] says (on a CPU without AVX-512: AVX2, else
+    /// the portable path); for tests and comparisons.
+    Avx512,
+    /// AVX2 + FMA at most, whatever [`KERNELS_ENV`] says (on a CPU without AVX2: the portable
+    /// path); for tests and comparisons.
     Avx2,
-    /// The portable path only, whatever the CPU: im2col + faer GEMM (what a CPU without AVX2,
-    /// e.g. an ARM vehicle computer, runs; faer uses that CPU's own SIMD); for tests and
+    /// The portable path only, whatever the CPU and [`KERNELS_ENV`]; for tests and
     /// comparisons.
     Portable,
+}
+
+impl KernelChoice {
+    /// The family a workspace made with this choice runs on this CPU.
+    pub fn family(self) -> KernelFamily {
+        let cap = match self {
+            KernelChoice::Auto => {
+                return process_kernels().map_or_else(|_| KernelFamily::best(), |s| s.family);
+            }
+            KernelChoice::Avx512 => KernelFamily::Avx512,
+            KernelChoice::Avx2 => KernelFamily::Avx2,
+            KernelChoice::Portable => KernelFamily::Portable,
+        };
+        cap.min(KernelFamily::best())
+    }
+}
+
+impl From<KernelFamily> for KernelChoice {
+    fn from(f: KernelFamily) -> Self {
+        match f {
+            KernelFamily::Portable => KernelChoice::Portable,
+            KernelFamily::Avx2 => KernelChoice::Avx2,
+            KernelFamily::Avx512 => KernelChoice::Avx512,
+        }
+    }
 }
 
 /// The kernels of one conv layer, chosen when the workspace is made.
@@ -555,6 +759,8 @@ struct LayerKernels {
 #[derive(Debug)]
 pub struct Workspace {
     capacity: usize,
+    /// The kernel family (the cap of every layer's kernels and of the elementwise passes).
+    family: KernelFamily,
     /// Kernels per conv layer.
     kernels: Vec<LayerKernels>,
     /// Normalised grids as padded images (one channel), then slack.
@@ -608,11 +814,8 @@ impl Workspace {
 
     /// [`Workspace::new`] with an explicit kernel choice.
     pub fn with_kernels(net: &Network, capacity: usize, choice: KernelChoice) -> Self {
-        let isa = match choice {
-            KernelChoice::Auto => kernels::Isa::Best,
-            KernelChoice::Avx2 => kernels::Isa::Avx2,
-            KernelChoice::Portable => kernels::Isa::Portable,
-        };
+        let family = choice.family();
+        let isa = family.isa();
         let capacity = capacity.max(1);
         let n = capacity;
         let slack = kernels::SLACK_PIXELS;
@@ -650,6 +853,7 @@ impl Workspace {
         let conv_len = last.b_off + last.cout;
         let mut ws = Self {
             capacity,
+            family,
             kernels: ks,
             x0: vec![0.0; n * net.conv[0].in_image() + slack],
             conv_r,
@@ -681,6 +885,12 @@ impl Workspace {
     /// Largest chunk this workspace holds.
     pub fn capacity(&self) -> usize {
         self.capacity
+    }
+
+    /// The kernel family this workspace runs (its layers run this family's kernels where
+    /// their channel counts have one, the portable path otherwise: [`Self::kernel_summary`]).
+    pub fn family(&self) -> KernelFamily {
+        self.family
     }
 
     /// Which kernels each conv layer runs (forward, input gradient, weight gradient), e.g.
@@ -913,29 +1123,39 @@ pub fn conv_layer_forward(
             } else {
                 let r = &mut ws.conv_r[li];
                 run_fwd(k, args(r, 0, l.h * co, None, &mut ws.scratch));
-                max_pool(r, l, img, arg);
+                max_pool(ws.family, r, l, img, arg);
             }
         }
     }
 }
 
-/// `fn $name(args)` that runs `$imp(args)` compiled for AVX-512 when the CPU has it (so its
-/// elementwise loops vectorise over 16 lanes), as baseline code otherwise.
+/// `fn $name(family, args)` that runs `$imp(args)` compiled for the instruction set of the
+/// workspace's kernel family when the CPU has it (so its elementwise loops vectorise over 16
+/// or 8 lanes), as baseline code otherwise (the portable family).
 macro_rules! multiversion {
     ($(#[$doc:meta])* fn $name:ident = $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
         $(#[$doc])*
-        fn $name($($arg: $ty),*) {
+        fn $name(family: KernelFamily, $($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
                 fn avx512($($arg: $ty),*) {
                     $imp($($arg),*)
                 }
-                if kernels::simd_elementwise() {
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                if family == KernelFamily::Avx512 && kernels::cpu_has_avx512() {
                     // SAFETY: the CPU has every feature `avx512` is compiled with.
                     return unsafe { avx512($($arg),*) };
                 }
+                if family >= KernelFamily::Avx2 && kernels::cpu_has_avx2() {
+                    // SAFETY: the CPU has every feature `avx2` is compiled with.
+                    return unsafe { avx2($($arg),*) };
+                }
             }
+            let _ = family;
             $imp($($arg),*)
         }
     };
@@ -1334,7 +1554,15 @@ pub fn backward(
             };
             let (da_lo, da_hi) = ws.conv_da.split_at_mut(li);
             let dz = &mut ws.conv_dz[li];
-            pool_relu_backward(arg, a, &da_hi[0], l, dz, &mut grad[l.b_off..l.b_off + co]);
+            pool_relu_backward(
+                ws.family,
+                arg,
+                a,
+                &da_hi[0],
+                l,
+                dz,
+                &mut grad[l.b_off..l.b_off + co],
+            );
             let input: &[f32] = if li == 0 { &ws.x0 } else { &ws.conv_a[li - 1] };
             run_dw(
                 k.dw,
@@ -1477,7 +1705,7 @@ mod tests {
     //! a specialised kernel, some without, odd image sizes; and whole networks with every
     //! pooling on odd sizes, the SIMD kernels against the portable path and the f64
     //! reference forward.
-    use super::kernels::{self, DwArgs, FwdArgs, Isa};
+    use super::kernels::{self, DwArgs, FwdArgs};
     use super::*;
     use crate::model::Model;
     use crate::reference::{self, RefModel};
@@ -1523,6 +1751,70 @@ mod tests {
     }
 
     #[test]
+    fn kernel_env_values_parse_against_this_cpu() {
+        let best = KernelFamily::best();
+        for v in [None, Some(""), Some(" auto "), Some("AUTO")] {
+            let s = parse_kernel_env(v).unwrap();
+            assert_eq!((s.family, s.source), (best, KernelSource::Detected), "{v:?}");
+        }
+        for f in KernelFamily::ALL {
+            let got = parse_kernel_env(Some(&f.name().to_uppercase()));
+            if f.supported() {
+                assert_eq!(got, Ok(KernelSelection { family: f, source: KernelSource::Env }));
+                assert!(got.unwrap().to_string().contains("forced by UUV_CNN_KERNELS"));
+            } else {
+                let e = got.unwrap_err();
+                assert_eq!(e, KernelEnvError::Unsupported { family: f });
+                assert!(e.to_string().contains(f.needs()), "{e}");
+            }
+        }
+        let e = parse_kernel_env(Some("sse2")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "UUV_CNN_KERNELS=\"sse2\": expected avx512, avx2, portable or auto"
+        );
+        assert!(KernelFamily::Portable.supported());
+        assert_eq!(KernelFamily::supported_families()[0], KernelFamily::Portable);
+    }
+
+    #[test]
+    fn a_kernel_choice_is_a_cap_within_what_the_cpu_supports() {
+        let best = KernelFamily::best();
+        assert_eq!(KernelChoice::Portable.family(), KernelFamily::Portable);
+        assert_eq!(KernelChoice::Avx2.family(), KernelFamily::Avx2.min(best));
+        assert_eq!(KernelChoice::Avx512.family(), best);
+        assert_eq!(KernelChoice::Auto.family(), process_kernels().unwrap().family);
+        let (net, _) = odd_network();
+        for f in KernelFamily::supported_families() {
+            let ws = Workspace::with_kernels(&net, 1, f.into());
+            assert_eq!(ws.family(), f);
+            // Every layer runs this family's kernel or the portable path, nothing faster.
+            for name in ws.kernel_summary().split([' ', '/', ';']) {
+                if name.starts_with("avx") {
+                    assert!(KernelFamily::ALL.iter().any(|g| *g <= f && kernel_of(name, *g)));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_kernel_env_of_this_test_run_is_valid() {
+        // `.ci/run` runs this crate's tests once per family with UUV_CNN_KERNELS set: a value
+        // this CPU cannot run must fail the run, not fall back silently.
+        let s = process_kernels().unwrap_or_else(|e| panic!("{e}"));
+        println!("this run's kernels: {s}");
+        assert_eq!(Workspace::new(&odd_network().0, 1).family(), s.family);
+    }
+
+    /// Whether the kernel named `name` is one of `family`'s own.
+    fn kernel_of(name: &str, family: KernelFamily) -> bool {
+        match family {
+            KernelFamily::Portable => name == kernels::PORTABLE_NAME,
+            f => name.starts_with(f.name()),
+        }
+    }
+
+    #[test]
     fn conv_kernels_match_the_naive_oracle() {
         let mut combos: Vec<(usize, usize)> =
             [1, 8, 16, 32, 64].iter().flat_map(|&ci| [8, 16, 32, 64].map(|co| (ci, co))).collect();
@@ -1530,7 +1822,13 @@ mod tests {
         combos.extend([(3, 5), (2, 8), (8, 12), (24, 16), (16, 3)]);
         let sizes = [(1, 1), (3, 1), (2, 4), (7, 3), (13, 5), (20, 5), (25, 2), (40, 10)];
         let mut seed = 1;
-        let mut simd_runs = 0;
+        // The families this CPU can run; a kernel it cannot run is skipped, never counted.
+        let families = KernelFamily::supported_families();
+        for f in KernelFamily::ALL.iter().filter(|f| !f.supported()) {
+            println!("skipped the {f} kernels: this CPU lacks {}", f.needs());
+        }
+        // Per family: kernel runs checked whose name is the family's (direct kernels).
+        let mut runs = vec![0usize; families.len()];
         for &(ci, co) in &combos {
             for &(h, w) in &sizes {
                 let x = random(ci * h * w, &mut seed);
@@ -1559,14 +1857,15 @@ mod tests {
                 let b32: Vec<f32> = b.iter().map(|&v| v as f32).collect();
                 // Enough for the portable path in both directions (unused by the others).
                 let mut scratch = vec![0.0f32; gemm::scratch_len(h, w, ci.max(co), ci.max(co))];
-                let variants = [Isa::Portable, Isa::Avx2, Isa::Best].map(|isa| {
+                for (fi, family) in families.iter().enumerate() {
+                    let isa = family.isa();
                     let fwd = kernels::select_fwd(ci, co, isa);
-                    (fwd, kernels::select_fwd(co, ci, isa), kernels::select_dw(ci, co, isa))
-                });
-                for (fwd, dx, dw) in variants {
-                    let portable = kernels::FwdSel::PORTABLE.name;
-                    simd_runs +=
-                        [fwd.name, dx.name, dw.name].iter().filter(|&&n| n != portable).count();
+                    let (dx, dw) =
+                        (kernels::select_fwd(co, ci, isa), kernels::select_dw(ci, co, isa));
+                    runs[fi] += [fwd.name, dx.name, dw.name]
+                        .iter()
+                        .filter(|n| kernel_of(n, *family))
+                        .count();
                     let what =
                         format!("{ci}->{co} on {h}x{w}, {}/{}/{}", fwd.name, dx.name, dw.name);
                     // Forward with bias and ReLU; NaN marks outputs never written.
@@ -1636,7 +1935,7 @@ mod tests {
                         };
                         let mut want = vec![7.0f32; l.out_image() * co];
                         let mut want_codes = vec![9u8; l.out_pixels() * co];
-                        max_pool(&out, &l, &mut want, &mut want_codes);
+                        max_pool(KernelFamily::Portable, &out, &l, &mut want, &mut want_codes);
                         let mut got = vec![7.0f32; l.out_image() * co];
                         let mut codes = vec![9u8; l.out_pixels() * co];
                         run_fwd(
@@ -1702,9 +2001,14 @@ mod tests {
                 }
             }
         }
-        println!("{simd_runs} SIMD kernel runs checked");
-        if kernels::select_fwd(16, 16, Isa::Best).name != kernels::FwdSel::PORTABLE.name {
-            assert!(simd_runs >= 700, "the SIMD kernels must be exercised on this CPU");
+        for (family, n) in families.iter().zip(&runs) {
+            println!("{family}: {n} kernel runs of its own checked");
+            // A family this CPU supports runs its own kernels wherever they exist.
+            if *family != KernelFamily::Portable {
+                let k = kernels::select_fwd(16, 16, family.isa());
+                assert!(kernel_of(k.name, *family), "{family} selects {} for 16->16", k.name);
+                assert!(*n > 0, "no {family} kernel was checked");
+            }
         }
     }
 
@@ -1759,7 +2063,7 @@ mod tests {
         let yp = forward(&net, &params, &scaling, &grid, &side, n, &mut portable, ctx).to_vec();
         let mut gp = vec![0.0f32; net.param_count()];
         backward(&net, &params, &d_out, n, &mut portable, true, &mut gp);
-        for isa in [KernelChoice::Avx2, KernelChoice::Auto] {
+        for isa in [KernelChoice::Avx2, KernelChoice::Avx512, KernelChoice::Auto] {
             let mut ws = Workspace::with_kernels(&net, n, isa);
             println!("{isa:?}: {}", ws.kernel_summary());
             let y = forward(&net, &params, &scaling, &grid, &side, n, &mut ws, ctx).to_vec();

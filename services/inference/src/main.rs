@@ -46,10 +46,12 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
     // Loading may be slow: the supervisor counts liveness only after "ready".
     let mut policy: Box<dyn Policy> = if a.policy == "cnn" {
+        // UUV_CNN_KERNELS (or this CPU's fastest family); a bad value stops the start here.
+        let family = uuv_inference::engine::process_kernels().context("CNN kernel family")?;
         let model = Model::load(&a.model)
             .with_context(|| format!("loading model {}", a.model.display()))?;
         let cnn = CnnPolicy::new(model).with_context(|| format!("model {}", a.model.display()))?;
-        tracing::info!(kernels = %cnn.kernel_summary(), "CNN convolution kernels");
+        tracing::info!(%family, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
         Box::new(cnn)
     } else {
         let vehicle = uuv_dynamics::VehicleParams::load(&a.vehicle)

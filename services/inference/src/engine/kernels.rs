@@ -280,15 +280,40 @@ pub(super) fn check_dw(a: &DwArgs<'_>, k: &DwSel) {
     assert!(a.dw.len() >= 9 * ci * co, "conv weight gradient too short");
 }
 
-/// Which instruction set kernels may use.
+/// Which instruction set kernels may use (a cap: a layer runs the fastest kernel allowed by
+/// the cap that this CPU can run and that exists for its channel counts).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Isa {
-    /// The best this CPU has: AVX-512, else AVX2 + FMA, else the portable path.
-    Best,
-    /// AVX2 + FMA at most (what a CPU without AVX-512 runs; for tests).
+    /// AVX-512 at most: AVX-512, else AVX2 + FMA, else the portable path.
+    Avx512,
+    /// AVX2 + FMA at most (what a CPU without AVX-512 runs).
     Avx2,
     /// The portable path only (im2col + faer).
     Portable,
+}
+
+/// Whether this CPU can run the direct AVX-512 kernels (AVX-512 F + VL, AVX2, FMA).
+pub(super) fn cpu_has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        x86::has_avx512()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Whether this CPU can run the direct AVX2 kernels (AVX2 + FMA).
+pub(super) fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        x86::has_avx2()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// The fastest forward-style kernel `isa` allows on this CPU for `ci -> co` channels (the
@@ -296,7 +321,7 @@ pub(super) enum Isa {
 pub(super) fn select_fwd(ci: usize, co: usize, isa: Isa) -> FwdSel {
     #[cfg(target_arch = "x86_64")]
     {
-        if isa == Isa::Best
+        if isa == Isa::Avx512
             && x86::has_avx512()
             && let Some(k) = x86::fwd_avx512(ci, co)
         {
@@ -313,25 +338,12 @@ pub(super) fn select_fwd(ci: usize, co: usize, isa: Isa) -> FwdSel {
     FwdSel::PORTABLE
 }
 
-/// Whether the engine's elementwise passes may run their AVX-512 copies (the CPU has the
-/// features of the AVX-512 kernels).
-pub(super) fn simd_elementwise() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        x86::has_avx512()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// The fastest weight-gradient kernel `isa` allows on this CPU for `ci -> co` channels (the
 /// portable one when nothing faster applies).
 pub(super) fn select_dw(ci: usize, co: usize, isa: Isa) -> DwSel {
     #[cfg(target_arch = "x86_64")]
     {
-        if isa == Isa::Best
+        if isa == Isa::Avx512
             && x86::has_avx512()
             && let Some(kernel) = x86::dw_avx512(ci, co)
         {
@@ -351,9 +363,11 @@ pub(super) fn select_dw(ci: usize, co: usize, isa: Isa) -> DwSel {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        __m128i, __m256, __m512, _CMP_EQ_OQ, _mm_storel_epi64, _mm_storeu_si128,
-        _mm_unpackhi_epi64, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_max_ps,
-        _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps, _mm512_add_ps, _mm512_cmp_ps_mask,
+        __m128i, __m256, __m512, _CMP_EQ_OQ, _mm_packs_epi16, _mm_packs_epi32, _mm_storel_epi64,
+        _mm_storeu_si128, _mm_unpackhi_epi64, _mm256_add_ps, _mm256_andnot_si256,
+        _mm256_castps_si256, _mm256_castsi256_si128, _mm256_cmp_ps, _mm256_extracti128_si256,
+        _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_max_ps, _mm256_set1_epi32, _mm256_set1_ps,
+        _mm256_setzero_ps, _mm256_storeu_ps, _mm512_add_ps, _mm512_cmp_ps_mask,
         _mm512_cvtepi32_epi8, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_maskz_set1_epi32,
         _mm512_max_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
     };
@@ -502,15 +516,14 @@ mod x86 {
         }
         #[inline(always)]
         unsafe fn store_codes_2x1(p: *mut u8, first: Self, max: Self) {
-            // Not on a hot path (the AVX2 kernels do not fuse pooling): plain code.
-            let (mut f, mut m) = ([0.0f32; 8], [0.0f32; 8]);
-            // SAFETY: trait contract (8 writable bytes at p); the arrays hold 8 floats.
+            // SAFETY: trait contract (8 writable bytes at p; AVX2).
             unsafe {
-                Self::store(f.as_mut_ptr(), first);
-                Self::store(m.as_mut_ptr(), max);
-                for i in 0..8 {
-                    *p.add(i) = if f[i] == m[i] { 0 } else { 2 };
-                }
+                let eq = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_EQ_OQ>(first.0, max.0));
+                let code = _mm256_andnot_si256(eq, _mm256_set1_epi32(2));
+                let lo = _mm256_castsi256_si128(code);
+                let hi = _mm256_extracti128_si256::<1>(code);
+                let w16 = _mm_packs_epi32(lo, hi);
+                _mm_storel_epi64(p.cast(), _mm_packs_epi16(w16, w16));
             }
         }
     }
@@ -542,18 +555,29 @@ mod x86 {
         };
     }
 
-    /// Forward-style kernel body: `NV` vectors of output channels, tiles of `P <= 22` rows of
-    /// one image column, `CI` input channels.
+    /// Forward-style kernel body: `NB` blocks of `NV` vectors of output channels, tiles of
+    /// `P <= 22` rows of one image column, `CI` input channels. A tile's accumulators
+    /// (`P x NV` vectors) stay in registers over all taps and input channels; the blocks of
+    /// one tile run one after the other on the same (L1-resident) input rows, so a CPU with
+    /// 16 vector registers can run many output channels with a tile tall enough to hide the
+    /// FMA latency.
     ///
     /// # Safety
     /// `V`'s features are available, `a` passed `check_fwd`, `a.ci == CI` and
-    /// `a.co == NV * V::LANES`.
+    /// `a.co == NB * NV * V::LANES`.
     #[inline(always)]
-    unsafe fn fwd_body<V: Vector, const CI: usize, const NV: usize, const P: usize>(
+    unsafe fn fwd_body<
+        V: Vector,
+        const CI: usize,
+        const NB: usize,
+        const NV: usize,
+        const P: usize,
+    >(
         a: &mut FwdArgs<'_>,
     ) {
-        const { assert!(P + 2 <= 24 && NV <= 4) };
-        let co = NV * V::LANES;
+        const { assert!(P + 2 <= 24 && NV <= 4 && NB >= 1) };
+        let co = NB * NV * V::LANES;
+        let bw = NV * V::LANES;
         debug_assert!(a.ci == CI && a.co == co);
         let (h, w) = (a.h, a.w);
         let cs = (h + 2) * CI;
@@ -571,70 +595,72 @@ mod x86 {
         // for the tile's rows below h (pooled: below h / 2, codes likewise), inside `out`
         // and the codes as checked; V's features are the caller's contract.
         unsafe {
-            let mut bias = [V::zero(); NV];
-            if let Some(b) = a.bias {
-                unroll!(v < NV; 4, {
-                    bias[v] = V::load(b.as_ptr().add(v * V::LANES));
-                });
-            }
             for x in 0..w {
                 let mut y0 = 0;
                 while y0 < h {
-                    let mut acc = [[V::zero(); NV]; P];
-                    for kw in 0..3 {
-                        let col = inp.add((x + kw) * cs + y0 * CI);
-                        let wk = wt.add(kw * 3 * CI * co);
-                        for c in 0..CI {
-                            let mut wv = [[V::zero(); NV]; 3];
-                            unroll!(dy < 3; 3, {
-                                unroll!(v < NV; 4, {
-                                    wv[dy][v] = V::load(wk.add((dy * CI + c) * co + v * V::LANES));
-                                });
-                            });
-                            // Input row j of the window feeds output row j - dy for dy = 0..3.
-                            unroll!(j < P + 2; 24, {
-                                let b = V::splat(col.add(j * CI + c));
-                                unroll!(dy < 3; 3, {
-                                    if j >= dy && j - dy < P {
-                                        unroll!(v < NV; 4, {
-                                            acc[j - dy][v] = V::fmadd(b, wv[dy][v], acc[j - dy][v]);
-                                        });
-                                    }
-                                });
+                    for ob in 0..NB {
+                        let mut bias = [V::zero(); NV];
+                        if let Some(b) = a.bias {
+                            unroll!(v < NV; 4, {
+                                bias[v] = V::load(b.as_ptr().add(ob * bw + v * V::LANES));
                             });
                         }
-                    }
-                    if let Some(codes) = codes {
-                        // Fused 2 x 1 pooling: rows 2j, 2j + 1 of the tile (y0 and P even).
-                        let yo0 = y0 / 2;
-                        let o = out.add(a.offset + x * a.col_stride + yo0 * co);
-                        let q = codes.add((x * ho + yo0) * co);
-                        let valid = ho.saturating_sub(yo0).min(P / 2);
-                        unroll!(j < P / 2; 24, {
-                            if j < valid {
-                                unroll!(v < NV; 4, {
-                                    let t0 = V::max(V::add(acc[2 * j][v], bias[v]), V::zero());
-                                    let t1 = V::max(V::add(acc[2 * j + 1][v], bias[v]), V::zero());
-                                    let m = V::max(t0, t1);
-                                    V::store(o.add(j * co + v * V::LANES), m);
-                                    V::store_codes_2x1(q.add(j * co + v * V::LANES), t0, m);
+                        let mut acc = [[V::zero(); NV]; P];
+                        for kw in 0..3 {
+                            let col = inp.add((x + kw) * cs + y0 * CI);
+                            let wk = wt.add(kw * 3 * CI * co + ob * bw);
+                            for c in 0..CI {
+                                let mut wv = [[V::zero(); NV]; 3];
+                                unroll!(dy < 3; 3, {
+                                    unroll!(v < NV; 4, {
+                                        wv[dy][v] = V::load(wk.add((dy * CI + c) * co + v * V::LANES));
+                                    });
+                                });
+                                // Input row j of the window feeds output row j - dy for dy = 0..3.
+                                unroll!(j < P + 2; 24, {
+                                    let b = V::splat(col.add(j * CI + c));
+                                    unroll!(dy < 3; 3, {
+                                        if j >= dy && j - dy < P {
+                                            unroll!(v < NV; 4, {
+                                                acc[j - dy][v] = V::fmadd(b, wv[dy][v], acc[j - dy][v]);
+                                            });
+                                        }
+                                    });
                                 });
                             }
-                        });
-                    } else {
-                        let o = out.add(a.offset + x * a.col_stride + y0 * co);
-                        let valid = (h - y0).min(P);
-                        unroll!(i < P; 24, {
-                            if i < valid {
-                                unroll!(v < NV; 4, {
-                                    let mut r = acc[i][v];
-                                    if relu {
-                                        r = V::max(V::add(r, bias[v]), V::zero());
-                                    }
-                                    V::store(o.add(i * co + v * V::LANES), r);
-                                });
-                            }
-                        });
+                        }
+                        if let Some(codes) = codes {
+                            // Fused 2 x 1 pooling: rows 2j, 2j + 1 of the tile (y0 and P even).
+                            let yo0 = y0 / 2;
+                            let o = out.add(a.offset + x * a.col_stride + yo0 * co + ob * bw);
+                            let q = codes.add((x * ho + yo0) * co + ob * bw);
+                            let valid = ho.saturating_sub(yo0).min(P / 2);
+                            unroll!(j < P / 2; 24, {
+                                if j < valid {
+                                    unroll!(v < NV; 4, {
+                                        let t0 = V::max(V::add(acc[2 * j][v], bias[v]), V::zero());
+                                        let t1 = V::max(V::add(acc[2 * j + 1][v], bias[v]), V::zero());
+                                        let m = V::max(t0, t1);
+                                        V::store(o.add(j * co + v * V::LANES), m);
+                                        V::store_codes_2x1(q.add(j * co + v * V::LANES), t0, m);
+                                    });
+                                }
+                            });
+                        } else {
+                            let o = out.add(a.offset + x * a.col_stride + y0 * co + ob * bw);
+                            let valid = (h - y0).min(P);
+                            unroll!(i < P; 24, {
+                                if i < valid {
+                                    unroll!(v < NV; 4, {
+                                        let mut r = acc[i][v];
+                                        if relu {
+                                            r = V::max(V::add(r, bias[v]), V::zero());
+                                        }
+                                        V::store(o.add(i * co + v * V::LANES), r);
+                                    });
+                                }
+                            });
+                        }
                     }
                     y0 += P;
                 }
@@ -654,14 +680,16 @@ mod x86 {
     unsafe fn dw_body<
         V: Vector,
         const CI: usize,
+        const NB: usize,
         const NV: usize,
         const KWB: usize,
         const CB: usize,
     >(
         a: &mut DwArgs<'_>,
     ) {
-        const { assert!(NV <= 4 && CB <= 8 && KWB <= 3) };
-        let co = NV * V::LANES;
+        const { assert!(NV <= 4 && CB <= 8 && KWB <= 3 && NB >= 1) };
+        let co = NB * NV * V::LANES;
+        let bw = NV * V::LANES;
         debug_assert!(
             a.ci == CI && a.co == co && 3_usize.is_multiple_of(KWB) && CI.is_multiple_of(CB)
         );
@@ -682,12 +710,13 @@ mod x86 {
                 });
                 d
             };
-            for kw0 in (0..3).step_by(KWB) {
-                for c0 in (0..CI).step_by(CB) {
-                    let mut acc = [[[[V::zero(); NV]; 3]; CB]; KWB];
-                    // One input row r (padded) against output rows r, r - 1, r - 2 (dz rows
-                    // d0, d1, d2) for kh = 0, 1, 2.
-                    macro_rules! row {
+            for ob in 0..NB {
+                for kw0 in (0..3).step_by(KWB) {
+                    for c0 in (0..CI).step_by(CB) {
+                        let mut acc = [[[[V::zero(); NV]; 3]; CB]; KWB];
+                        // One input row r (padded) against output rows r, r - 1, r - 2 (dz rows
+                        // d0, d1, d2) for kh = 0, 1, 2.
+                        macro_rules! row {
                         ($x:expr, $r:expr, $d0:expr, $d1:expr, $d2:expr) => {
                             unroll!(kwi < KWB; 3, {
                                 let xr = inp.add(($x + kw0 + kwi) * csx + $r * CI + c0);
@@ -703,42 +732,43 @@ mod x86 {
                             });
                         };
                     }
-                    for x in 0..w {
-                        // dz padded row i + 1 is output row i; rows -1 and h are zero.
-                        let dzc = dz.add((x + 1) * csz);
-                        let mut ra = load_row(dzc); // output row r - 2
-                        let mut rb = load_row(dzc.add(co)); // output row r - 1
-                        let mut r = 1;
-                        // Three rows per iteration: the three gradient rows rotate roles
-                        // without register moves.
-                        while r + 2 <= h {
-                            let rc = load_row(dzc.add((r + 1) * co));
-                            row!(x, r, rc, rb, ra);
-                            let rd = load_row(dzc.add((r + 2) * co));
-                            row!(x, r + 1, rd, rc, rb);
-                            let re = load_row(dzc.add((r + 3) * co));
-                            row!(x, r + 2, re, rd, rc);
-                            (ra, rb) = (rd, re);
-                            r += 3;
+                        for x in 0..w {
+                            // dz padded row i + 1 is output row i; rows -1 and h are zero.
+                            let dzc = dz.add((x + 1) * csz + ob * bw);
+                            let mut ra = load_row(dzc); // output row r - 2
+                            let mut rb = load_row(dzc.add(co)); // output row r - 1
+                            let mut r = 1;
+                            // Three rows per iteration: the three gradient rows rotate roles
+                            // without register moves.
+                            while r + 2 <= h {
+                                let rc = load_row(dzc.add((r + 1) * co));
+                                row!(x, r, rc, rb, ra);
+                                let rd = load_row(dzc.add((r + 2) * co));
+                                row!(x, r + 1, rd, rc, rb);
+                                let re = load_row(dzc.add((r + 3) * co));
+                                row!(x, r + 2, re, rd, rc);
+                                (ra, rb) = (rd, re);
+                                r += 3;
+                            }
+                            while r <= h {
+                                let rc = load_row(dzc.add((r + 1) * co));
+                                row!(x, r, rc, rb, ra);
+                                (ra, rb) = (rb, rc);
+                                r += 1;
+                            }
                         }
-                        while r <= h {
-                            let rc = load_row(dzc.add((r + 1) * co));
-                            row!(x, r, rc, rb, ra);
-                            (ra, rb) = (rb, rc);
-                            r += 1;
-                        }
-                    }
-                    unroll!(kwi < KWB; 3, {
-                        unroll!(ci < CB; 8, {
-                            unroll!(kh < 3; 3, {
-                                let p = dw.add((((kw0 + kwi) * 3 + kh) * CI + c0 + ci) * co);
-                                unroll!(v < NV; 4, {
-                                    let q = p.add(v * V::LANES);
-                                    V::store(q, V::add(V::load(q), acc[kwi][ci][kh][v]));
+                        unroll!(kwi < KWB; 3, {
+                            unroll!(ci < CB; 8, {
+                                unroll!(kh < 3; 3, {
+                                    let p = dw.add((((kw0 + kwi) * 3 + kh) * CI + c0 + ci) * co + ob * bw);
+                                    unroll!(v < NV; 4, {
+                                        let q = p.add(v * V::LANES);
+                                        V::store(q, V::add(V::load(q), acc[kwi][ci][kh][v]));
+                                    });
                                 });
                             });
                         });
-                    });
+                    }
                 }
             }
         }
@@ -864,7 +894,7 @@ mod x86 {
         a: &mut FwdArgs<'_>,
     ) {
         // SAFETY: forwarded contract.
-        unsafe { fwd_body::<V, CI, NV, P>(a) }
+        unsafe { fwd_body::<V, CI, 1, NV, P>(a) }
     }
 
     /// # Safety
@@ -880,7 +910,7 @@ mod x86 {
         a: &mut DwArgs<'_>,
     ) {
         // SAFETY: forwarded contract.
-        unsafe { dw_body::<V, CI, NV, KWB, CB>(a) }
+        unsafe { dw_body::<V, CI, 1, NV, KWB, CB>(a) }
     }
 
     /// The AVX-512 forward kernel for `ci -> co` (caller checked `has_avx512`).
@@ -950,21 +980,21 @@ mod x86 {
     /// # Safety
     /// AVX2 and FMA are available; see `fwd_body`.
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn fwd_entry_avx2<const CI: usize, const NV: usize, const P: usize>(
+    unsafe fn fwd_entry_avx2<const CI: usize, const NB: usize, const NV: usize, const P: usize>(
         a: &mut FwdArgs<'_>,
     ) {
         // SAFETY: forwarded contract.
-        unsafe { fwd_body::<Ymm, CI, NV, P>(a) }
+        unsafe { fwd_body::<Ymm, CI, NB, NV, P>(a) }
     }
 
     /// # Safety
     /// AVX2 and FMA are available; see `dw_body`.
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn dw_entry_avx2<const CI: usize, const NV: usize, const KWB: usize, const CB: usize>(
+    unsafe fn dw_entry_avx2<const CI: usize, const NB: usize, const KWB: usize, const CB: usize>(
         a: &mut DwArgs<'_>,
     ) {
         // SAFETY: forwarded contract.
-        unsafe { dw_body::<Ymm, CI, NV, KWB, CB>(a) }
+        unsafe { dw_body::<Ymm, CI, NB, 1, KWB, CB>(a) }
     }
 
     /// The AVX2 forward kernel for `ci -> co` (caller checked `has_avx2`): 8-lane vectors,
@@ -974,15 +1004,16 @@ mod x86 {
             kernel,
             layout: WeightLayout::Standard,
             name: "avx2",
-            pools_2x1: false,
+            pools_2x1: true,
             needs_scratch: false,
         };
         macro_rules! by_co {
             ($ci:literal) => {
                 match co {
-                    8 => Some(std(fwd_entry_avx2::<$ci, 1, 10>)),
-                    16 => Some(std(fwd_entry_avx2::<$ci, 2, 4>)),
-                    32 => Some(std(fwd_entry_avx2::<$ci, 4, 2>)),
+                    8 => Some(std(fwd_entry_avx2::<$ci, 1, 1, 10>)),
+                    16 => Some(std(fwd_entry_avx2::<$ci, 2, 1, 10>)),
+                    32 => Some(std(fwd_entry_avx2::<$ci, 4, 1, 10>)),
+                    64 => Some(std(fwd_entry_avx2::<$ci, 8, 1, 10>)),
                     _ => None,
                 }
             };
@@ -997,24 +1028,27 @@ mod x86 {
         }
     }
 
-    /// The AVX2 weight-gradient kernel for `ci -> co` (caller checked `has_avx2`).
+    /// The AVX2 weight-gradient kernel for `ci -> co` (caller checked `has_avx2`): blocks of
+    /// 8 output channels, all three horizontal taps per pass (9 accumulators + 4 gradient
+    /// rows + 1 broadcast of the 16 registers).
     pub(super) fn dw_avx2(ci: usize, co: usize) -> Option<DwKernel> {
         macro_rules! by_co {
-            ($ci:literal, $kwb:literal, $cb:literal) => {
+            ($ci:literal) => {
                 match co {
-                    8 => Some(dw_entry_avx2::<$ci, 1, $kwb, $cb> as DwKernel),
-                    16 => Some(dw_entry_avx2::<$ci, 2, 1, 1> as DwKernel),
-                    32 => Some(dw_entry_avx2::<$ci, 4, 1, 1> as DwKernel),
+                    8 => Some(dw_entry_avx2::<$ci, 1, 3, 1> as DwKernel),
+                    16 => Some(dw_entry_avx2::<$ci, 2, 3, 1> as DwKernel),
+                    32 => Some(dw_entry_avx2::<$ci, 4, 3, 1> as DwKernel),
+                    64 => Some(dw_entry_avx2::<$ci, 8, 3, 1> as DwKernel),
                     _ => None,
                 }
             };
         }
         match ci {
-            1 => by_co!(1, 3, 1),
-            8 => by_co!(8, 1, 2),
-            16 => by_co!(16, 1, 2),
-            32 => by_co!(32, 1, 2),
-            64 => by_co!(64, 1, 2),
+            1 => by_co!(1),
+            8 => by_co!(8),
+            16 => by_co!(16),
+            32 => by_co!(32),
+            64 => by_co!(64),
             _ => None,
         }
     }

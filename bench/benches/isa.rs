@@ -5,8 +5,9 @@
 //! default network (the weights of `models/default.safetensors`) and of the paper-sized
 //! network (16/32/32/64, fc 6400 -> 128; seeded random weights written to
 //! `target/bench-isa/paper-sized.safetensors`) with every supported family, then ONNX
-//! Runtime (1 thread) on the same two files through `bench/onnx/compare.py --json`, and
-//! prints one table with the ratios (engine time / ONNX Runtime time) and the fraction of
+//! Runtime (1 thread) on the same two files through `bench/onnx/compare.py --json`, in
+//! rounds that alternate engine and ONNX Runtime, and prints one table with the ratios
+//! (engine time / ONNX Runtime time, the median of the rounds' ratios) and the fraction of
 //! the measured peak. Results also go to `target/bench-isa/results.json` and `results.md`.
 //!
 //! Run: `bench/isa.sh` (creates the Python venv for ONNX Runtime under `target/` if needed,
@@ -22,10 +23,12 @@ use uuv_bench::peak::fma_peak_gflops;
 use uuv_inference::engine::{self, KernelFamily, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
 
-/// Timed batch-1 calls per round, and rounds (interleaved over the families, so that load
-/// changes on the shared machine hit every family alike); the median of all counts.
+/// Timed batch-1 calls per round, and rounds: each round times every family, then ONNX
+/// Runtime (a fresh `compare.py --runs ORT_RUNS`), so load changes on the shared machine hit
+/// all alike. Latencies are medians of all calls; ratios the median of the rounds' ratios.
 const CALLS: usize = 1500;
 const ROUNDS: usize = 5;
+const ORT_RUNS: &str = "1500";
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
@@ -61,7 +64,7 @@ fn onnx(python: &Path, file: &Path) -> Result<(f64, f64, String), String> {
     let out = Command::new(python)
         .arg(&script)
         .arg(file)
-        .args(["--json", "--runs", "5000"])
+        .args(["--json", "--runs", ORT_RUNS])
         .output()
         .map_err(|e| format!("{}: {e}", python.display()))?;
     if !out.status.success() {
@@ -120,17 +123,25 @@ fn main() {
         let mut wss: Vec<Workspace> =
             families.iter().map(|&f| Workspace::with_kernels(&n, 1, f.into())).collect();
         let mut times = vec![(Vec::new(), Vec::new()); families.len()];
+        // Per round: each family's median, then ONNX Runtime's, so that a ratio compares
+        // figures taken within seconds of each other (the machine is shared).
+        let mut round_medians = vec![Vec::new(); families.len()];
+        let mut ort_rounds: Vec<(f64, f64, String)> = Vec::new();
+        let mut ort_err: Option<String> = None;
         let mut out = [0.0f32; 2];
         for _ in 0..ROUNDS {
             for (fi, ws) in wss.iter_mut().enumerate() {
                 for _ in 0..CALLS / 5 {
                     net.model.forward(ws, &grid, &side, &mut out); // warm-up
                 }
+                let mut round = Vec::with_capacity(CALLS);
                 for _ in 0..CALLS {
                     let s = Instant::now();
                     net.model.forward(ws, &grid, &side, &mut out);
-                    times[fi].0.push(s.elapsed().as_secs_f64() * 1e6);
+                    round.push(s.elapsed().as_secs_f64() * 1e6);
                 }
+                times[fi].0.extend_from_slice(&round);
+                round_medians[fi].push(median_us(round));
                 let (p, sc) = (net.model.params(), net.model.scaling());
                 for _ in 0..CALLS {
                     let s = Instant::now();
@@ -138,22 +149,39 @@ fn main() {
                     times[fi].1.push(s.elapsed().as_secs_f64() * 1e6);
                 }
             }
+            if ort_err.is_none() {
+                match onnx(&python, &net.file) {
+                    Ok(o) => ort_rounds.push(o),
+                    Err(e) => {
+                        eprintln!("ONNX Runtime left out for {}: {e}", net.name);
+                        ort_err = Some(e);
+                    }
+                }
+            }
         }
-        let ort = onnx(&python, &net.file);
-        if let Err(e) = &ort {
-            eprintln!("ONNX Runtime left out for {}: {e}", net.name);
-        }
+        let ort = match ort_err {
+            Some(e) => Err(e),
+            None => Ok((
+                median_us(ort_rounds.iter().map(|o| o.0).collect()),
+                median_us(ort_rounds.iter().map(|o| o.1).collect()),
+                ort_rounds[0].2.clone(),
+            )),
+        };
         let mut json_fams = Vec::new();
         for (fi, &f) in families.iter().enumerate() {
             let (fwd, conv) = (median_us(times[fi].0.clone()), median_us(times[fi].1.clone()));
             let p1 = peaks[fi].1;
             let pct = |fl: f64, us: f64| 100.0 * fl / (us * 1e3) / p1;
-            let (ort_us, ratio) = match &ort {
-                Ok((m, _, _)) => (format!("{m:.1}"), format!("{:.2}", fwd / m)),
-                Err(_) => ("-".into(), "-".into()),
+            // The median over rounds of (this family's round median / ONNX Runtime's).
+            let ratio = ort.as_ref().ok().map(|_| {
+                median_us(round_medians[fi].iter().zip(&ort_rounds).map(|(e, o)| e / o.0).collect())
+            });
+            let (ort_us, ratio_s) = match (&ort, ratio) {
+                (Ok((m, _, _)), Some(r)) => (format!("{m:.1}"), format!("{r:.2}")),
+                _ => ("-".into(), "-".into()),
             };
             rows.push(format!(
-                "| {} | {f} | {fwd:.1} | {:.0} % | {conv:.1} | {:.0} % | {ort_us} | {ratio} |",
+                "| {} | {f} | {fwd:.1} | {:.0} % | {conv:.1} | {:.0} % | {ort_us} | {ratio_s} |",
                 net.name,
                 pct(flops, fwd),
                 pct(conv_flops, conv)
@@ -161,15 +189,17 @@ fn main() {
             json_fams.push(serde_json::json!({
                 "family": f.name(), "forward_us": fwd, "conv_us": conv,
                 "forward_pct_of_peak": pct(flops, fwd), "conv_pct_of_peak": pct(conv_flops, conv),
+                "round_medians_us": round_medians[fi],
                 "kernels": wss[fi].kernel_summary(),
-                "ratio_to_onnxruntime": ort.as_ref().ok().map(|o| fwd / o.0),
+                "ratio_to_onnxruntime": ratio,
             }));
         }
         json_nets.push(serde_json::json!({
             "network": net.name, "mflop": flops / 1e6, "conv_mflop": conv_flops / 1e6,
             "families": json_fams,
             "onnxruntime": ort.as_ref().ok().map(|o| serde_json::json!({
-                "median_us": o.0, "python_call_overhead_us": o.1, "version": o.2})),
+                "median_us": o.0, "python_call_overhead_us": o.1, "version": o.2,
+                "round_medians_us": ort_rounds.iter().map(|r| r.0).collect::<Vec<_>>()})),
             "onnxruntime_error": ort.as_ref().err(),
         }));
     }

@@ -1389,14 +1389,18 @@ fn forward_impl<'w>(
         let y = &mut rest[0];
         let wt = &params[l.w_off..l.w_off + l.dout * l.din];
         let b = &params[l.b_off..l.b_off + l.dout];
-        matmul(
-            cm_mut(y, l.dout, n),
-            Accum::Replace,
-            cm(wt, l.din, l.dout).transpose(),
-            cm(x, l.din, n),
-            1.0f32,
-            Par::Seq,
-        );
+        // Batch 1 on a direct-kernel family: the hand-written product that streams the
+        // weights at memory speed; faer's GEMM otherwise (and for every batch).
+        if !(n == 1 && kernels::dense_gemv(ws.family.isa(), wt, l.din, l.dout, x, y)) {
+            matmul(
+                cm_mut(y, l.dout, n),
+                Accum::Replace,
+                cm(wt, l.din, l.dout).transpose(),
+                cm(x, l.din, n),
+                1.0f32,
+                Par::Seq,
+            );
+        }
         if j + 1 < nd {
             for col in y[..n * l.dout].chunks_exact_mut(l.dout) {
                 for (v, &bb) in col.iter_mut().zip(b) {

@@ -360,6 +360,34 @@ pub(super) fn select_dw(ci: usize, co: usize, isa: Isa) -> DwSel {
     DwSel::PORTABLE
 }
 
+/// The batch-1 dense product `y[o] = sum_i w[o * din + i] x[i]` (`w` row-major `[dout][din]`,
+/// the file's `[out, in]`) with the hand-written kernel `isa` allows on this CPU; `false`
+/// (nothing written) when there is none (the portable family, CPUs without AVX2 + FMA): the
+/// caller uses faer. Four rows at a time, each accumulated in 16 lanes (`i mod 16`, FMA in
+/// ascending `i`), lanes summed in a fixed order, then the remainder: the weights stream from
+/// memory once, at its bandwidth (the paper-sized network's first dense layer is 3.3 MB).
+pub(super) fn dense_gemv(
+    isa: Isa,
+    w: &[f32],
+    din: usize,
+    dout: usize,
+    x: &[f32],
+    y: &mut [f32],
+) -> bool {
+    assert!(w.len() >= din * dout && x.len() >= din && y.len() >= dout, "dense gemv sizes");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa != Isa::Portable && x86::has_avx2() {
+            // SAFETY: AVX2 + FMA checked; the slices hold `din * dout`, `din` and `dout`
+            // floats (asserted above).
+            unsafe { x86::gemv_avx2(w.as_ptr(), din, dout, x.as_ptr(), y.as_mut_ptr()) };
+            return true;
+        }
+    }
+    let _ = (isa, w, din, dout, x, y);
+    false
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
@@ -388,6 +416,78 @@ mod x86 {
     /// Whether the AVX2 kernels may run (AVX2 + FMA).
     pub(super) fn has_avx2() -> bool {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    /// See [`super::dense_gemv`].
+    ///
+    /// # Safety
+    /// AVX2 + FMA are available; `w` holds `din * dout` floats, `x` `din`, `y` `dout`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gemv_avx2(
+        w: *const f32,
+        din: usize,
+        dout: usize,
+        x: *const f32,
+        y: *mut f32,
+    ) {
+        let main = din / 16 * 16;
+        // Lanes of `acc` (two vectors) summed in a fixed order, then the scalar remainder.
+        let finish = |acc: [__m256; 2], row: *const f32| {
+            let mut l = [0.0f32; 16];
+            // SAFETY: `l` holds 16 floats; `row` holds `din` floats (caller).
+            unsafe {
+                _mm256_storeu_ps(l.as_mut_ptr(), acc[0]);
+                _mm256_storeu_ps(l.as_mut_ptr().add(8), acc[1]);
+                let mut s = l.iter().sum::<f32>();
+                for i in main..din {
+                    s += *row.add(i) * *x.add(i);
+                }
+                s
+            }
+        };
+        // SAFETY: rows o..o + 4 (or o) are inside `w`, reads at i + 16 <= main <= din.
+        unsafe {
+            let mut o = 0;
+            while o + 4 <= dout {
+                let r = [0, 1, 2, 3].map(|k| w.add((o + k) * din));
+                let mut acc = [[_mm256_setzero_ps(); 2]; 4];
+                let mut i = 0;
+                while i < main {
+                    let x0 = _mm256_loadu_ps(x.add(i));
+                    let x1 = _mm256_loadu_ps(x.add(i + 8));
+                    for k in 0..4 {
+                        acc[k][0] = _mm256_fmadd_ps(_mm256_loadu_ps(r[k].add(i)), x0, acc[k][0]);
+                        acc[k][1] =
+                            _mm256_fmadd_ps(_mm256_loadu_ps(r[k].add(i + 8)), x1, acc[k][1]);
+                    }
+                    i += 16;
+                }
+                for k in 0..4 {
+                    *y.add(o + k) = finish(acc[k], r[k]);
+                }
+                o += 4;
+            }
+            while o < dout {
+                let r = w.add(o * din);
+                let mut acc = [_mm256_setzero_ps(); 2];
+                let mut i = 0;
+                while i < main {
+                    acc[0] = _mm256_fmadd_ps(
+                        _mm256_loadu_ps(r.add(i)),
+                        _mm256_loadu_ps(x.add(i)),
+                        acc[0],
+                    );
+                    acc[1] = _mm256_fmadd_ps(
+                        _mm256_loadu_ps(r.add(i + 8)),
+                        _mm256_loadu_ps(x.add(i + 8)),
+                        acc[1],
+                    );
+                    i += 16;
+                }
+                *y.add(o) = finish(acc, r);
+                o += 1;
+            }
+        }
     }
 
     /// A SIMD vector of `LANES` f32.

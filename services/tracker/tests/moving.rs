@@ -1,0 +1,103 @@
+//! Velocity accuracy on obstacles crossing the swath at 8 kn (figures quoted in
+//! docs/tracker.md: `cargo test -p uuv-tracker --test moving -- --nocapture`).
+
+mod common;
+
+use common::{EIGHT_KNOTS, nearest, north_pose, rect, run, scenario, velocity_error};
+use uuv_tracker::TrackerConfig;
+
+/// Per scan: (time, velocity error of the track nearest the truth, its status code,
+/// distance from the track to the true centroid, velocity sigma).
+type Row = (usize, Option<(f64, u32, f64, f64, u32)>);
+
+fn crossing(obstacle: &str, vehicle_speed: f64, scans: usize) -> Vec<Row> {
+    let s = scenario(obstacle);
+    let mut rows = Vec::new();
+    run(
+        &s,
+        TrackerConfig::default(),
+        scans,
+        |t| north_pose(vehicle_speed, t),
+        |k, world, set| {
+            let truth_p = world.obstacle_centroid(0);
+            let truth_v = world.obstacle_velocity(0);
+            let r = world.obstacle_bounding_radius(0);
+            let row = nearest(set, truth_p, r + 5.0).map(|t| {
+                let d = (t.x_m - truth_p[0]).hypot(t.y_m - truth_p[1]);
+                let sv = t.velocity_sigma_mps();
+                (velocity_error(&t, truth_v), t.status, d, sv[0].hypot(sv[1]), t.id)
+            });
+            rows.push((k, row));
+        },
+    );
+    rows
+}
+
+fn print(title: &str, rows: &[Row]) {
+    println!("{title}");
+    println!("  scan  status  id  |v err| m/s  sigma_v m/s  |p - centroid| m");
+    for (k, r) in rows {
+        match r {
+            Some((e, st, d, sv, id)) => {
+                println!("  {:4}  {st:6}  {id:2}  {e:11.3}  {sv:11.3}  {d:16.2}", k + 1)
+            }
+            None => println!("  {:4}  (no track)", k + 1),
+        }
+    }
+}
+
+fn error_after(rows: &[Row], scans: usize) -> f64 {
+    rows[scans - 1].1.expect("a track on the obstacle").0
+}
+
+/// 20 m x 20 m block 70 m ahead, 60 m to port, crossing east at 8 kn: its east face reaches
+/// the vehicle's line after 12 s, so the first 10 scans see the same two faces.
+fn crossing_block() -> String {
+    rect([170.0, 340.0], [20.0, 20.0], 0.0, [0.0, EIGHT_KNOTS])
+}
+
+#[test]
+fn crossing_block_static_vehicle_velocity_within_half_a_metre_per_second_after_5_scans() {
+    let rows = crossing(&crossing_block(), 0.0, 30);
+    print("crossing 20x20 block at 8 kn, vehicle static:", &rows);
+    let e5 = error_after(&rows, 5);
+    println!("FIGURE static-vehicle |v err| after 5 scans: {e5:.3} m/s");
+    assert!(e5 < 0.5, "velocity error after 5 scans {e5}");
+    // The same id throughout the first 10 scans.
+    let ids: Vec<u32> = rows[2..10].iter().filter_map(|r| r.1.map(|x| x.4)).collect();
+    assert_eq!(ids.len(), 8);
+    assert!(ids.iter().all(|&i| i == ids[0]), "{ids:?}");
+}
+
+#[test]
+fn crossing_block_moving_vehicle_velocity_within_half_a_metre_per_second_after_5_scans() {
+    let rows = crossing(&crossing_block(), EIGHT_KNOTS, 20);
+    print("crossing 20x20 block at 8 kn, vehicle north at 8 kn:", &rows);
+    let e5 = error_after(&rows, 5);
+    println!("FIGURE moving-vehicle |v err| after 5 scans: {e5:.3} m/s");
+    assert!(e5 < 0.5, "velocity error after 5 scans {e5}");
+}
+
+#[test]
+fn large_rotated_rectangle_is_tracked_with_a_noisier_velocity() {
+    // 25 m x 60 m at 30 deg, 90 m ahead, crossing west to east at 8 kn: several faces come
+    // into and out of view, and the visible-surface centroid moves on the body.
+    let ob = rect([190.0, 330.0], [25.0, 60.0], 30.0, [0.0, EIGHT_KNOTS]);
+    let rows = crossing(&ob, 0.0, 40);
+    print("crossing 25x60 rectangle rotated 30 deg at 8 kn, vehicle static:", &rows);
+    // Its long face runs beyond the 120 m range for the first scans: the cluster is truncated
+    // and starts no track until the whole face is in range.
+    let first = rows.iter().position(|r| r.1.is_some()).expect("tracked at some scan");
+    let errs: Vec<f64> = rows[first + 4..].iter().filter_map(|r| r.1.map(|x| x.0)).collect();
+    let mean = errs.iter().sum::<f64>() / errs.len().max(1) as f64;
+    let max = errs.iter().copied().fold(0.0, f64::max);
+    println!(
+        "FIGURE rotated 25x60: tracked from scan {}; |v err| after 5 scans of track {:.3} m/s; \
+         from then on mean {mean:.3}, max {max:.3} m/s over {} scans",
+        first + 1,
+        rows[first + 4].1.map_or(f64::NAN, |x| x.0),
+        errs.len()
+    );
+    assert!(errs.len() >= 10, "tracked for at least 10 scans");
+    assert!(mean < 1.0, "mean velocity error {mean}");
+}

@@ -132,6 +132,14 @@ pub enum IpcError {
     /// Listing nodes of the run failed.
     #[error("cannot list iceoryx2 nodes: {0}")]
     NodeList(String),
+    /// Creating, attaching to or waiting on a WaitSet failed.
+    #[error("waitset {op} failed: {detail}")]
+    WaitSet {
+        /// Operation (create, attach ..., wait).
+        op: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
     /// A `--fault` specification could not be parsed.
     #[error("invalid fault {0:?}: expected hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N")]
     InvalidFault(String),

@@ -15,6 +15,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
+pub mod node;
 
 /// Number of sonar beams in one forward-looking-sonar scan.
 pub const BEAM_COUNT: usize = 80;

@@ -7,13 +7,13 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::Context as _;
 use clap::Parser;
-use iceoryx2::prelude::*;
-use shared_types::ipc::{self, ServiceCore, Topic, Wake};
+use shared_types::ipc::{self, IpcError, Outbox};
+use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
 use shared_types::{
-    BEAM_COUNT, CONTROL_TICKS_PER_DECISION, ClockTick, HealthState, MAX_RANGE_M, ProcessRole,
-    SonarFrame, VehicleState, WorldStatus,
+    BEAM_COUNT, CONTROL_TICKS_PER_DECISION, ClockTick, MAX_RANGE_M, ProcessRole, SonarFrame,
+    VehicleState, WorldStatus,
 };
 use uuv_sonar::{Scenario, Sonar, SonarConfig, World};
 
@@ -30,13 +30,10 @@ struct Args {
     /// Seed of the sonar noise.
     #[arg(long, default_value_t = 1)]
     sonar_seed: u64,
-    /// TEST ONLY: hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N.
-    #[arg(long, hide = true)]
-    fault: Option<String>,
 }
 
 fn main() -> ExitCode {
-    shared_types::ipc::run_service(|| run(Args::parse()))
+    shared_types::node::service_main(ProcessRole::Sonar, run)
 }
 
 /// The vehicle file's `hull_radius_m` (the world library does not depend on the vehicle
@@ -54,126 +51,96 @@ fn hull_radius(path: &std::path::Path) -> anyhow::Result<f64> {
         })
 }
 
-fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mut core = ServiceCore::start(ProcessRole::Sonar, a.fault.as_deref())?;
+fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let hull = hull_radius(&a.vehicle)?;
     let scenario = Scenario::load(&a.scenario)
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
-    let mut world = World::new(&scenario);
-    let sonar = Sonar::new(SonarConfig::default(), a.sonar_seed);
+    node.input::<VehicleState>(Wakeup::Sample)?;
+    let step = SonarStep {
+        world: World::new(&scenario),
+        sonar: Sonar::new(SonarConfig::default(), a.sonar_seed),
+        hull,
+        frame_out: node.output()?,
+        world_out: node.output()?,
+        pending: None,
+        decision_state: None,
+        ranges: [MAX_RANGE_M; BEAM_COUNT],
+        step_ns: 0,
+    };
+    Ok(node.run(step)?)
+}
 
-    let clock_s = core.open::<ClockTick>(Topic::Clock)?;
-    let clock_in = clock_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let vs_s = core.open::<VehicleState>(Topic::VehicleState)?;
-    let vs_in = vs_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let frame_s = core.open::<SonarFrame>(Topic::SonarFrame)?;
-    let mut frame_out = frame_s.outbox()?;
-    let world_s = core.open::<WorldStatus>(Topic::WorldStatus)?;
-    let mut world_out = world_s.outbox()?;
+/// The world, the sonar and the decision waiting for its state.
+struct SonarStep {
+    world: World,
+    sonar: Sonar,
+    hull: f64,
+    frame_out: Outbox<SonarFrame>,
+    world_out: Outbox<WorldStatus>,
+    /// The cycle whose tick came and whose decision step has not run yet.
+    pending: Option<u64>,
+    decision_state: Option<VehicleState>,
+    ranges: [f32; BEAM_COUNT],
+    step_ns: u64,
+}
 
-    let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>()?;
-    let clock_l = clock_in.listener().context("clock listener")?;
-    let g_clock = ws.attach_deadline(clock_l, core.timing.supervisor_timeout)?;
-    let _g_vs = ws.attach_notification(vs_in.listener().context("state listener")?)?;
-    let g_hb = ws.attach_interval(core.timing.heartbeat)?;
-    core.health.set_state(HealthState::Ready)?;
-    tracing::info!("ready");
-
-    let mut pending: Option<u64> = None;
-    let mut decision_state: Option<VehicleState> = None;
-    let mut ranges = [MAX_RANGE_M; BEAM_COUNT];
-    let mut step_ns: u64 = 0;
-    let mut states = [VehicleState::default(); ipc::SUBSCRIBER_BUFFER];
-    loop {
-        let (mut beat, mut silent) = (false, false);
-        let r = ws.wait_and_process_once(|id| {
-            if id.has_event_from(&g_hb) {
-                beat = true;
-            }
-            if id.has_missed_deadline(&g_clock) {
-                silent = true;
-            }
-            CallbackProgression::Continue
-        });
-        match ipc::wake_of(r) {
-            Ok(Wake::Continue) => {}
-            Ok(Wake::Signal) => break,
-            Err(e) => anyhow::bail!("waitset: {e}"),
-        }
-        let mut stop = false;
-        let mut ticks = [0u64; ipc::SUBSCRIBER_BUFFER];
-        let mut nt = 0;
-        clock_in.take(|t| {
-            if t.stop != 0 {
-                stop = true;
-            } else if nt < ticks.len() {
-                ticks[nt] = t.cycle;
-                nt += 1;
-            }
-        })?;
-        if stop {
-            break;
-        }
-        for &k in &ticks[..nt] {
-            core.fault_at(k);
-            pending = Some(k);
-        }
-        let ns = vs_in.take_into(&mut states)?;
-        for v in &states[..ns] {
-            if v.tick == 0 {
-                decision_state = Some(*v);
-                continue;
-            }
-            // Tick check: world at this tick's time, status at the new state.
-            let t = ipc::tick_time_s(v.cycle, v.tick);
-            let started = Instant::now();
-            world.set_time(t);
-            let status = world.status(v.x_m, v.y_m, hull);
-            let msg = status.to_message(v.cycle, t);
-            if v.tick >= CONTROL_TICKS_PER_DECISION || status.is_terminal() {
-                world_out.publish(msg)?;
-            } else {
-                world_out.publish_quiet(msg)?;
-            }
-            if v.tick >= CONTROL_TICKS_PER_DECISION {
-                step_ns += started.elapsed().as_nanos() as u64;
-                core.health.cycle_done(v.cycle, step_ns.max(1))?;
-            }
-        }
-        if let (Some(k), Some(s)) = (pending, decision_state)
-            && s.cycle == k
-        {
-            pending = None;
-            // Decision step: world to t_k, status, scan (the mission loop's steps 1-3).
-            let t_k = ipc::decision_time_s(k);
-            let started = Instant::now();
-            world.set_time(t_k);
-            let status = world.status(s.x_m, s.y_m, hull);
-            let msg = status.to_message(k, t_k);
-            if status.is_terminal() {
-                world_out.publish(msg)?;
-            } else {
-                world_out.publish_quiet(msg)?;
-                sonar.scan(&world, s.pose(), k, &mut ranges);
-                frame_out.publish(SonarFrame {
-                    cycle: k,
-                    sim_time_s: t_k,
-                    pose: s.pose(),
-                    ranges_m: ranges,
-                })?;
-            }
-            step_ns = started.elapsed().as_nanos() as u64;
-        }
-        if beat && core.heartbeat()? {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
-        if silent && core.clock_silent() {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
+impl Step for SonarStep {
+    fn on_tick(&mut self, _cx: &mut Context<'_>, tick: &ClockTick) -> Result<(), IpcError> {
+        self.pending = Some(tick.cycle);
+        Ok(())
     }
-    let _ = core.health.set_state(HealthState::Stopping);
-    tracing::info!("stopped");
-    Ok(ExitCode::SUCCESS)
+
+    fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+        let Input::VehicleState(v) = input else { return Ok(()) };
+        if v.tick == 0 {
+            self.decision_state = Some(*v);
+            return Ok(());
+        }
+        // Tick check: world at this tick's time, status at the new state.
+        let t = ipc::tick_time_s(v.cycle, v.tick);
+        let started = Instant::now();
+        self.world.set_time(t);
+        let status = self.world.status(v.x_m, v.y_m, self.hull);
+        let msg = status.to_message(v.cycle, t);
+        let end_of_cycle = v.tick >= CONTROL_TICKS_PER_DECISION;
+        if end_of_cycle || status.is_terminal() {
+            self.world_out.publish(msg)?;
+        } else {
+            self.world_out.publish_quiet(msg)?;
+        }
+        if end_of_cycle {
+            self.step_ns += started.elapsed().as_nanos() as u64;
+            cx.cycle_done(v.cycle, self.step_ns.max(1))?;
+        }
+        Ok(())
+    }
+
+    /// Decision step once tick k and the state (k, 0) are both there: world to t_k, status,
+    /// scan (the mission loop's steps 1-3).
+    fn on_wake(&mut self, _cx: &mut Context<'_>) -> Result<(), IpcError> {
+        let (Some(k), Some(s)) = (self.pending, self.decision_state) else { return Ok(()) };
+        if s.cycle != k {
+            return Ok(());
+        }
+        self.pending = None;
+        let t_k = ipc::decision_time_s(k);
+        let started = Instant::now();
+        self.world.set_time(t_k);
+        let status = self.world.status(s.x_m, s.y_m, self.hull);
+        let msg = status.to_message(k, t_k);
+        if status.is_terminal() {
+            self.world_out.publish(msg)?;
+        } else {
+            self.world_out.publish_quiet(msg)?;
+            self.sonar.scan(&self.world, s.pose(), k, &mut self.ranges);
+            self.frame_out.publish(SonarFrame {
+                cycle: k,
+                sim_time_s: t_k,
+                pose: s.pose(),
+                ranges_m: self.ranges,
+            })?;
+        }
+        self.step_ns = started.elapsed().as_nanos() as u64;
+        Ok(())
+    }
 }

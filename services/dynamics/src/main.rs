@@ -8,13 +8,12 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::Context as _;
 use clap::Parser;
-use iceoryx2::prelude::*;
-use shared_types::ipc::{self, ServiceCore, Topic, Wake};
+use shared_types::ipc::{self, IpcError, Outbox};
+use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
 use shared_types::{
-    Actuation, CONTROL_RATE_HZ, CONTROL_TICKS_PER_DECISION, ClockTick, HealthState, ProcessRole,
-    VehicleState,
+    Actuation, CONTROL_RATE_HZ, CONTROL_TICKS_PER_DECISION, ClockTick, ProcessRole, VehicleState,
 };
 use uuv_dynamics::{State, Thrust, VehicleParams};
 
@@ -31,37 +30,18 @@ struct Args {
     /// Continue from this state (written by the supervisor after a restart).
     #[arg(long)]
     resume: Option<String>,
-    /// TEST ONLY: hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N.
-    #[arg(long, hide = true)]
-    fault: Option<String>,
 }
 
 fn main() -> ExitCode {
-    shared_types::ipc::run_service(|| run(Args::parse()))
+    shared_types::node::service_main(ProcessRole::Dynamics, run)
 }
 
-fn message(cycle: u64, tick: u32, s: &State) -> VehicleState {
-    VehicleState {
-        cycle,
-        tick,
-        _pad: 0,
-        sim_time_s: ipc::tick_time_s(cycle, tick),
-        x_m: s.x,
-        y_m: s.y,
-        psi_rad: s.psi,
-        u_mps: s.u,
-        v_mps: s.v,
-        r_radps: s.r,
-    }
-}
-
-fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mut core = ServiceCore::start(ProcessRole::Dynamics, a.fault.as_deref())?;
+fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let params = VehicleParams::load(&a.vehicle)
         .with_context(|| format!("loading vehicle {}", a.vehicle.display()))?;
     let scenario = uuv_sonar::Scenario::load(&a.scenario)
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
-    let (mut cycle, mut state) = match &a.resume {
+    let (cycle, state) = match &a.resume {
         Some(text) => {
             let r = ipc::decode_resume(text).map_err(anyhow::Error::msg)?;
             tracing::info!(cycle = r.cycle, "resuming from the supervisor's last state");
@@ -75,112 +55,91 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
             (0, State::at_start(st.x_m, st.y_m, st.heading_deg, st.speed_mps))
         }
     };
-    let mut cycle_start = state;
-    let mut tick: u32 = 0;
-    let dt = 1.0 / CONTROL_RATE_HZ;
+    node.input::<Actuation>(Wakeup::Sample)?;
+    let step = DynamicsStep {
+        params,
+        state_out: node.output()?,
+        cycle,
+        cycle_start: state,
+        state,
+        tick: 0,
+        cycle_ns: 0,
+    };
+    Ok(node.run(step)?)
+}
 
-    let clock_s = core.open::<ClockTick>(Topic::Clock)?;
-    let clock_in = clock_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let act_s = core.open::<Actuation>(Topic::Actuation)?;
-    let act_in = act_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let vs_s = core.open::<VehicleState>(Topic::VehicleState)?;
-    let mut vs_out = vs_s.outbox()?;
+/// The vehicle: its state now and at the start of the cycle, and the tick it is at.
+struct DynamicsStep {
+    params: VehicleParams,
+    state_out: Outbox<VehicleState>,
+    cycle: u64,
+    cycle_start: State,
+    state: State,
+    tick: u32,
+    cycle_ns: u64,
+}
 
-    let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>()?;
-    let g_clock = ws.attach_deadline(
-        clock_in.listener().context("clock listener")?,
-        core.timing.supervisor_timeout,
-    )?;
-    let _g_act = ws.attach_notification(act_in.listener().context("actuation listener")?)?;
-    let g_hb = ws.attach_interval(core.timing.heartbeat)?;
-    core.health.set_state(HealthState::Ready)?;
-    tracing::info!("ready");
-
-    let mut cycle_ns: u64 = 0;
-    let mut acts = [Actuation::default(); ipc::SUBSCRIBER_BUFFER];
-    loop {
-        let (mut beat, mut silent) = (false, false);
-        let r = ws.wait_and_process_once(|id| {
-            if id.has_event_from(&g_hb) {
-                beat = true;
-            }
-            if id.has_missed_deadline(&g_clock) {
-                silent = true;
-            }
-            CallbackProgression::Continue
-        });
-        match ipc::wake_of(r) {
-            Ok(Wake::Continue) => {}
-            Ok(Wake::Signal) => break,
-            Err(e) => anyhow::bail!("waitset: {e}"),
-        }
-        let mut stop = false;
-        let mut ticks = [0u64; ipc::SUBSCRIBER_BUFFER];
-        let mut nt = 0;
-        clock_in.take(|t| {
-            if t.stop != 0 {
-                stop = true;
-            } else if nt < ticks.len() {
-                ticks[nt] = t.cycle;
-                nt += 1;
-            }
-        })?;
-        if stop {
-            break;
-        }
-        for &k in &ticks[..nt] {
-            core.fault_at(k);
-            if k == cycle {
-                // First tick of this cycle, or a replay: start from the cycle's first state.
-                state = cycle_start;
-            } else if k > cycle {
-                if tick != CONTROL_TICKS_PER_DECISION {
-                    tracing::warn!(
-                        cycle,
-                        tick,
-                        next = k,
-                        "cycle incomplete when the next one started"
-                    );
-                }
-                cycle_start = state;
-                cycle = k;
-            } else {
-                continue;
-            }
-            tick = 0;
-            cycle_ns = 0;
-            vs_out.publish(message(cycle, 0, &state))?;
-        }
-        let na = act_in.take_into(&mut acts)?;
-        for x in &acts[..na] {
-            let thrust = Thrust { tau_u: x.tau_u_n, tau_r: x.tau_r_nm };
-            if x.cycle != cycle
-                || x.tick != tick
-                || tick >= CONTROL_TICKS_PER_DECISION
-                || !(thrust.tau_u.is_finite() && thrust.tau_r.is_finite())
-            {
-                core.health.report_mut().rejected_inputs += 1;
-                continue;
-            }
-            let started = Instant::now();
-            state = uuv_dynamics::integrate(&params, &state, thrust, dt);
-            cycle_ns += started.elapsed().as_nanos() as u64;
-            tick += 1;
-            vs_out.publish(message(cycle, tick, &state))?;
-            if tick == CONTROL_TICKS_PER_DECISION {
-                core.health.cycle_done(cycle, cycle_ns.max(1))?;
-            }
-        }
-        if beat && core.heartbeat()? {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
-        if silent && core.clock_silent() {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
+impl DynamicsStep {
+    fn publish(&mut self) -> Result<(), IpcError> {
+        let s = &self.state;
+        self.state_out.publish(VehicleState {
+            cycle: self.cycle,
+            tick: self.tick,
+            _pad: 0,
+            sim_time_s: ipc::tick_time_s(self.cycle, self.tick),
+            x_m: s.x,
+            y_m: s.y,
+            psi_rad: s.psi,
+            u_mps: s.u,
+            v_mps: s.v,
+            r_radps: s.r,
+        })
     }
-    let _ = core.health.set_state(HealthState::Stopping);
-    tracing::info!("stopped");
-    Ok(ExitCode::SUCCESS)
+}
+
+impl Step for DynamicsStep {
+    /// Tick k: the state at the decision, from the cycle's first state on a replay.
+    fn on_tick(&mut self, _cx: &mut Context<'_>, t: &ClockTick) -> Result<(), IpcError> {
+        let k = t.cycle;
+        if k == self.cycle {
+            // First tick of this cycle, or a replay: start from the cycle's first state.
+            self.state = self.cycle_start;
+        } else if k > self.cycle {
+            if self.tick != CONTROL_TICKS_PER_DECISION {
+                let (cycle, tick) = (self.cycle, self.tick);
+                tracing::warn!(cycle, tick, next = k, "cycle incomplete when the next one started");
+            }
+            self.cycle_start = self.state;
+            self.cycle = k;
+        } else {
+            return Ok(());
+        }
+        self.tick = 0;
+        self.cycle_ns = 0;
+        self.publish()
+    }
+
+    /// Actuation (k, j): integrate 0.1 s and publish the state of tick j + 1.
+    fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+        let Input::Actuation(x) = input else { return Ok(()) };
+        let thrust = Thrust { tau_u: x.tau_u_n, tau_r: x.tau_r_nm };
+        if x.cycle != self.cycle
+            || x.tick != self.tick
+            || self.tick >= CONTROL_TICKS_PER_DECISION
+            || !(thrust.tau_u.is_finite() && thrust.tau_r.is_finite())
+        {
+            cx.report_mut().rejected_inputs += 1;
+            return Ok(());
+        }
+        let started = Instant::now();
+        self.state =
+            uuv_dynamics::integrate(&self.params, &self.state, thrust, 1.0 / CONTROL_RATE_HZ);
+        self.cycle_ns += started.elapsed().as_nanos() as u64;
+        self.tick += 1;
+        self.publish()?;
+        if self.tick == CONTROL_TICKS_PER_DECISION {
+            cx.cycle_done(self.cycle, self.cycle_ns.max(1))?;
+        }
+        Ok(())
+    }
 }

@@ -7,11 +7,11 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::Context as _;
 use clap::Parser;
-use iceoryx2::prelude::*;
-use shared_types::ipc::{self, ServiceCore, Topic, Wake};
-use shared_types::{ClockTick, Guidance, HealthState, ProcessRole, SonarFrame, VehicleState};
+use shared_types::ipc::{IpcError, Outbox};
+use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
+use shared_types::{Guidance, ProcessRole, SonarFrame, VehicleState};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
 
@@ -31,17 +31,13 @@ struct Args {
     /// Vehicle parameters (cruise speed of the classical policies).
     #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
     vehicle: std::path::PathBuf,
-    /// TEST ONLY: hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N.
-    #[arg(long, hide = true)]
-    fault: Option<String>,
 }
 
 fn main() -> ExitCode {
-    shared_types::ipc::run_service(|| run(Args::parse()))
+    shared_types::node::service_main(ProcessRole::Inference, run)
 }
 
-fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mut core = ServiceCore::start(ProcessRole::Inference, a.fault.as_deref())?;
+fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let scenario = uuv_sonar::Scenario::load(&a.scenario)
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
     // Loading may be slow: the supervisor counts liveness only after "ready".
@@ -59,111 +55,80 @@ fn run(a: Args) -> anyhow::Result<ExitCode> {
     policy.reset();
     let kind = policy.kind() as u32;
     let target = (scenario.target.x_m, scenario.target.y_m);
+    tracing::info!(policy = a.policy, "policy loaded");
 
-    let clock_s = core.open::<ClockTick>(Topic::Clock)?;
-    let clock_in = clock_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let vs_s = core.open::<VehicleState>(Topic::VehicleState)?;
-    let vs_in = vs_s.inbox(ipc::SUBSCRIBER_BUFFER, false)?;
-    let frame_s = core.open::<SonarFrame>(Topic::SonarFrame)?;
-    let frame_in = frame_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let guid_s = core.open::<Guidance>(Topic::Guidance)?;
-    let mut guid_out = guid_s.outbox()?;
+    // States first: the decision state of a frame was published before the frame, so the
+    // states never need to wake us.
+    node.input::<VehicleState>(Wakeup::Never)?;
+    node.input::<SonarFrame>(Wakeup::Sample)?;
+    let step = InferenceStep {
+        policy,
+        kind,
+        target,
+        guid_out: node.output()?,
+        decision_state: None,
+        pending: None,
+        cached: None,
+    };
+    Ok(node.run(step)?)
+}
 
-    let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>()?;
-    let g_clock = ws.attach_deadline(
-        clock_in.listener().context("clock listener")?,
-        core.timing.supervisor_timeout,
-    )?;
-    let _g_frame = ws.attach_notification(frame_in.listener().context("frame listener")?)?;
-    let g_hb = ws.attach_interval(core.timing.heartbeat)?;
-    core.health.set_state(HealthState::Ready)?;
-    tracing::info!(policy = a.policy, "ready");
+/// The policy and the frame waiting for its decision state.
+struct InferenceStep {
+    policy: Box<dyn Policy>,
+    kind: u32,
+    target: (f64, f64),
+    guid_out: Outbox<Guidance>,
+    decision_state: Option<VehicleState>,
+    pending: Option<SonarFrame>,
+    /// The last answer, sent again for a repeated frame.
+    cached: Option<Guidance>,
+}
 
-    let mut decision_state: Option<VehicleState> = None;
-    let mut pending: Option<SonarFrame> = None;
-    let mut cached: Option<Guidance> = None;
-    loop {
-        let (mut beat, mut silent) = (false, false);
-        let r = ws.wait_and_process_once(|id| {
-            if id.has_event_from(&g_hb) {
-                beat = true;
-            }
-            if id.has_missed_deadline(&g_clock) {
-                silent = true;
-            }
-            CallbackProgression::Continue
-        });
-        match ipc::wake_of(r) {
-            Ok(Wake::Continue) => {}
-            Ok(Wake::Signal) => break,
-            Err(e) => anyhow::bail!("waitset: {e}"),
+impl Step for InferenceStep {
+    fn on_input(&mut self, _cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+        match input {
+            Input::VehicleState(v) if v.tick == 0 => self.decision_state = Some(*v),
+            Input::SonarFrame(f) => self.pending = Some(*f),
+            _ => {}
         }
-        let mut stop = false;
-        let mut last_tick: Option<u64> = None;
-        clock_in.take(|t| {
-            if t.stop != 0 {
-                stop = true;
-            } else {
-                last_tick = Some(t.cycle);
-            }
-        })?;
-        if stop {
-            break;
-        }
-        if let Some(k) = last_tick {
-            core.fault_at(k);
-        }
-        // States first: the decision state of a frame was published before the frame.
-        vs_in.take(|v| {
-            if v.tick == 0 {
-                decision_state = Some(*v);
-            }
-        })?;
-        frame_in.take(|f| pending = Some(*f))?;
-        if let Some(f) = pending {
-            if let Some(g) = cached.filter(|g| g.cycle == f.cycle) {
-                pending = None;
-                guid_out.publish(g)?;
-            } else if let Some(s) = decision_state.filter(|s| s.cycle == f.cycle) {
-                pending = None;
-                let obs = Observation {
-                    cycle: f.cycle,
-                    time_s: f.sim_time_s,
-                    pose: f.pose,
-                    speed_mps: s.u_mps,
-                    ranges_m: &f.ranges_m,
-                    target_x_m: target.0,
-                    target_y_m: target.1,
-                };
-                let started = Instant::now();
-                let cmd = policy.decide(&obs);
-                let ns = (started.elapsed().as_nanos() as u64).max(1);
-                let g = Guidance {
-                    cycle: f.cycle,
-                    sim_time_s: f.sim_time_s,
-                    yaw_delta_rad: cmd.yaw_delta_rad,
-                    speed_mps: cmd.speed_mps,
-                    compute_ns: ns,
-                    policy: kind,
-                    fail_safe: 0,
-                    _pad: [0; 3],
-                };
-                guid_out.publish(g)?;
-                cached = Some(g);
-                core.health.report_mut().rejected_inputs = policy.rejected_inputs();
-                core.health.cycle_done(f.cycle, ns)?;
-            }
-        }
-        if beat && core.heartbeat()? {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
-        if silent && core.clock_silent() {
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
-        }
+        Ok(())
     }
-    let _ = core.health.set_state(HealthState::Stopping);
-    tracing::info!("stopped");
-    Ok(ExitCode::SUCCESS)
+
+    /// Answers the latest frame once its decision state is there.
+    fn on_wake(&mut self, cx: &mut Context<'_>) -> Result<(), IpcError> {
+        let Some(f) = self.pending else { return Ok(()) };
+        if let Some(g) = self.cached.filter(|g| g.cycle == f.cycle) {
+            self.pending = None;
+            return self.guid_out.publish(g);
+        }
+        let Some(s) = self.decision_state.filter(|s| s.cycle == f.cycle) else { return Ok(()) };
+        self.pending = None;
+        let obs = Observation {
+            cycle: f.cycle,
+            time_s: f.sim_time_s,
+            pose: f.pose,
+            speed_mps: s.u_mps,
+            ranges_m: &f.ranges_m,
+            target_x_m: self.target.0,
+            target_y_m: self.target.1,
+        };
+        let started = Instant::now();
+        let cmd = self.policy.decide(&obs);
+        let ns = (started.elapsed().as_nanos() as u64).max(1);
+        let g = Guidance {
+            cycle: f.cycle,
+            sim_time_s: f.sim_time_s,
+            yaw_delta_rad: cmd.yaw_delta_rad,
+            speed_mps: cmd.speed_mps,
+            compute_ns: ns,
+            policy: self.kind,
+            fail_safe: 0,
+            _pad: [0; 3],
+        };
+        self.guid_out.publish(g)?;
+        self.cached = Some(g);
+        cx.report_mut().rejected_inputs = self.policy.rejected_inputs();
+        cx.cycle_done(f.cycle, ns)
+    }
 }

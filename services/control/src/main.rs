@@ -12,13 +12,13 @@
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
+use anyhow::Context as _;
 use clap::Parser;
-use iceoryx2::prelude::*;
-use shared_types::ipc::{self, ServiceCore, Topic, Wake};
+use shared_types::ipc::{self, IpcError, Outbox};
+use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
 use shared_types::{
-    Actuation, CONTROL_TICKS_PER_DECISION, ClockTick, Guidance, HealthState, PolicyKind,
-    ProcessRole, VehicleState,
+    Actuation, CONTROL_TICKS_PER_DECISION, ClockTick, Guidance, PolicyKind, ProcessRole,
+    VehicleState,
 };
 use uuv_control::{ControllerConfig, HeadingSpeedController, Setpoint};
 use uuv_dynamics::{State, VehicleParams};
@@ -36,242 +36,215 @@ struct Args {
     /// Controller configuration.
     #[arg(long, default_value = uuv_control::DEFAULT_CONTROL_PATH)]
     control: std::path::PathBuf,
-    /// TEST ONLY: hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N.
-    #[arg(long, hide = true)]
-    fault: Option<String>,
 }
 
 fn main() -> ExitCode {
-    shared_types::ipc::run_service(|| run(Args::parse()))
+    shared_types::node::service_main(ProcessRole::Control, run)
 }
 
-fn state_of(v: &VehicleState) -> State {
-    State { x: v.x_m, y: v.y_m, psi: v.psi_rad, u: v.u_mps, v: v.v_mps, r: v.r_radps }
-}
-
-/// Controller state that a replayed cycle restores.
-#[derive(Debug, Clone)]
-struct Snapshot {
-    controller: HeadingSpeedController,
-    last_setpoint: Option<Setpoint>,
-    misses: u32,
-}
-
-fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let mut core = ServiceCore::start(ProcessRole::Control, a.fault.as_deref())?;
+fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let vehicle = VehicleParams::load(&a.vehicle)
         .with_context(|| format!("loading vehicle {}", a.vehicle.display()))?;
     let cfg = ControllerConfig::load(&a.control)
         .with_context(|| format!("loading controller config {}", a.control.display()))?;
     let mut controller = HeadingSpeedController::new(&cfg, &vehicle);
     controller.reset();
-    let mut last_setpoint: Option<Setpoint> = None;
-    let mut misses: u32 = 0;
-    let mut snapshot = Snapshot { controller: controller.clone(), last_setpoint, misses };
+    let held = Held { controller, last_setpoint: None, misses: 0 };
 
-    let clock_s = core.open::<ClockTick>(Topic::Clock)?;
-    let clock_in = clock_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let vs_s = core.open::<VehicleState>(Topic::VehicleState)?;
-    let vs_in = vs_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let guid_s = core.open::<Guidance>(Topic::Guidance)?;
-    let guid_in = guid_s.inbox(ipc::SUBSCRIBER_BUFFER, true)?;
-    let mut guid_out = guid_s.outbox()?;
-    let act_s = core.open::<Actuation>(Topic::Actuation)?;
-    let mut act_out = act_s.outbox()?;
-
-    let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>()?;
-    let g_clock = ws.attach_deadline(
-        clock_in.listener().context("clock listener")?,
-        core.timing.supervisor_timeout,
-    )?;
-    let _g_vs = ws.attach_notification(vs_in.listener().context("state listener")?)?;
-    // The guidance service's iceoryx2 deadline: a silent guidance stream wakes us and we look
-    // for dead nodes, as in iceoryx2's health_monitoring example.
-    let guid_l = guid_in.listener().context("guidance listener")?;
-    let g_guid = match guid_l.deadline() {
-        Some(d) => ws.attach_deadline(guid_l, d)?,
-        None => ws.attach_notification(guid_l)?,
+    node.input::<VehicleState>(Wakeup::Sample)?;
+    // The guidance service's iceoryx2 deadline: a silent guidance stream wakes the loop, which
+    // looks for dead nodes, as in iceoryx2's health_monitoring example.
+    node.input::<Guidance>(Wakeup::SampleOrDeadline)?;
+    let step = ControlStep {
+        snapshot: held.clone(),
+        held,
+        guid_out: node.output()?,
+        act_out: node.output()?,
+        cycle: None,
+        now: CycleProgress::default(),
+        deadline_at: Instant::now(),
+        total_misses: 0,
     };
-    let g_hb = ws.attach_interval(core.timing.heartbeat)?;
-    core.health.set_state(HealthState::Ready)?;
-    tracing::info!("ready");
+    Ok(node.run(step)?)
+}
 
-    let mut cycle: Option<u64> = None;
-    let mut tick: u32 = 0;
-    let mut setpoint: Option<Setpoint> = None;
-    let mut command: Option<(f64, f64)> = None;
-    let mut decision: Option<State> = None;
-    let mut current: Option<VehicleState> = None;
-    let mut deadline_at = Instant::now();
-    let mut cycle_ns: u64 = 0;
-    let mut total_misses: u64 = 0;
-    let mut states = [VehicleState::default(); ipc::SUBSCRIBER_BUFFER];
-    let mut guidance = [Guidance::default(); ipc::SUBSCRIBER_BUFFER];
-    loop {
-        let waiting = cycle.is_some() && setpoint.is_none();
-        let timeout = if waiting {
-            deadline_at.saturating_duration_since(Instant::now())
-        } else {
-            Duration::MAX
-        };
-        let (mut beat, mut silent, mut guid_silent) = (false, false, false);
-        let r = ws.wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_event_from(&g_hb) {
-                    beat = true;
-                }
-                if id.has_missed_deadline(&g_clock) {
-                    silent = true;
-                }
-                if id.has_missed_deadline(&g_guid) {
-                    guid_silent = true;
-                }
-                CallbackProgression::Continue
-            },
-            timeout,
-        );
-        match ipc::wake_of(r) {
-            Ok(Wake::Continue) => {}
-            Ok(Wake::Signal) => break,
-            Err(e) => anyhow::bail!("waitset: {e}"),
-        }
-        // Data first, clock second: a state or guidance of cycle k is published only after
-        // tick k, so whatever data we hold, its tick is already in the clock queue (draining
-        // the clock first could miss a tick whose data then arrives in the same wake).
-        let ns = vs_in.take_into(&mut states)?;
-        let ng = guid_in.take_into(&mut guidance)?;
-        let mut stop = false;
-        let mut ticks = [ClockTick::default(); ipc::SUBSCRIBER_BUFFER];
-        let mut nt = 0;
-        clock_in.take(|t| {
-            if t.stop != 0 {
-                stop = true;
-            } else if nt < ticks.len() {
-                ticks[nt] = *t;
-                nt += 1;
-            }
-        })?;
-        if stop {
-            break;
-        }
-        for t in &ticks[..nt] {
-            core.fault_at(t.cycle);
-            if cycle == Some(t.cycle) {
-                // Replay of the current cycle: back to the controller of its start.
-                controller = snapshot.controller.clone();
-                last_setpoint = snapshot.last_setpoint;
-                misses = snapshot.misses;
-            } else if cycle.is_none_or(|c| t.cycle > c) {
-                snapshot = Snapshot { controller: controller.clone(), last_setpoint, misses };
-                cycle = Some(t.cycle);
-            } else {
-                continue;
-            }
-            tick = 0;
-            setpoint = None;
-            command = None;
-            decision = None;
-            current = None;
-            cycle_ns = 0;
-            deadline_at = Instant::now() + Duration::from_nanos(t.budget_ns);
-        }
-        for v in &states[..ns] {
-            if Some(v.cycle) == cycle {
-                if v.tick == 0 {
-                    decision = Some(state_of(v));
-                }
-                if v.tick == tick {
-                    current = Some(*v);
-                }
-            }
-        }
-        for g in &guidance[..ng] {
-            if Some(g.cycle) == cycle && !g.is_fail_safe() && command.is_none() {
-                command = Some((g.yaw_delta_rad, g.speed_mps));
-            }
-        }
-        if guid_silent {
-            tracing::debug!("guidance silent past the service deadline");
-            let _ = core.run.cleanup_dead_nodes();
-        }
-        if let (Some(k), None, Some(s)) = (cycle, setpoint, decision) {
-            if let Some((yaw, speed)) = command {
-                // As the mission loop: a non-finite command is a miss, too.
-                let started = Instant::now();
-                let sp = if yaw.is_finite() && speed.is_finite() {
-                    misses = 0;
-                    Setpoint { heading_rad: s.psi + yaw, speed_mps: speed }
-                } else {
-                    misses += 1;
-                    controller.fail_safe_setpoint(&s, last_setpoint.as_ref(), misses)
-                };
-                cycle_ns += started.elapsed().as_nanos() as u64;
-                last_setpoint = Some(sp);
-                setpoint = Some(sp);
-            } else if Instant::now() >= deadline_at {
-                misses += 1;
-                total_misses += 1;
-                core.health.report_mut().deadline_misses = total_misses;
-                let sp = controller.fail_safe_setpoint(&s, last_setpoint.as_ref(), misses);
-                tracing::warn!(
-                    cycle = k,
-                    misses,
-                    total_misses,
-                    "guidance missed the cycle budget: fail-safe (hold heading, slow down)"
-                );
-                last_setpoint = Some(sp);
-                setpoint = Some(sp);
-                guid_out.publish(Guidance {
-                    cycle: k,
-                    sim_time_s: ipc::decision_time_s(k),
-                    yaw_delta_rad: sp.heading_rad - s.psi,
-                    speed_mps: sp.speed_mps,
-                    compute_ns: 0,
-                    policy: PolicyKind::FailSafe as u32,
-                    fail_safe: 1,
-                    _pad: [0; 3],
-                })?;
-            }
-        }
-        if let (Some(k), Some(sp)) = (cycle, setpoint)
-            && let Some(v) = current.take()
-            && v.tick == tick
-            && tick < CONTROL_TICKS_PER_DECISION
-        {
+fn state_of(v: &VehicleState) -> State {
+    State { x: v.x_m, y: v.y_m, psi: v.psi_rad, u: v.u_mps, v: v.v_mps, r: v.r_radps }
+}
+
+/// Controller state carried from cycle to cycle, which a replayed cycle restores.
+#[derive(Debug, Clone)]
+struct Held {
+    controller: HeadingSpeedController,
+    last_setpoint: Option<Setpoint>,
+    /// Consecutive misses (fail-safe latches on repeated misses).
+    misses: u32,
+}
+
+/// What the current cycle has seen so far.
+#[derive(Debug, Default)]
+struct CycleProgress {
+    tick: u32,
+    setpoint: Option<Setpoint>,
+    /// The policy's (yaw change, speed) of this cycle.
+    command: Option<(f64, f64)>,
+    /// The state at the decision (tick 0).
+    decision: Option<State>,
+    /// The state of the tick to actuate next.
+    current: Option<VehicleState>,
+    cycle_ns: u64,
+}
+
+struct ControlStep {
+    held: Held,
+    snapshot: Held,
+    guid_out: Outbox<Guidance>,
+    act_out: Outbox<Actuation>,
+    cycle: Option<u64>,
+    now: CycleProgress,
+    deadline_at: Instant,
+    total_misses: u64,
+}
+
+impl ControlStep {
+    /// The setpoint of cycle `k`: from the command, or the fail-safe once the budget is over.
+    fn decide(&mut self, cx: &mut Context<'_>, k: u64, s: &State) -> Result<(), IpcError> {
+        let h = &mut self.held;
+        if let Some((yaw, speed)) = self.now.command {
+            // As the mission loop: a non-finite command is a miss, too.
             let started = Instant::now();
-            let thrust = controller.update(&state_of(&v), &sp);
-            cycle_ns += started.elapsed().as_nanos() as u64;
-            act_out.publish(Actuation {
+            let sp = if yaw.is_finite() && speed.is_finite() {
+                h.misses = 0;
+                Setpoint { heading_rad: s.psi + yaw, speed_mps: speed }
+            } else {
+                h.misses += 1;
+                h.controller.fail_safe_setpoint(s, h.last_setpoint.as_ref(), h.misses)
+            };
+            self.now.cycle_ns += started.elapsed().as_nanos() as u64;
+            h.last_setpoint = Some(sp);
+            self.now.setpoint = Some(sp);
+        } else if Instant::now() >= self.deadline_at {
+            h.misses += 1;
+            self.total_misses += 1;
+            cx.report_mut().deadline_misses = self.total_misses;
+            let sp = h.controller.fail_safe_setpoint(s, h.last_setpoint.as_ref(), h.misses);
+            tracing::warn!(
+                cycle = k,
+                misses = h.misses,
+                total_misses = self.total_misses,
+                "guidance missed the cycle budget: fail-safe (hold heading, slow down)"
+            );
+            h.last_setpoint = Some(sp);
+            self.now.setpoint = Some(sp);
+            self.guid_out.publish(Guidance {
                 cycle: k,
-                tick,
-                fail_safe: u8::from(misses > 0),
-                _pad: [0; 3],
-                sim_time_s: v.sim_time_s,
-                tau_u_n: thrust.tau_u,
-                tau_r_nm: thrust.tau_r,
-            })?;
-            tick += 1;
-            if tick == CONTROL_TICKS_PER_DECISION {
-                core.health.cycle_done(k, cycle_ns.max(1))?;
-            }
-        }
-        let lost = (beat && core.heartbeat()?) || (silent && core.clock_silent());
-        if lost {
-            // Safe state: zero thrust, then exit.
-            let _ = act_out.publish(Actuation {
-                cycle: cycle.unwrap_or(0),
-                tick,
+                sim_time_s: ipc::decision_time_s(k),
+                yaw_delta_rad: sp.heading_rad - s.psi,
+                speed_mps: sp.speed_mps,
+                compute_ns: 0,
+                policy: PolicyKind::FailSafe as u32,
                 fail_safe: 1,
                 _pad: [0; 3],
-                sim_time_s: 0.0,
-                tau_u_n: 0.0,
-                tau_r_nm: 0.0,
-            });
-            core.enter_safe_state();
-            return Ok(ExitCode::from(ipc::EXIT_SUPERVISOR_LOST));
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Actuation (k, j) for the state of tick j, once the setpoint is known.
+    fn actuate(&mut self, cx: &mut Context<'_>, k: u64, sp: &Setpoint) -> Result<(), IpcError> {
+        let tick = self.now.tick;
+        let Some(v) = self.now.current.take() else { return Ok(()) };
+        if v.tick != tick || tick >= CONTROL_TICKS_PER_DECISION {
+            return Ok(());
+        }
+        let started = Instant::now();
+        let thrust = self.held.controller.update(&state_of(&v), sp);
+        self.now.cycle_ns += started.elapsed().as_nanos() as u64;
+        self.act_out.publish(Actuation {
+            cycle: k,
+            tick,
+            fail_safe: u8::from(self.held.misses > 0),
+            _pad: [0; 3],
+            sim_time_s: v.sim_time_s,
+            tau_u_n: thrust.tau_u,
+            tau_r_nm: thrust.tau_r,
+        })?;
+        self.now.tick += 1;
+        if self.now.tick == CONTROL_TICKS_PER_DECISION {
+            cx.cycle_done(k, self.now.cycle_ns.max(1))?;
+        }
+        Ok(())
+    }
+}
+
+impl Step for ControlStep {
+    /// Tick k opens cycle k and its guidance budget; a repeated tick restores the controller
+    /// of the cycle's start.
+    fn on_tick(&mut self, _cx: &mut Context<'_>, t: &ClockTick) -> Result<(), IpcError> {
+        if self.cycle == Some(t.cycle) {
+            self.held = self.snapshot.clone();
+        } else if self.cycle.is_none_or(|c| t.cycle > c) {
+            self.snapshot = self.held.clone();
+            self.cycle = Some(t.cycle);
+        } else {
+            return Ok(());
+        }
+        self.now = CycleProgress::default();
+        self.deadline_at = Instant::now() + Duration::from_nanos(t.budget_ns);
+        Ok(())
+    }
+
+    fn on_input(&mut self, _cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+        let now = &mut self.now;
+        match input {
+            Input::VehicleState(v) if Some(v.cycle) == self.cycle => {
+                if v.tick == 0 {
+                    now.decision = Some(state_of(v));
+                }
+                if v.tick == now.tick {
+                    now.current = Some(*v);
+                }
+            }
+            Input::Guidance(g)
+                if Some(g.cycle) == self.cycle && !g.is_fail_safe() && now.command.is_none() =>
+            {
+                now.command = Some((g.yaw_delta_rad, g.speed_mps));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn on_wake(&mut self, cx: &mut Context<'_>) -> Result<(), IpcError> {
+        let Some(k) = self.cycle else { return Ok(()) };
+        if let (None, Some(s)) = (self.now.setpoint, self.now.decision) {
+            self.decide(cx, k, &s)?;
+        }
+        match self.now.setpoint {
+            Some(sp) => self.actuate(cx, k, &sp),
+            None => Ok(()),
         }
     }
-    let _ = core.health.set_state(HealthState::Stopping);
-    tracing::info!(total_misses, "stopped");
-    Ok(ExitCode::SUCCESS)
+
+    /// While the cycle waits for guidance: wake at the end of its budget.
+    fn wake_by(&self) -> Option<Instant> {
+        (self.cycle.is_some() && self.now.setpoint.is_none()).then_some(self.deadline_at)
+    }
+
+    /// Safe state: zero thrust.
+    fn on_supervisor_lost(&mut self) {
+        let _ = self.act_out.publish(Actuation {
+            cycle: self.cycle.unwrap_or(0),
+            tick: self.now.tick,
+            fail_safe: 1,
+            _pad: [0; 3],
+            sim_time_s: 0.0,
+            tau_u_n: 0.0,
+            tau_r_nm: 0.0,
+        });
+    }
+
+    fn on_stop(&mut self) {
+        tracing::info!(total_misses = self.total_misses, "guidance deadline misses");
+    }
 }

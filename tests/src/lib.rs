@@ -170,9 +170,27 @@ impl Supervisor {
 
     /// Waits (watchdog `limit`) for a stdout line containing `needle`; returns it.
     pub fn wait_for_line(&mut self, needle: &str, limit: Duration) -> String {
+        self.wait_for(&format!("{needle:?}"), |l| l.contains(needle), limit)
+    }
+
+    /// Waits (watchdog `limit`) for a progress line (`cycle N ...`, printed every 10 cycles
+    /// that complete in time) with `N >= cycle`; returns it. A loaded machine may skip a
+    /// cycle's line, so no exact cycle is awaited.
+    pub fn wait_for_cycle(&mut self, cycle: u64, limit: Duration) -> String {
+        let reached = |l: &str| {
+            l.strip_prefix("cycle ")
+                .and_then(|r| r.split_whitespace().next())
+                .and_then(|n| n.parse::<u64>().ok())
+                .is_some_and(|n| n >= cycle)
+        };
+        self.wait_for(&format!("progress at cycle >= {cycle}"), reached, limit)
+    }
+
+    /// Waits (watchdog `limit`) for a stdout line for which `pred` holds; returns it.
+    fn wait_for(&mut self, what: &str, pred: impl Fn(&str) -> bool, limit: Duration) -> String {
         let end = Instant::now() + limit;
         loop {
-            if let Some(l) = self.seen.iter().find(|l| l.contains(needle)) {
+            if let Some(l) = self.seen.iter().find(|l| pred(l)) {
                 return l.clone();
             }
             let left = end.saturating_duration_since(Instant::now());
@@ -181,7 +199,7 @@ impl Supervisor {
                 Err(_) if Instant::now() >= end => {
                     let _ = self.child.kill();
                     panic!(
-                        "watchdog: no line with {needle:?} within {limit:?}; output so far:\n{}\n{}",
+                        "watchdog: no line with {what} within {limit:?}; output so far:\n{}\n{}",
                         self.seen.join("\n"),
                         self.logs()
                     );

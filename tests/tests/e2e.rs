@@ -144,7 +144,7 @@ fn sigterm_stops_everything_and_leaves_no_files() {
     );
     let (prefix, root) = sup.ipc_files();
     sup.wait_for_line("clock starts", Duration::from_secs(60));
-    sup.wait_for_line("cycle   10", Duration::from_secs(60));
+    sup.wait_for_cycle(10, Duration::from_secs(60));
     let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
     assert_eq!(pids.len(), 4);
     sup.signal(libc::SIGTERM);

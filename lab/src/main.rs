@@ -52,7 +52,7 @@ fn main() -> std::process::ExitCode {
     // `uuv-lab infer --help` names the kernel family this machine runs, and why.
     let note = match process_kernels() {
         Ok(s) => format!("CNN convolution kernels on this machine: {s}."),
-        Err(e) => format!("CNN convolution kernels: {e} (every CNN command refuses to start)."),
+        Err(e) => format!("CNN convolution kernels: {e} (every uuv-lab command refuses to start)."),
     };
     let command = Cli::command().mut_subcommand("infer", |c| {
         let help = c.get_after_help().map(|h| h.to_string()).unwrap_or_default();

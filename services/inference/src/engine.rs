@@ -527,7 +527,7 @@ pub enum KernelFamily {
     /// every CPU, e.g. an ARM vehicle computer.
     Portable,
     /// Direct kernels on AVX2 + FMA (8 lanes) where the channel counts have one (1, 8, 16,
-    /// 32 or 64 in, 8, 16 or 32 out), the portable path for the other layers.
+    /// 32 or 64 in, 8, 16, 32 or 64 out), the portable path for the other layers.
     Avx2,
     /// Direct kernels on AVX-512 F + VL (16 lanes) where the channel counts have one, else
     /// AVX2, else the portable path.

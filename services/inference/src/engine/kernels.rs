@@ -693,7 +693,8 @@ mod x86 {
         // (P - 1) * CI floats past the padded image, inside the input's slack
         // (P <= SLACK_PIXELS); weights are read at < 9 * CI * co; outputs are written only
         // for the tile's rows below h (pooled: below h / 2, codes likewise), inside `out`
-        // and the codes as checked; V's features are the caller's contract.
+        // and the codes as checked; a block's channels ob * bw..(ob + 1) * bw are inside
+        // each pixel's `co`; V's features are the caller's contract.
         unsafe {
             for x in 0..w {
                 let mut y0 = 0;

@@ -26,6 +26,7 @@ use uuv_sonar::scenario::{Scenario, learning_map};
 use uuv_sonar::world::World;
 
 use crate::figures::{EvalBar, TrackPanel};
+use crate::foresight::{CollisionAnalysis, ForesightCounts, analyse_collision};
 use crate::mission::{MissionPolicy, MissionResult, MissionSetup, Outcome, run_mission};
 
 /// Commands with a `|yaw_delta|` up to this are ignored when counting reversals: a policy that
@@ -103,6 +104,10 @@ pub struct MissionRecord {
     pub yaw_reversals: usize,
     /// Smallest hull-to-obstacle clearance seen, metres.
     pub min_clearance_m: f64,
+    /// For a collision analysed with `--analyse-collisions`: what hit the vehicle and whether
+    /// it could have been foreseen ([`crate::foresight`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub collision: Option<CollisionAnalysis>,
 }
 
 /// Counts sign changes between consecutive commands with `|yaw_delta| > deadband`.
@@ -157,6 +162,7 @@ impl MissionRecord {
             sum_abs_yaw_delta_deg: yaw_deltas_rad.iter().map(|d| d.abs().to_degrees()).sum(),
             yaw_reversals: count_reversals(yaw_deltas_rad, REVERSAL_DEADBAND_DEG),
             min_clearance_m,
+            collision: None,
         }
     }
 }
@@ -194,6 +200,10 @@ pub struct GroupSummary {
     pub min_clearance_m: f64,
     /// Mean over missions of each mission's smallest clearance, metres.
     pub mean_min_clearance_m: f64,
+    /// The group's collisions by foresight class, when they were analysed
+    /// (`--analyse-collisions`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub foresight: Option<ForesightCounts>,
 }
 
 /// Summarises the missions of one group.
@@ -249,6 +259,10 @@ pub fn summarize(group: &str, missions: &[&MissionRecord]) -> GroupSummary {
         } else {
             missions.iter().map(|m| m.min_clearance_m).sum::<f64>() / n as f64
         },
+        foresight: missions
+            .iter()
+            .any(|m| m.collision.is_some())
+            .then(|| ForesightCounts::of(missions.iter().filter_map(|m| m.collision.as_ref()))),
     }
 }
 
@@ -324,6 +338,38 @@ pub fn markdown_table(groups: &[GroupSummary]) -> String {
     s
 }
 
+/// The groups' collisions by foresight class (`--analyse-collisions`) as Markdown; empty when
+/// no group was analysed.
+pub fn foresight_table(groups: &[GroupSummary]) -> String {
+    let mut rows = String::new();
+    for g in groups {
+        let Some(c) = g.foresight else { continue };
+        let pct = |k: usize| {
+            if g.missions == 0 { 0.0 } else { 100.0 * k as f64 / g.missions as f64 }
+        };
+        rows.push_str(&format!(
+            "| {} | {:.1} % | {} | {} | {} | {} | {} | {:.1} % | {:.1} % |\n",
+            g.group,
+            g.success_pct,
+            c.analysed,
+            c.moving,
+            c.unseen,
+            c.late,
+            c.avoidable,
+            pct(c.unforeseeable()),
+            (g.success_pct + pct(c.unforeseeable())).min(100.0),
+        ));
+    }
+    if rows.is_empty() {
+        return rows;
+    }
+    format!(
+        "| group | success | collisions | with a moving obstacle | never seen | seen too late | \
+         avoidable | unforeseeable (share of missions) | success + unforeseeable |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|\n{rows}"
+    )
+}
+
 /// The paper's Table 1 next to the measured rows that share its obstacle counts, as Markdown.
 /// Empty when no group has 30, 50 or 80 obstacles.
 pub fn paper_comparison(groups: &[GroupSummary]) -> String {
@@ -368,18 +414,42 @@ pub fn markdown_report(report: &EvalReport) -> String {
         s.push_str("\n## Against the paper's Table 1\n\n");
         s.push_str(&cmp);
     }
+    let fs = foresight_table(&report.groups);
+    if !fs.is_empty() {
+        s.push_str(
+            "\n## Collisions by foresight\n\nThe obstacle that was hit, by whether any sonar \
+             beam had returned from it before contact and, if so, whether an omniscient planner \
+             taking over at the first sighting still hit it (docs/evaluation.md, \"What is \
+             physically possible\"). *Unforeseeable* = never seen + seen too late.\n\n",
+        );
+        s.push_str(&fs);
+    }
     let failures: Vec<&MissionRecord> =
         report.missions.iter().filter(|m| m.outcome != EndReason::Reached).collect();
     if !failures.is_empty() {
-        s.push_str("\n## Failed missions\n\n| group | scenario | outcome | time | path |\n|---|---|---|---:|---:|\n");
+        s.push_str("\n## Failed missions\n\n| group | scenario | outcome | time | path | obstacle hit |\n|---|---|---|---:|---:|---|\n");
         for m in failures {
+            let hit = match &m.collision {
+                Some(c) => format!(
+                    "#{} at {:.1} m/s, bearing {:.0} deg: {}{}",
+                    c.obstacle,
+                    c.obstacle_speed_mps,
+                    c.bearing_at_contact_deg,
+                    c.foresight.label(),
+                    c.warning_s
+                        .map(|w| format!(" (first seen {w:.0} s before)"))
+                        .unwrap_or_default()
+                ),
+                None => "-".to_string(),
+            };
             s.push_str(&format!(
-                "| {} | {} | {} | {:.0} s | {:.0} m |\n",
+                "| {} | {} | {} | {:.0} s | {:.0} m | {} |\n",
                 m.group,
                 m.scenario,
                 m.outcome.label(),
                 m.duration_s,
-                m.path_length_m
+                m.path_length_m,
+                hit
             ));
         }
     }
@@ -567,12 +637,15 @@ fn record_of(case: &EvalCase, obstacles: usize, r: &MissionResult) -> MissionRec
 /// Runs every case in parallel on the current rayon pool, one mission per task, a fresh
 /// policy from `policy_for` per mission; results in case order. `base` supplies vehicle,
 /// controller and sonar (its scenario is replaced; the sonar seed is the map seed, or
-/// `base.sonar_seed` for scenario files). `progress` advances once per mission.
+/// `base.sonar_seed` for scenario files). With `analyse_collisions`, every collision is
+/// classified by [`analyse_collision`] (one more mission replayed per collision).
+/// `progress` advances once per mission.
 pub fn run_cases(
     base: &MissionSetup,
     cases: &[EvalCase],
     policy_for: &(dyn Fn() -> Box<dyn MissionPolicy> + Sync),
     keep_all_tracks: bool,
+    analyse_collisions: bool,
     progress: &indicatif::ProgressBar,
 ) -> Vec<MissionRun> {
     cases
@@ -586,7 +659,10 @@ pub fn run_cases(
             let obstacles = World::new(&case.scenario).obstacle_count();
             let mut policy = policy_for();
             let result = run_mission(&setup, &mut policy);
-            let record = record_of(case, obstacles, &result);
+            let mut record = record_of(case, obstacles, &result);
+            if analyse_collisions {
+                record.collision = analyse_collision(&setup, &result, policy_for);
+            }
             let track = (keep_all_tracks || result.outcome != Outcome::Reached).then(|| {
                 let mut t: Vec<(f64, f64)> =
                     result.steps.iter().map(|s| (s.state.x, s.state.y)).collect();
@@ -605,11 +681,12 @@ pub fn evaluate(
     cases: &[EvalCase],
     policy_for: &(dyn Fn() -> Box<dyn MissionPolicy> + Sync),
     keep_all_tracks: bool,
+    analyse_collisions: bool,
     meta: ReportMeta,
     progress: &indicatif::ProgressBar,
 ) -> (EvalReport, Vec<MissionRun>) {
     let t0 = Instant::now();
-    let runs = run_cases(base, cases, policy_for, keep_all_tracks, progress);
+    let runs = run_cases(base, cases, policy_for, keep_all_tracks, analyse_collisions, progress);
     let wall_s = t0.elapsed().as_secs_f64();
     let missions: Vec<MissionRecord> = runs.iter().map(|r| r.record.clone()).collect();
     let report = EvalReport {

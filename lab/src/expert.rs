@@ -11,7 +11,7 @@
 //! the output does not switch back and forth.
 
 use serde::{Deserialize, Serialize};
-use shared_types::PolicyKind;
+use shared_types::{MAX_RANGE_M, PolicyKind};
 use uuv_control::{ControllerConfig, HeadingSpeedController, Setpoint};
 use uuv_dynamics::{State, VehicleParams};
 use uuv_inference::policy::{Command, Observation};
@@ -72,6 +72,29 @@ pub struct ExpertConfig {
     /// Plan as if every obstacle were static (ignore the true velocities): what a planner
     /// that only sees positions can do; an ablation for dynamic maps.
     pub assume_static: bool,
+    /// What the expert knows of the obstacles: `privileged` (default: true positions and
+    /// velocities of the obstacles its sensing rule admits) or `tracked` (only what the
+    /// scans showed: see [`Perception::Tracked`]).
+    pub perception: Perception,
+}
+
+/// What the expert knows of the obstacles it plans around.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Perception {
+    /// The obstacles admitted by the sensing rule (`sensing_range_m`,
+    /// `sensing_half_angle_deg`, `near_range_m`, `memory_decisions`) at their true current
+    /// positions, moving at their true velocities.
+    #[default]
+    Privileged,
+    /// A function of the sonar history only (a teacher a sonar-fed student can follow): an
+    /// obstacle is known once a beam returned from it, with the shape it has; its velocity
+    /// is the estimate of the obstacle tracker (`uuv_tracker`, default configuration) fed
+    /// with the same scans, of the confirmed track nearest to it when it was last seen
+    /// (zero until a track is confirmed); it stays in the plan `memory_decisions` after it
+    /// was last seen, at the position it was last seen at moved on by that velocity. The
+    /// sensing-rule fields are not used.
+    Tracked,
 }
 
 impl Default for ExpertConfig {
@@ -101,6 +124,7 @@ impl Default for ExpertConfig {
             w_yaw: 2.0,
             hysteresis: 1.0,
             assume_static: false,
+            perception: Perception::Privileged,
         }
     }
 }
@@ -180,7 +204,22 @@ pub struct Expert {
     seen: Vec<u64>,
     verts: Vec<Point>,
     tracked: Vec<Tracked>,
+    /// [`Perception::Tracked`]: the tracker and what was last seen of each obstacle.
+    perceived: Option<Box<Perceived>>,
 }
+
+/// State of [`Perception::Tracked`].
+#[derive(Debug, Clone)]
+struct Perceived {
+    tracker: uuv_tracker::Tracker,
+    /// Per obstacle: decision last seen (`u64::MAX`: never), true centroid then, time then,
+    /// and the velocity estimate then.
+    last: Vec<(u64, Point, f64, Point)>,
+}
+
+/// A confirmed track this close to an obstacle's boundary (or inside it) is that obstacle's,
+/// metres.
+const TRACK_ASSOCIATION_M: f64 = 8.0;
 
 fn wrap(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
@@ -191,6 +230,7 @@ fn wrap(a: f64) -> f64 {
 impl Expert {
     /// An expert for a vehicle and controller configuration.
     pub fn new(cfg: ExpertConfig, vehicle: &VehicleParams, control: &ControllerConfig) -> Self {
+        let cfg_perception = cfg.perception;
         let mut rollout_vehicle = vehicle.clone();
         if cfg.rollout_step_s.is_finite() && cfg.rollout_step_s > 0.0 {
             rollout_vehicle.integration_step_s = cfg.rollout_step_s;
@@ -206,12 +246,25 @@ impl Expert {
             seen: Vec::new(),
             verts: Vec::with_capacity(1024),
             tracked: Vec::with_capacity(128),
+            perceived: (cfg_perception == Perception::Tracked).then(|| {
+                Box::new(Perceived {
+                    tracker: uuv_tracker::Tracker::new(uuv_tracker::TrackerConfig::default())
+                        .expect("the default tracker configuration is valid"),
+                    last: Vec::new(),
+                })
+            }),
         }
     }
 
     /// The configuration.
     pub fn config(&self) -> &ExpertConfig {
         &self.cfg
+    }
+
+    /// The obstacles the last decision planned around: (centroid, velocity) each, as the
+    /// expert believed them (with [`Perception::Tracked`]: estimated).
+    pub fn planned_obstacles(&self) -> impl Iterator<Item = (Point, Point)> + '_ {
+        self.tracked.iter().map(|t| (t.center, t.velocity))
     }
 
     /// Sets the heading setpoint of the command that was actually executed last (for labelling
@@ -296,6 +349,10 @@ impl Expert {
 
     /// Collects the obstacles to plan around into `tracked` / `verts`.
     fn gather(&mut self, obs: &Observation<'_>, world: &World, state: &State) {
+        if self.perceived.is_some() {
+            self.gather_tracked(obs, world, state);
+            return;
+        }
         let count = world.obstacle_count();
         if self.seen.len() != count {
             self.seen.clear();
@@ -341,6 +398,77 @@ impl Expert {
                     radius,
                 });
             }
+        }
+    }
+
+    /// [`Perception::Tracked`]: what the scans showed, with the tracker's velocities.
+    fn gather_tracked(&mut self, obs: &Observation<'_>, world: &World, state: &State) {
+        let Some(per) = self.perceived.as_mut() else { return };
+        let count = world.obstacle_count();
+        if per.last.len() != count {
+            per.last.clear();
+            per.last.resize(count, (u64::MAX, [0.0, 0.0], 0.0, [0.0, 0.0]));
+        }
+        // A scan the tracker refuses (time not increasing after a reset, non-finite pose)
+        // leaves its estimates as they were.
+        let _ = per.tracker.update(obs.time_s, obs.pose, obs.ranges_m);
+        self.verts.clear();
+        self.tracked.clear();
+        let p = [state.x, state.y];
+        for i in 0..count {
+            let v = world.obstacle_vertices(i);
+            if v.is_empty() {
+                continue;
+            }
+            let center = world.obstacle_centroid(i);
+            let radius = world.obstacle_bounding_radius(i);
+            let dc = geometry::norm(geometry::sub(center, p));
+            if dc - radius <= MAX_RANGE_M as f64
+                && crate::foresight::scan_returned_from(v, state, obs.ranges_m)
+            {
+                let estimate = per
+                    .tracker
+                    .tracks()
+                    .confirmed()
+                    .map(|t| {
+                        let q = t.position();
+                        let d = geometry::boundary_distance(q, v);
+                        let inside = geometry::point_in_polygon(q, v);
+                        (if inside { 0.0 } else { d }, t.velocity())
+                    })
+                    .filter(|(d, _)| *d <= TRACK_ASSOCIATION_M)
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .map(|(_, v)| v);
+                // Without a confirmed track now (deleted and restarting, or held by a
+                // truncated cluster), the estimate of its last sighting still stands.
+                let (before, _, _, previous) = per.last[i];
+                let recent = before != u64::MAX
+                    && obs.cycle.saturating_sub(before) < self.cfg.memory_decisions.max(1);
+                let velocity = estimate.unwrap_or(if recent { previous } else { [0.0, 0.0] });
+                per.last[i] = (obs.cycle, center, obs.time_s, velocity);
+            }
+            let (seen, c_then, t_then, velocity) = per.last[i];
+            if seen == u64::MAX
+                || obs.cycle.saturating_sub(seen) >= self.cfg.memory_decisions.max(1)
+            {
+                continue;
+            }
+            let velocity = if self.cfg.assume_static { [0.0, 0.0] } else { velocity };
+            // Where it was last seen, moved on by the estimate; the true shape.
+            let dt = obs.time_s - t_then;
+            let offset = [
+                c_then[0] + velocity[0] * dt - center[0],
+                c_then[1] + velocity[1] * dt - center[1],
+            ];
+            let start = self.verts.len();
+            self.verts.extend(v.iter().map(|q| [q[0] + offset[0], q[1] + offset[1]]));
+            self.tracked.push(Tracked {
+                start,
+                end: self.verts.len(),
+                velocity,
+                center: [center[0] + offset[0], center[1] + offset[1]],
+                radius,
+            });
         }
     }
 
@@ -503,6 +631,10 @@ impl MissionPolicy for Expert {
         self.last_label = None;
         self.seen.clear();
         self.controller.reset();
+        if let Some(per) = self.perceived.as_mut() {
+            per.tracker.reset();
+            per.last.clear();
+        }
     }
 
     fn decide(&mut self, obs: &Observation<'_>, world: &World) -> Command {

@@ -4,6 +4,7 @@ pub mod dataset;
 pub mod eval;
 pub mod expert;
 pub mod figures;
+pub mod foresight;
 pub mod mission;
 pub mod seeds;
 pub mod train;

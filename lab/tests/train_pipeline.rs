@@ -63,7 +63,8 @@ fn score(
         sonar: SonarConfig::default(),
         sonar_seed: 0,
     };
-    let runs = eval::run_cases(&base, &cases, policy_for, false, &indicatif::ProgressBar::hidden());
+    let runs =
+        eval::run_cases(&base, &cases, policy_for, false, false, &indicatif::ProgressBar::hidden());
     let ok = runs.iter().filter(|r| r.record.outcome == EndReason::Reached).count();
     let hit = runs.iter().filter(|r| r.record.outcome == EndReason::Collision).count();
     let clr = runs.iter().map(|r| r.record.min_clearance_m).sum::<f64>() / runs.len() as f64;

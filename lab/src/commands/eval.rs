@@ -66,6 +66,11 @@ pub struct Args {
     /// Worker threads running missions (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Classify every collision by foresight: was the obstacle that hit ever returned by a
+    /// beam, and could an omniscient planner taking over at its first sighting avoid it
+    /// (docs/evaluation.md, "What is physically possible"; one replayed mission per collision).
+    #[arg(long)]
+    pub analyse_collisions: bool,
 }
 
 type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
@@ -163,8 +168,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     let keep_all = args.scenarios.is_some();
-    let (report, runs) =
-        pool.install(|| eval::evaluate(&base, &cases, make.as_ref(), keep_all, meta, &bar));
+    let (report, runs) = pool.install(|| {
+        eval::evaluate(&base, &cases, make.as_ref(), keep_all, args.analyse_collisions, meta, &bar)
+    });
     bar.finish_and_clear();
     eval::write_report(&report, &out)?;
     let figs = eval::write_figures(&report, &runs, &cases, &out)?;
@@ -173,6 +179,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cmp = eval::paper_comparison(&report.groups);
     if !cmp.is_empty() {
         println!("\nagainst the paper's Table 1:\n{cmp}");
+    }
+    let fs = eval::foresight_table(&report.groups);
+    if !fs.is_empty() {
+        println!("\ncollisions by foresight:\n{fs}");
     }
     println!(
         "{} missions in {:.1} s on {} threads; wrote {}, {}{}",

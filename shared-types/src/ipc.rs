@@ -349,19 +349,22 @@ pub enum Topic {
     Actuation,
     /// `WorldStatus`, sonar -> supervisor.
     WorldStatus,
+    /// `ObstacleTracks`, tracker -> supervisor (recorder).
+    ObstacleTracks,
     /// `HealthReport` of one process -> supervisor.
     Health(ProcessRole),
 }
 
 impl Topic {
     /// Every data topic (not health), in the order the recorder lists them.
-    pub const DATA: [Topic; 6] = [
+    pub const DATA: [Topic; 7] = [
         Topic::Clock,
         Topic::VehicleState,
         Topic::SonarFrame,
         Topic::Guidance,
         Topic::Actuation,
         Topic::WorldStatus,
+        Topic::ObstacleTracks,
     ];
 
     /// The service name of the topic.
@@ -373,12 +376,14 @@ impl Topic {
             Topic::Guidance => "uuv/guidance",
             Topic::Actuation => "uuv/actuation",
             Topic::WorldStatus => "uuv/world_status",
+            Topic::ObstacleTracks => "uuv/obstacle_tracks",
             Topic::Health(role) => match role {
                 ProcessRole::Sonar => "uuv/health/sonar",
                 ProcessRole::Dynamics => "uuv/health/dynamics",
                 ProcessRole::Inference => "uuv/health/inference",
                 ProcessRole::Control => "uuv/health/control",
                 ProcessRole::Supervisor => "uuv/health/supervisor",
+                ProcessRole::Tracker => "uuv/health/tracker",
                 _ => "uuv/health/recorder",
             },
         }
@@ -386,8 +391,13 @@ impl Topic {
 }
 
 /// The child process roles, in start order.
-pub const CHILD_ROLES: [ProcessRole; 4] =
-    [ProcessRole::Dynamics, ProcessRole::Sonar, ProcessRole::Inference, ProcessRole::Control];
+pub const CHILD_ROLES: [ProcessRole; 5] = [
+    ProcessRole::Dynamics,
+    ProcessRole::Sonar,
+    ProcessRole::Tracker,
+    ProcessRole::Inference,
+    ProcessRole::Control,
+];
 
 /// Short lower-case name of a role (`sonar`, `dynamics`, ...), used for nodes and files.
 pub fn role_name(role: ProcessRole) -> &'static str {
@@ -397,6 +407,7 @@ pub fn role_name(role: ProcessRole) -> &'static str {
         ProcessRole::Inference => "inference",
         ProcessRole::Control => "control",
         ProcessRole::Supervisor => "supervisor",
+        ProcessRole::Tracker => "tracker",
         _ => "recorder",
     }
 }

@@ -16,6 +16,9 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
 pub mod node;
+pub mod tracks;
+
+pub use tracks::{MAX_TRACKS, ObstacleTracks, TrackEstimate, TrackStatus};
 
 /// Number of sonar beams in one forward-looking-sonar scan.
 pub const BEAM_COUNT: usize = 80;
@@ -285,6 +288,8 @@ pub enum ProcessRole {
     Supervisor = 5,
     /// The MCAP recorder.
     Recorder = 6,
+    /// Obstacle tracking (`uuv-tracker`).
+    Tracker = 7,
 }
 
 impl ProcessRole {
@@ -297,6 +302,7 @@ impl ProcessRole {
             4 => Some(Self::Control),
             5 => Some(Self::Supervisor),
             6 => Some(Self::Recorder),
+            7 => Some(Self::Tracker),
             _ => None,
         }
     }
@@ -380,10 +386,10 @@ mod tests {
             assert_eq!(PolicyKind::from_code(k as u32), Some(k));
         }
         assert_eq!(PolicyKind::from_code(0), None);
-        for r in 1..=6 {
+        for r in 1..=7 {
             assert_eq!(ProcessRole::from_code(r).map(|x| x as u32), Some(r));
         }
-        assert_eq!(ProcessRole::from_code(7), None);
+        assert_eq!(ProcessRole::from_code(8), None);
     }
 
     #[test]

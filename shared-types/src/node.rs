@@ -68,8 +68,8 @@ use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ZeroCopySend};
 
 use crate::ipc::{self, Inbox, IpcError, Outbox, SUBSCRIBER_BUFFER, ServiceCore, Topic, Wake};
 use crate::{
-    Actuation, ClockTick, Guidance, HealthReport, HealthState, ProcessRole, SonarFrame,
-    VehicleState, WorldStatus,
+    Actuation, ClockTick, Guidance, HealthReport, HealthState, ObstacleTracks, ProcessRole,
+    SonarFrame, VehicleState, WorldStatus,
 };
 
 type IpcService = iceoryx2::service::ipc::Service;
@@ -145,6 +145,8 @@ pub enum Input<'a> {
     Actuation(&'a Actuation),
     /// [`Topic::WorldStatus`]: the world's status at a tick.
     WorldStatus(&'a WorldStatus),
+    /// [`Topic::ObstacleTracks`]: the obstacle tracks after the scan of cycle k.
+    ObstacleTracks(&'a ObstacleTracks),
 }
 
 macro_rules! message {
@@ -157,7 +159,7 @@ macro_rules! message {
         }
     )*};
 }
-message!(VehicleState, SonarFrame, Guidance, Actuation, WorldStatus);
+message!(VehicleState, SonarFrame, Guidance, Actuation, WorldStatus, ObstacleTracks);
 
 /// How an input wakes the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

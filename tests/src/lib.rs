@@ -35,7 +35,7 @@ pub fn bin_dir() -> PathBuf {
 
 static BUILD: Once = Once::new();
 
-/// Builds the supervisor and the four services (same profile as the tests) once per test
+/// Builds the supervisor and the five services (same profile as the tests) once per test
 /// binary, so plain `cargo test --workspace` works on a fresh clone.
 pub fn ensure_binaries() {
     BUILD.call_once(|| {
@@ -51,6 +51,7 @@ pub fn ensure_binaries() {
             "uuv-supervisor",
             "uuv-sonar",
             "uuv-dynamics",
+            "uuv-tracker",
             "uuv-inference",
             "uuv-control",
             "uuv-lab",

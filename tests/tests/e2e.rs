@@ -1,4 +1,4 @@
-//! End-to-end tests: each spawns `uuv-supervisor` with the real four services.
+//! End-to-end tests: each spawns `uuv-supervisor` with the real five services.
 //!
 //! Fixtures (tests/fixtures/): `short.toml` (a 40 s mission), `long.toml` (open water, does not
 //! end while the test runs), `runtime-fast.toml` (short budget and liveness windows, for the
@@ -61,6 +61,41 @@ fn lockstep_run_equals_in_process_mission() {
         let len = std::fs::metadata(figs.join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 10_000, "{f}: {len} bytes");
     }
+    // The tracker process published, for every decision, exactly what the tracker library
+    // computes from the in-process mission's scans (one implementation, bit for bit).
+    let bytes = std::fs::read(dir.path().join("recording.mcap")).expect("recording");
+    let mut recorded = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("mcap message");
+        if m.channel.topic == "uuv/obstacle_tracks" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+            recorded.insert(v["cycle"].as_u64().expect("cycle"), v);
+        }
+    }
+    let mut tracker = uuv_tracker::Tracker::new(Default::default()).expect("tracker");
+    let mut confirmed = 0;
+    for st in &expected.steps {
+        let pose = uuv_lab::mission::pose_of(&st.state);
+        tracker.update(st.time_s, pose, &st.ranges_m).expect("tracker update");
+        let want = tracker.tracks();
+        let got =
+            recorded.get(&st.cycle).unwrap_or_else(|| panic!("no tracks for cycle {}", st.cycle));
+        assert_eq!(got["scan"].as_u64(), Some(want.scan), "cycle {}", st.cycle);
+        assert_eq!(got["count"].as_u64(), Some(want.count as u64), "cycle {}", st.cycle);
+        for (g, w) in got["tracks"].as_array().expect("tracks").iter().zip(want.tracks()) {
+            assert_eq!(g["id"].as_u64(), Some(w.id as u64));
+            assert_eq!(g["status"].as_u64(), Some(w.status as u64));
+            for (key, val) in
+                [("x_m", w.x_m), ("y_m", w.y_m), ("vx_mps", w.vx_mps), ("vy_mps", w.vy_mps)]
+            {
+                let x = g[key].as_f64().expect(key);
+                assert_eq!(x.to_bits(), val.to_bits(), "cycle {} track {} {key}", st.cycle, w.id);
+            }
+        }
+        confirmed += want.confirmed().count();
+    }
+    assert!(confirmed > 0, "the fixture's obstacles give confirmed tracks");
+    assert!(summary["stages"]["tracker"]["count"].as_u64().unwrap_or(0) > 0, "tracker latency");
 }
 
 #[test]

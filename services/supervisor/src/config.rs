@@ -101,6 +101,8 @@ pub struct Binaries {
     pub inference: String,
     /// Control binary name.
     pub control: String,
+    /// Tracker binary name.
+    pub tracker: String,
     /// When started by `cargo run`, build the service binaries (same profile) first.
     pub build_with_cargo: bool,
 }
@@ -113,6 +115,7 @@ impl Default for Binaries {
             dynamics: "uuv-dynamics".into(),
             inference: "uuv-inference".into(),
             control: "uuv-control".into(),
+            tracker: "uuv-tracker".into(),
             build_with_cargo: true,
         }
     }
@@ -134,6 +137,9 @@ pub struct MissionFiles {
     pub policy: String,
     /// Seed of the sonar noise.
     pub sonar_seed: u64,
+    /// Configuration of `uuv-tracker` (keys of `uuv_tracker::TrackerConfig`); `None`: its
+    /// built-in defaults (= `services/tracker/tracker.toml`).
+    pub tracker: Option<PathBuf>,
     /// Parent directory of run folders.
     pub runs_dir: PathBuf,
 }
@@ -147,6 +153,7 @@ impl Default for MissionFiles {
             control: "config/control.toml".into(),
             policy: "cnn".into(),
             sonar_seed: 1,
+            tracker: None,
             runs_dir: "runs".into(),
         }
     }

@@ -79,6 +79,7 @@ fn parse_fault(s: &str) -> anyhow::Result<(ProcessRole, String)> {
         "dynamics" => ProcessRole::Dynamics,
         "inference" => ProcessRole::Inference,
         "control" => ProcessRole::Control,
+        "tracker" => ProcessRole::Tracker,
         other => anyhow::bail!("--fault {s:?}: unknown role {other:?}"),
     };
     shared_types::ipc::Fault::parse(spec)?;

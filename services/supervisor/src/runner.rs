@@ -18,8 +18,8 @@ use shared_types::ipc::{
     TopicServices, Wake, role_name,
 };
 use shared_types::{
-    Actuation, ClockMode, ClockTick, Guidance, HealthReport, HealthState, ProcessRole, SonarFrame,
-    VehicleState, WorldStatus,
+    Actuation, ClockMode, ClockTick, Guidance, HealthReport, HealthState, ObstacleTracks,
+    ProcessRole, SonarFrame, VehicleState, WorldStatus,
 };
 
 use crate::config::RuntimeConfig;
@@ -94,7 +94,10 @@ pub struct StageStats {
     pub control: Percentiles,
     /// Ten 0.1 s integrations.
     pub dynamics: Percentiles,
-    /// Cycle minus the four stages' own compute: what the IPC and scheduling cost.
+    /// Obstacle tracker update (in parallel with inference, off the cycle's critical path).
+    pub tracker: Percentiles,
+    /// Cycle minus the four critical-path stages' own compute (sonar, inference, control,
+    /// dynamics): what the IPC and scheduling cost.
     pub overhead: Percentiles,
 }
 
@@ -208,6 +211,7 @@ fn binary_name(cfg: &RuntimeConfig, role: ProcessRole) -> &str {
         ProcessRole::Sonar => &cfg.binaries.sonar,
         ProcessRole::Dynamics => &cfg.binaries.dynamics,
         ProcessRole::Inference => &cfg.binaries.inference,
+        ProcessRole::Tracker => &cfg.binaries.tracker,
         _ => &cfg.binaries.control,
     }
 }
@@ -225,7 +229,8 @@ pub fn build_services_with_cargo() -> Result<bool, RunError> {
     if release {
         cmd.arg("--release");
     }
-    for p in ["uuv-sonar", "uuv-dynamics", "uuv-inference", "uuv-control", "uuv-lab"] {
+    for p in ["uuv-sonar", "uuv-dynamics", "uuv-tracker", "uuv-inference", "uuv-control", "uuv-lab"]
+    {
         cmd.arg("-p").arg(p);
     }
     let status = cmd.status().map_err(|e| RunError::Build(e.to_string()))?;
@@ -294,6 +299,11 @@ impl Children {
             }
             ProcessRole::Inference => {
                 a.extend(["--model".into(), s(&m.model), "--policy".into(), m.policy.clone()]);
+            }
+            ProcessRole::Tracker => {
+                if let Some(t) = &m.tracker {
+                    a.extend(["--config".into(), s(t)]);
+                }
             }
             _ => {
                 a.extend(["--vehicle".into(), s(&m.vehicle), "--control".into(), s(&m.control)]);
@@ -589,7 +599,7 @@ struct Mission {
     overruns: u64,
     replays: u64,
     cycle_ns: Vec<u64>,
-    stage_ns: Vec<[u64; 4]>,
+    stage_ns: Vec<[u64; STAGES]>,
     progress: bool,
 }
 
@@ -597,9 +607,13 @@ const STAGE_SONAR: usize = 0;
 const STAGE_INFERENCE: usize = 1;
 const STAGE_CONTROL: usize = 2;
 const STAGE_DYNAMICS: usize = 3;
+/// Off the critical path: not subtracted from the cycle in the overhead.
+const STAGE_TRACKER: usize = 4;
+const STAGES: usize = 5;
+const CRITICAL_STAGES: usize = 4;
 
 impl Mission {
-    fn slot(v: &mut [[u64; 4]], cycle: u64) -> Option<&mut [u64; 4]> {
+    fn slot(v: &mut [[u64; STAGES]], cycle: u64) -> Option<&mut [u64; STAGES]> {
         let i = cycle as usize;
         if i < v.len() { Some(&mut v[i]) } else { None }
     }
@@ -671,6 +685,7 @@ impl Mission {
             Some(ProcessRole::Sonar) => STAGE_SONAR,
             Some(ProcessRole::Control) => STAGE_CONTROL,
             Some(ProcessRole::Dynamics) => STAGE_DYNAMICS,
+            Some(ProcessRole::Tracker) => STAGE_TRACKER,
             _ => return,
         };
         if rep.last_step_ns > 0
@@ -784,7 +799,8 @@ impl Mission {
 
     fn stats(&self) -> StageStats {
         let n = self.cycle_ns.len();
-        let mut st: [Samples; 6] = Default::default();
+        // [cycle, the STAGES stages, overhead]
+        let mut st: [Samples; STAGES + 2] = Default::default();
         for s in st.iter_mut() {
             *s = Samples::with_capacity(n);
         }
@@ -797,18 +813,20 @@ impl Mission {
             }
             if c > 0 {
                 st[0].push(c);
-                if sn.iter().all(|&v| v > 0) {
-                    st[5].push(c.saturating_sub(sn.iter().sum()));
+                let critical = &sn[..CRITICAL_STAGES];
+                if critical.iter().all(|&v| v > 0) {
+                    st[STAGES + 1].push(c.saturating_sub(critical.iter().sum()));
                 }
             }
         }
         StageStats {
             cycle: st[0].percentiles(),
-            sonar: st[1].percentiles(),
-            inference: st[2].percentiles(),
-            control: st[3].percentiles(),
-            dynamics: st[4].percentiles(),
-            overhead: st[5].percentiles(),
+            sonar: st[1 + STAGE_SONAR].percentiles(),
+            inference: st[1 + STAGE_INFERENCE].percentiles(),
+            control: st[1 + STAGE_CONTROL].percentiles(),
+            dynamics: st[1 + STAGE_DYNAMICS].percentiles(),
+            tracker: st[1 + STAGE_TRACKER].percentiles(),
+            overhead: st[STAGES + 1].percentiles(),
         }
     }
 }
@@ -895,6 +913,8 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         TopicServices::<Guidance>::open(&node, Topic::Guidance, create(Some(budget + period)))?;
     let act_s = TopicServices::<Actuation>::open(&node, Topic::Actuation, create(None))?;
     let world_s = TopicServices::<WorldStatus>::open(&node, Topic::WorldStatus, create(None))?;
+    let tracks_s =
+        TopicServices::<ObstacleTracks>::open(&node, Topic::ObstacleTracks, create(None))?;
     let mut health_s = Vec::new();
     for role in CHILD_ROLES {
         health_s.push(TopicServices::<HealthReport>::open(
@@ -910,6 +930,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     let guid_in = guid_s.inbox(256, false)?;
     let act_in = act_s.inbox(big, false)?;
     let world_in = world_s.inbox(big, true)?;
+    let tracks_in = tracks_s.inbox(256, false)?;
     let health_in: Vec<Inbox<HealthReport>> =
         health_s.iter().map(|s| s.inbox(256, true)).collect::<Result<_, _>>()?;
 
@@ -1013,7 +1034,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         overruns: 0,
         replays: 0,
         cycle_ns: vec![0; max_cycles],
-        stage_ns: vec![[0; 4]; max_cycles],
+        stage_ns: vec![[0; STAGES]; max_cycles],
         progress: opts.progress,
     };
     let mut next_tick_at = now;
@@ -1072,6 +1093,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             m.on_world(w, now);
             recorder.record(Msg::World(*w));
         })?;
+        tracks_in.take(|t| recorder.record_tracks(t))?;
         if let Some(o) = m.end.clone() {
             break o;
         }
@@ -1168,6 +1190,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     guid_in.take(|g| recorder.record(Msg::Guidance(*g)))?;
     act_in.take(|a| recorder.record(Msg::Actuation(*a)))?;
     world_in.take(|w| recorder.record(Msg::World(*w)))?;
+    tracks_in.take(|t| recorder.record_tracks(t))?;
     for h in &health_in {
         h.take(|rep| recorder.record(Msg::Health(*rep)))?;
     }
@@ -1242,6 +1265,7 @@ pub fn summary_text(s: &Summary) -> String {
         ("inference", s.stages.inference),
         ("control x10", s.stages.control),
         ("dynamics x10", s.stages.dynamics),
+        ("tracker", s.stages.tracker),
         ("ipc overhead", s.stages.overhead),
     ] {
         t += &format!(

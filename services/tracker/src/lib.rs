@@ -7,7 +7,7 @@
 //! - [`filter`]: the constant-velocity Kalman filter of one track (`[x, y, vx, vy]`, f64,
 //!   nalgebra fixed-size matrices).
 //! - [`tracker`]: gating, assignment, M-of-N confirmation, deletion, coasting.
-//! - [`output`]: the fixed-size, `Copy`, `#[repr(C)]` [`TrackSet`] (at most [`MAX_TRACKS`]).
+//! - [`output`]: the fixed-size, `Copy`, `#[repr(C)]` [`ObstacleTracks`] (at most [`MAX_TRACKS`]).
 //! - [`config`]: [`TrackerConfig`], TOML with unknown keys rejected, validated.
 //!
 //! The tracker is deterministic (no randomness, fixed iteration orders) and its per-scan
@@ -38,6 +38,6 @@ pub mod segment;
 pub mod tracker;
 
 pub use config::{ConfigError, TrackerConfig};
-pub use output::{MAX_TRACKS, TrackEstimate, TrackSet, TrackStatus};
+pub use output::{MAX_TRACKS, ObstacleTracks, TrackEstimate, TrackStatus};
 pub use segment::{BeamKind, Cluster, Segmentation};
 pub use tracker::{ScanReport, Tracker, UpdateError};

@@ -8,14 +8,14 @@
 //! assigned tracks; (6) classify the others as missed (observable: inside the swath and range
 //! limit, not occluded) or unobservable (coasting; a tentative track is dropped); (7) confirm,
 //! delete; (8) start tentative tracks from clean clusters that fell in no track's gate;
-//! (9) write the [`TrackSet`]. Everything lives in fixed arrays sized at construction.
+//! (9) write the [`ObstacleTracks`]. Everything lives in fixed arrays sized at construction.
 
 use nalgebra::{Matrix2, Vector2};
 use shared_types::{BEAM_COUNT, MAX_RANGE_M, Pose, SWATH_DEG, beam_bearing_rad};
 
 use crate::config::{ConfigError, TrackerConfig};
 use crate::filter::CvFilter;
-use crate::output::{MAX_TRACKS, TrackEstimate, TrackSet, TrackStatus};
+use crate::output::{MAX_TRACKS, ObstacleTracks, TrackEstimate, TrackStatus};
 use crate::segment::{BeamKind, Cluster, Segmentation, beam_step_rad, wrap_pi};
 
 /// Errors of [`Tracker::update`]; the tracker's state is unchanged after any of them.
@@ -148,7 +148,7 @@ pub struct Tracker {
     gated: [bool; BEAM_COUNT],
     next_id: u32,
     last_time_s: Option<f64>,
-    out: TrackSet,
+    out: ObstacleTracks,
     report: ScanReport,
 }
 
@@ -166,7 +166,7 @@ impl Tracker {
             gated: [false; BEAM_COUNT],
             next_id: 1,
             last_time_s: None,
-            out: TrackSet::default(),
+            out: ObstacleTracks::default(),
             report: ScanReport::default(),
         })
     }
@@ -177,7 +177,7 @@ impl Tracker {
     }
 
     /// The tracks after the last accepted scan.
-    pub fn tracks(&self) -> &TrackSet {
+    pub fn tracks(&self) -> &ObstacleTracks {
         &self.out
     }
 
@@ -195,7 +195,7 @@ impl Tracker {
     pub fn reset(&mut self) {
         self.tracks = [Track::EMPTY; MAX_TRACKS];
         self.last_time_s = None;
-        self.out = TrackSet::default();
+        self.out = ObstacleTracks::default();
         self.report = ScanReport::default();
     }
 
@@ -208,7 +208,7 @@ impl Tracker {
         time_s: f64,
         pose: Pose,
         ranges: &[f32; BEAM_COUNT],
-    ) -> Result<&TrackSet, UpdateError> {
+    ) -> Result<&ObstacleTracks, UpdateError> {
         if !time_s.is_finite() {
             return Err(UpdateError::NonFiniteTime { time_s });
         }

@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use shared_types::{BEAM_COUNT, Pose};
-use uuv_tracker::{MAX_TRACKS, TrackSet, Tracker, TrackerConfig};
+use uuv_tracker::{MAX_TRACKS, ObstacleTracks, Tracker, TrackerConfig};
 
 fn any_range() -> impl Strategy<Value = f32> {
     prop_oneof![
@@ -17,7 +17,7 @@ fn any_range() -> impl Strategy<Value = f32> {
     ]
 }
 
-fn run(scans: &[(Vec<f32>, f64, [f64; 3])]) -> Vec<TrackSet> {
+fn run(scans: &[(Vec<f32>, f64, [f64; 3])]) -> Vec<ObstacleTracks> {
     let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
     let mut t = 0.0;
     let mut out = Vec::new();

@@ -3,7 +3,7 @@
 
 use shared_types::{BEAM_COUNT, Pose};
 use uuv_sonar::{Scenario, Sonar, SonarConfig, World};
-use uuv_tracker::{TrackEstimate, TrackSet, Tracker, TrackerConfig};
+use uuv_tracker::{ObstacleTracks, TrackEstimate, Tracker, TrackerConfig};
 
 /// 8 knots, m/s.
 pub const EIGHT_KNOTS: f64 = uuv_sonar::scenario::EIGHT_KNOTS_MPS;
@@ -39,7 +39,7 @@ pub fn run(
     cfg: TrackerConfig,
     scans: usize,
     pose: impl Fn(f64) -> Pose,
-    mut each: impl FnMut(usize, &World, &TrackSet),
+    mut each: impl FnMut(usize, &World, &ObstacleTracks),
 ) -> Tracker {
     let mut world = World::new(scenario);
     let sonar = Sonar::new(SonarConfig::default(), 0);
@@ -57,7 +57,7 @@ pub fn run(
 }
 
 /// The track nearest to `p` (any status) within `max_m`.
-pub fn nearest(set: &TrackSet, p: [f64; 2], max_m: f64) -> Option<TrackEstimate> {
+pub fn nearest(set: &ObstacleTracks, p: [f64; 2], max_m: f64) -> Option<TrackEstimate> {
     set.tracks()
         .iter()
         .map(|t| (t, (t.x_m - p[0]).hypot(t.y_m - p[1])))

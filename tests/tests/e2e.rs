@@ -222,3 +222,88 @@ fn killed_supervisor_children_go_safe_and_exit() {
     }
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn a_child_failing_before_ready_stops_the_start_with_its_error_and_no_restart() {
+    // One bad input file per kind a child reads; each run must stop at once with exit 1, the
+    // child's own error line on the supervisor's stderr, the child started exactly once, and
+    // nothing left in shared memory.
+    let tmp = tempfile::tempdir().expect("tmp");
+    let good_model = std::fs::read(random_model()).expect("model bytes");
+    let truncated = tmp.path().join("truncated.safetensors");
+    std::fs::write(&truncated, &good_model[..good_model.len() / 2]).expect("write");
+    let bad_vehicle = tmp.path().join("vehicle.toml");
+    std::fs::write(&bad_vehicle, "mass_kg = \"heavy\"\n").expect("write");
+    let bad_control = tmp.path().join("control.toml");
+    std::fs::write(&bad_control, "no_such_gain = 1.0\n").expect("write");
+    let bad_tracker = tmp.path().join("tracker.toml");
+    std::fs::write(&bad_tracker, "gate_chi2 = -1.0\n").expect("write");
+    let runtime = |name: &str, mission: &str| {
+        let p = tmp.path().join(format!("runtime-{name}.toml"));
+        let base = std::fs::read_to_string(fixture("runtime-lockstep.toml")).expect("fixture");
+        std::fs::write(&p, format!("{base}\n[mission]\n{mission}\n")).expect("write");
+        p
+    };
+    let model = random_model();
+    // (kind, the children that read it, model, runtime config)
+    let cases: Vec<(&str, &[&str], std::path::PathBuf, std::path::PathBuf)> = vec![
+        ("model", &["inference"], truncated.clone(), runtime("model", "")),
+        (
+            "vehicle",
+            &["dynamics", "sonar", "control"],
+            model.clone(),
+            runtime("vehicle", &format!("vehicle = {:?}", s(&bad_vehicle))),
+        ),
+        (
+            "control",
+            &["control"],
+            model.clone(),
+            runtime("control", &format!("control = {:?}", s(&bad_control))),
+        ),
+        (
+            "tracker",
+            &["tracker"],
+            model.clone(),
+            runtime("tracker", &format!("tracker = {:?}", s(&bad_tracker))),
+        ),
+    ];
+    for (kind, roles, model, cfg) in cases {
+        let dir = tmp.path().join(format!("run-{kind}"));
+        let (sc, mo, cf) = (s(&fixture("short.toml")), s(&model), s(&cfg));
+        let sup = Supervisor::start(
+            &dir,
+            &["--scenario", &sc, "--model", &mo, "--config", &cf, "--lockstep"],
+        );
+        let done = sup.finish(Duration::from_secs(60));
+        let stderr = std::fs::read_to_string(dir.join("supervisor.log")).unwrap_or_default();
+        let logs = collect_logs(&dir);
+        assert_eq!(done.status.code(), Some(1), "{kind}: {}\n{stderr}\n{logs}", done.stdout);
+        let line = stderr.lines().find(|l| l.starts_with("error: ")).unwrap_or_default();
+        let role = roles
+            .iter()
+            .find(|r| line.contains(&format!("{r} failed to start")))
+            .unwrap_or_else(|| panic!("{kind}: {line}\n{logs}"));
+        // The child's own error names the file it could not use.
+        let file_name = match kind {
+            "model" => "truncated.safetensors",
+            "vehicle" => "vehicle.toml",
+            "control" => "control.toml",
+            _ => "tracker.toml",
+        };
+        assert!(line.contains(file_name), "{kind}: {line}");
+        let child_log = std::fs::read_to_string(dir.join("logs").join(format!("{role}.log")))
+            .unwrap_or_default();
+        assert_eq!(child_log.matches("error: ").count(), 1, "{kind}: started once\n{child_log}");
+        assert!(!done.stdout.contains("restart scheduled"), "{kind}: {}", done.stdout);
+    }
+    // The scenario is read by the supervisor itself first: its own one-line error, exit 1.
+    let bad_scenario = tmp.path().join("scenario.toml");
+    std::fs::write(&bad_scenario, "name = 3\n").expect("write");
+    let dir = tmp.path().join("run-scenario");
+    let (sc, mo, cf) = (s(&bad_scenario), s(&random_model()), s(&fixture("runtime-lockstep.toml")));
+    let done = Supervisor::start(&dir, &["--scenario", &sc, "--model", &mo, "--config", &cf])
+        .finish(Duration::from_secs(60));
+    let stderr = std::fs::read_to_string(dir.join("supervisor.log")).unwrap_or_default();
+    assert_eq!(done.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("scenario.toml"), "{stderr}");
+}

@@ -24,6 +24,19 @@ pub enum Failure {
     NotReady,
 }
 
+impl Failure {
+    /// A short description for error lines (`exit code 1`, `killed by signal 9`, ...).
+    pub fn describe(self) -> String {
+        match self {
+            Failure::CleanExit => "exited with code 0".into(),
+            Failure::Crashed(c) => format!("exit code {c}"),
+            Failure::Killed(s) => format!("killed by signal {s}"),
+            Failure::Hung => "hung: no health report past the liveness timeout".into(),
+            Failure::NotReady => "not ready within ready_timeout_s".into(),
+        }
+    }
+}
+
 /// What to do about a failed child.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Decision {

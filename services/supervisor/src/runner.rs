@@ -168,6 +168,34 @@ pub enum RunError {
     /// iceoryx2's WaitSet failed.
     #[error("waitset: {0}")]
     WaitSet(String),
+    /// A child failed before it ever reported ready at its first start: a configuration or
+    /// input error (bad model, scenario, vehicle or config file), not a transient fault, so
+    /// it is not restarted.
+    #[error("{role} failed to start ({failure}): {line} (log: {log})")]
+    StartUp {
+        /// Role.
+        role: &'static str,
+        /// How it ended (exit code, signal, ready timeout).
+        failure: String,
+        /// The child's own error line (the last `error:` line of its log), or a note.
+        line: String,
+        /// The child's log file.
+        log: String,
+    },
+}
+
+/// The last `error: ...` line of a child's log (without the prefix), else its last
+/// non-empty line, else a note that the log is empty.
+pub fn child_error_line(log: &Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+    if let Some(l) = lines.iter().rev().find(|l| l.starts_with("error: ")) {
+        return l.trim_start_matches("error: ").to_string();
+    }
+    match lines.last() {
+        Some(l) => (*l).to_string(),
+        None => "it printed nothing".to_string(),
+    }
 }
 
 fn file_err(path: &Path, detail: impl std::fmt::Display) -> RunError {
@@ -251,6 +279,8 @@ struct ChildSlot {
     tracker: RestartTracker,
     starts: u32,
     safe_reported: bool,
+    /// Reported ready at least once (any start).
+    ever_ready: bool,
 }
 
 struct Children {
@@ -265,6 +295,8 @@ struct Children {
     /// Services are external (systemd): adopt, do not spawn.
     external: bool,
     progress: bool,
+    /// A child failed before its first ready: the run stops with this error (exit 1).
+    start_failure: Option<RunError>,
 }
 
 fn classify(status: std::process::ExitStatus) -> Failure {
@@ -404,6 +436,7 @@ impl Children {
         slot.last_health = now;
         if rep.state == HealthState::Ready as u32 && !slot.ready {
             slot.ready = true;
+            slot.ever_ready = true;
             tracing::info!(role = role_name(slot.role), pid = slot.pid, "child ready");
             if slot.starts > 1 {
                 self.replay_needed = true;
@@ -482,6 +515,17 @@ impl Children {
                 _ => {}
             }
             tracing::warn!(role = role_name(slot.role), pid = slot.pid, ?failure, "child stopped");
+            if !slot.ever_ready && slot.starts == 1 {
+                // Never ready at its first start: a start-up error, not a fault to restart.
+                let log = self.log_dir.join(format!("{}.log", role_name(slot.role)));
+                self.start_failure = Some(RunError::StartUp {
+                    role: role_name(slot.role),
+                    failure: failure.describe(),
+                    line: child_error_line(&log),
+                    log: log.display().to_string(),
+                });
+                return Some(format!("{} failed to start", role_name(slot.role)));
+            }
             if self.progress {
                 println!(
                     "child {} (pid {}) stopped: {:?}",
@@ -995,6 +1039,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
                 restart_at: None,
                 tracker: RestartTracker::new(),
                 starts: 0,
+                ever_ready: false,
                 safe_reported: false,
             })
             .collect(),
@@ -1006,6 +1051,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         replay_needed: false,
         external: opts.external,
         progress: opts.progress,
+        start_failure: None,
     };
     for i in 0..children.slots.len() {
         children.spawn(i, None)?;
@@ -1098,6 +1144,11 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             break o;
         }
         if let Some(reason) = children.check(now, run) {
+            if let Some(e) = children.start_failure.take() {
+                // The other children are killed when `children` drops; the caller removes
+                // the run's iceoryx2 files.
+                return Err(e);
+            }
             break Outcome::Aborted(reason);
         }
         children.spawn_due(now, m.resume.as_ref())?;

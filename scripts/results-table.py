@@ -38,15 +38,18 @@ DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
        ("cnn-paper-scale", "CNN, paper scale (models/paper-scale.safetensors, static-trained)", " --model models/paper-scale.safetensors"),
        ("expert", "expert (knows every velocity; near obstacles at any bearing)", ""),
        ("expert-swath-only", "expert, swath only (velocities of what the swath showed)", " --expert-config config/expert/swath-only.toml"),
+       ("expert-swath-only-long", "expert, swath only, 60 s memory, 24 s horizon (true velocities)", " --expert-config config/expert/swath-only-long.toml"),
+       ("expert-tracked", "expert on the tracker's estimates (only what the scans showed)", " --expert-config config/expert/tracked.toml"),
        ("expert-assume-static", "expert, blind to velocities (plans a static world)", " --expert-config config/expert/assume-static.toml"),
        ("gap", "classical: gap follower", ""), ("straight", "classical: straight to target", "")]
 out += ["", "Dynamic statistical experiment (docs/evaluation.md, \"Dynamic maps\"): the same 300 maps per group (evaluation",
 "seeds 0..300), 60 rectangles of which 30 move in random directions at the given speed (8 kn = 4.12 m/s, the",
 "paper's), reflected at the map edges:", "", "```sh"]
-for p, _, extra in DYN:
-    out.append(f"uuv-lab eval --obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556 --maps 300 --policy {p.split('-')[0]}{extra} --out results/dynamic/{p}")
-out.append("```")
 dyn = {p: json.load(open(f"results/dynamic/{p}/results.json")) for p, _, _ in DYN}
+for p, _, extra in DYN:
+    fs = " --analyse-collisions" if dyn[p]["groups"][0].get("foresight") else ""
+    out.append(f"uuv-lab eval --obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556 --maps 300 --policy {p.split('-')[0]}{extra}{fs} --out results/dynamic/{p}")
+out.append("```")
 speeds = [g["group"].split(" at ")[1] for g in dyn["cnn"]["groups"]]
 out += ["", "| policy | " + " | ".join(f"success, obstacles at {v}" for v in speeds) + " |", "|---|" + "---:|" * len(speeds)]
 for p, name, _ in DYN:
@@ -56,6 +59,19 @@ for p, name, _ in DYN:
     g = dyn[p]["groups"][-1]
     pc = "-" if g["mean_path_cost_m"] is None else f'{g["mean_path_cost_m"]:.1f} m'
     out.append(f'| {name} | {g["success_pct"]:.1f} % | {g["collisions"]} | {g["timeouts"]} | {g["out_of_map"]} | {pc} | {g["mean_abs_yaw_delta_deg"]:.2f} deg | {g["yaw_reversals_per_km"]:.2f} | {g["mean_decision_ms"]:.4f} ms |')
+out += ["", "Collisions by foresight (`--analyse-collisions`, docs/evaluation.md \"What is physically possible\"): of the",
+"collisions, how many were with an obstacle no beam had returned from before contact (never seen), how many",
+"an omniscient planner taking over at the first sighting still hit (seen too late), and the rest (avoidable);",
+"*unforeseeable* is never seen + seen too late, as a share of all missions.", "",
+"| policy | speed | success | collisions | never seen | seen too late | avoidable | unforeseeable | success + unforeseeable |",
+"|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+for p, name, _ in DYN:
+    for g in dyn[p]["groups"]:
+        f = g.get("foresight")
+        if not f:
+            continue
+        u = 100.0 * (f["unseen"] + f["late"]) / g["missions"]
+        out.append(f'| {name} | {g["group"].split(" at ")[1]} | {g["success_pct"]:.1f} % | {f["analysed"]} | {f["unseen"]} | {f["late"]} | {f["avoidable"]} | {u:.1f} % | {min(100.0, g["success_pct"] + u):.1f} % |')
 out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper's), `cnn/failures.png` (the failed",
 "missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies.", ""]
 open("results/README.md", "w").write("\n".join(out))

@@ -54,6 +54,10 @@ speeds = [g["group"].split(" at ")[1] for g in dyn["cnn"]["groups"]]
 out += ["", "| policy | " + " | ".join(f"success, obstacles at {v}" for v in speeds) + " |", "|---|" + "---:|" * len(speeds)]
 for p, name, _ in DYN:
     out.append(f"| {name} | " + " | ".join(f'{g["success_pct"]:.1f} %' for g in dyn[p]["groups"]) + " |")
+out += ["", "Decision times in these dynamic runs are wall time of `decide()` while the machine was shared (the",
+"collision analysis replays missions on the other core, other jobs ran): they are not speed figures. The",
+"expert's rollouts take ~1-2 ms per decision on an idle core; the CNN's batch-1 latency is in the README's",
+"benchmarks."]
 out += ["", f"At {speeds[-1]}:", "", "| policy | success | collisions | timeouts | out of map | avg path cost | mean abs yaw change | yaw reversals / km | avg decision time |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
 for p, name, _ in DYN:
     g = dyn[p]["groups"][-1]

@@ -66,7 +66,8 @@ for p, name, _ in DYN:
 out += ["", "Collisions by foresight (`--analyse-collisions`, docs/evaluation.md \"What is physically possible\"): of the",
 "collisions, how many were with an obstacle no beam had returned from before contact (never seen), how many",
 "an omniscient planner taking over at the first sighting still hit (seen too late), and the rest (avoidable);",
-"*unforeseeable* is never seen + seen too late, as a share of all missions.", "",
+"*unforeseeable* is never seen + seen too late, as a share of all missions (groups without collisions are",
+"not listed).", "",
 "| policy | speed | success | collisions | never seen | seen too late | avoidable | unforeseeable | success + unforeseeable |",
 "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
 for p, name, _ in DYN:

@@ -34,6 +34,12 @@ use crate::expert::{Expert, ExpertConfig};
 use crate::mission::{MissionPolicy, MissionSetup, Outcome, run_mission_with_hook};
 use crate::seeds;
 
+mod sharded;
+pub use sharded::{
+    DatasetFingerprint, PARTIAL_FILE, PARTIAL_FORMAT, PartialEpisode, PartialRound,
+    compare_datasets, default_slack, generate_round_shard, load_partial, merge_rounds,
+};
+
 /// Version of the on-disk layout (manifest + shards); bumped on any incompatible change.
 pub const FORMAT_VERSION: u32 = 1;
 /// Name of the manifest file inside a dataset directory.
@@ -100,6 +106,24 @@ pub enum DatasetError {
         field: String,
         /// What is wrong.
         reason: String,
+    },
+    /// Partial rounds do not form one round (`uuv-lab merge`), or two datasets differ.
+    #[error("merging {path}: {reason}")]
+    Merge {
+        /// The shard's folder.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Two datasets differ (`uuv-lab merge --compare-to`).
+    #[error("{a} and {b} differ: {what}")]
+    Differ {
+        /// The first folder.
+        a: String,
+        /// The second folder.
+        b: String,
+        /// The first difference.
+        what: String,
     },
     /// The student model could not be loaded or does not fit the policy input.
     #[error("{path}: model: {reason}")]
@@ -674,29 +698,14 @@ fn run_episode(
     Ok((out, result.outcome))
 }
 
-/// FNV-1a 64 of a byte string.
-fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+use crate::shard::fnv1a64;
+
+fn cerr(field: &str, reason: &str) -> DatasetError {
+    DatasetError::Config { field: field.into(), reason: reason.into() }
 }
 
-/// Generates one round into `dir` (created if needed; an existing dataset gets the round
-/// appended with the next round index) and rewrites the manifest. Round 0 must be
-/// expert-driven; a round > 0 is driven by the student in `cfg.model`, or by the expert when
-/// no model is given.
-pub fn generate_round(
-    dir: &Path,
-    cfg: &RoundConfig,
-    env: &GenerateEnv,
-) -> Result<RoundEntry, DatasetError> {
-    let cerr = |field: &str, reason: &str| DatasetError::Config {
-        field: field.into(),
-        reason: reason.into(),
-    };
+/// Checks the settings of a round.
+fn validate_round(cfg: &RoundConfig) -> Result<(), DatasetError> {
     if cfg.samples == 0 {
         return Err(cerr("samples", "must be at least 1"));
     }
@@ -715,17 +724,13 @@ pub fn generate_round(
     if !(cfg.moving_speed_mps.is_finite() && cfg.moving_speed_mps >= 0.0) {
         return Err(cerr("moving_speed_mps", "must be a finite speed >= 0"));
     }
-    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let mut manifest =
-        if dir.join(MANIFEST_FILE).exists() { Manifest::load(dir)? } else { Manifest::empty() };
-    manifest.generator_version = GENERATOR_VERSION.into();
-    manifest.git_describe = git_describe();
-    let round = manifest.rounds.len() as u32;
-    if round == 0 && cfg.model.is_some() {
-        return Err(cerr("model", "round 0 is expert-driven: generate it without a model first"));
-    }
-    let (model, model_hash) = match &cfg.model {
-        None => (None, None),
+    Ok(())
+}
+
+/// The student of `cfg.model` (checked against the policy input) and its file's FNV-1a 64.
+fn load_student(cfg: &RoundConfig) -> Result<(Option<Model>, Option<String>), DatasetError> {
+    match &cfg.model {
+        None => Ok((None, None)),
         Some(p) => {
             let bytes = std::fs::read(p).map_err(io_err(p))?;
             let m = Model::load(p).map_err(|e| DatasetError::Model {
@@ -736,9 +741,31 @@ pub fn generate_round(
                 path: p.display().to_string(),
                 reason: e.to_string(),
             })?;
-            (Some(m), Some(format!("{:016x}", fnv1a64(&bytes))))
+            Ok((Some(m), Some(format!("{:016x}", fnv1a64(&bytes)))))
         }
-    };
+    }
+}
+
+/// Generates one round into `dir` (created if needed; an existing dataset gets the round
+/// appended with the next round index) and rewrites the manifest. Round 0 must be
+/// expert-driven; a round > 0 is driven by the student in `cfg.model`, or by the expert when
+/// no model is given.
+pub fn generate_round(
+    dir: &Path,
+    cfg: &RoundConfig,
+    env: &GenerateEnv,
+) -> Result<RoundEntry, DatasetError> {
+    validate_round(cfg)?;
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let mut manifest =
+        if dir.join(MANIFEST_FILE).exists() { Manifest::load(dir)? } else { Manifest::empty() };
+    manifest.generator_version = GENERATOR_VERSION.into();
+    manifest.git_describe = git_describe();
+    let round = manifest.rounds.len() as u32;
+    if round == 0 && cfg.model.is_some() {
+        return Err(cerr("model", "round 0 is expert-driven: generate it without a model first"));
+    }
+    let (model, model_hash) = load_student(cfg)?;
     let started = std::time::Instant::now();
     let bar = if env.progress {
         let b = indicatif::ProgressBar::new(cfg.samples as u64);
@@ -765,28 +792,9 @@ pub fn generate_round(
     let produced = AtomicU64::new(0);
     let max_chunk = cfg.chunk_episodes.max(1) as u64;
     let threads = rayon::current_num_threads().max(1) as u64;
-    let mut flush =
-        |pending: &mut Dataset, force: bool, manifest: &mut Manifest| -> Result<(), DatasetError> {
-            while pending.len() >= cfg.shard_samples || (force && !pending.is_empty()) {
-                let take = pending.len().min(cfg.shard_samples);
-                let mut shard = Dataset::default();
-                for i in 0..take {
-                    shard.push_from(pending, i);
-                }
-                let rest_start = take;
-                let mut rest = Dataset::default();
-                for i in rest_start..pending.len() {
-                    rest.push_from(pending, i);
-                }
-                *pending = rest;
-                let file = format!("round{round:02}-shard{shard_index:05}.safetensors");
-                write_shard(&dir.join(&file), &shard, round)?;
-                manifest.shards.push(ShardEntry { file, samples: take, round });
-                manifest.samples += take;
-                shard_index += 1;
-            }
-            Ok(())
-        };
+    let mut flush = |pending: &mut Dataset, force: bool, manifest: &mut Manifest| {
+        flush_pending(dir, pending, force, manifest, round, cfg.shard_samples, &mut shard_index)
+    };
     while written + pending.len() < cfg.samples {
         // Run about as many episodes as the remaining samples need (the average so far; two
         // per thread to start), at least one per thread: few wasted episodes at the end.
@@ -854,6 +862,38 @@ pub fn generate_round(
     manifest.rounds.push(entry.clone());
     manifest.save(dir)?;
     Ok(entry)
+}
+
+/// Writes full shard files of `shard_samples` from the front of `pending` (and, with `force`,
+/// the rest as a last shorter one) into `dir`, named `round{round}-shard{index}` from
+/// `*shard_index` up, and lists them in `manifest`.
+fn flush_pending(
+    dir: &Path,
+    pending: &mut Dataset,
+    force: bool,
+    manifest: &mut Manifest,
+    round: u32,
+    shard_samples: usize,
+    shard_index: &mut usize,
+) -> Result<(), DatasetError> {
+    while pending.len() >= shard_samples || (force && !pending.is_empty()) {
+        let take = pending.len().min(shard_samples);
+        let mut shard = Dataset::default();
+        for i in 0..take {
+            shard.push_from(pending, i);
+        }
+        let mut rest = Dataset::default();
+        for i in take..pending.len() {
+            rest.push_from(pending, i);
+        }
+        *pending = rest;
+        let file = format!("round{round:02}-shard{:05}.safetensors", *shard_index);
+        write_shard(&dir.join(&file), &shard, round)?;
+        manifest.shards.push(ShardEntry { file, samples: take, round });
+        manifest.samples += take;
+        *shard_index += 1;
+    }
+    Ok(())
 }
 
 /// A retraining step between DAgger rounds: given the dataset folder after `round`, returns

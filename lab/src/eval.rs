@@ -27,6 +27,7 @@ use uuv_sonar::world::World;
 
 use crate::figures::{EvalBar, TrackPanel};
 use crate::mission::{MissionPolicy, MissionResult, MissionSetup, Outcome, run_mission};
+use crate::shard::{Shard, first_difference, fnv1a64_json};
 
 /// Commands with a `|yaw_delta|` up to this are ignored when counting reversals: a policy that
 /// dithers by a fraction of a degree around straight ahead is not swinging.
@@ -286,6 +287,98 @@ pub struct EvalReport {
     pub groups: Vec<GroupSummary>,
     /// Every mission's metrics.
     pub missions: Vec<MissionRecord>,
+    /// Set in the partial result of one shard (`uuv-lab eval --shard I/N`): which part, the
+    /// run's fingerprint and the tracks the figures need. Never set in a whole or merged run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardPart>,
+}
+
+/// What a shard's partial `results.json` carries beyond its missions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardPart {
+    /// Which part of the cases this is (case `k` belongs to shard `k % count`).
+    pub shard: Shard,
+    /// What the whole run is; every shard of one run has the same.
+    pub fingerprint: EvalFingerprint,
+    /// The tracks the figures of the whole run may draw from this shard's missions (at most
+    /// [`MAX_FAILURE_PANELS`], in case order), with their maps.
+    pub tracks: Vec<KeptTrack>,
+}
+
+/// A mission's track kept for the figures, with the map it was flown on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeptTrack {
+    /// Index of the mission in the whole run's case order.
+    pub case: usize,
+    /// The map.
+    pub scenario: Scenario,
+    /// `(x north, y east)`, one point per decision plus the final state.
+    pub track: Vec<(f64, f64)>,
+}
+
+/// Everything a mission's result depends on, as hashes where the value is large: shards
+/// merge only when these are equal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalFingerprint {
+    /// [`crate::shard::code_version`] of the binary that ran the shard.
+    pub code_version: String,
+    /// Policy name.
+    pub policy: String,
+    /// FNV-1a 64 of the model file (CNN policy).
+    pub model_fnv1a64: Option<String>,
+    /// CNN convolution kernel family (CNN policy): the families agree to 1e-5, not bit for bit.
+    pub cnn_kernels: Option<String>,
+    /// The run's description (obstacle counts, maps, seed range, moving obstacles).
+    pub source: String,
+    /// Number of missions of the whole run.
+    pub cases: usize,
+    /// FNV-1a 64 of every case (group, map seed, scenario) in order.
+    pub cases_fnv1a64: String,
+    /// FNV-1a 64 of the vehicle model.
+    pub vehicle_fnv1a64: String,
+    /// FNV-1a 64 of the controller configuration.
+    pub control_fnv1a64: String,
+    /// FNV-1a 64 of the sonar configuration.
+    pub sonar_fnv1a64: String,
+    /// FNV-1a 64 of the expert configuration.
+    pub expert_fnv1a64: String,
+    /// Whether every mission's track is drawn (scenario folders) or only the failures'.
+    pub keep_all_tracks: bool,
+}
+
+impl EvalFingerprint {
+    /// The fingerprint of evaluating `cases` with `policy` (`model_bytes`: the CNN's model file)
+    /// on the vehicle, controller and sonar of `base` and the `expert` configuration.
+    pub fn new(
+        policy: &str,
+        model_bytes: Option<&[u8]>,
+        cnn_kernels: Option<String>,
+        source: &str,
+        cases: &[EvalCase],
+        base: &MissionSetup,
+        expert: &crate::expert::ExpertConfig,
+        keep_all_tracks: bool,
+    ) -> Self {
+        let listed: Vec<(&str, Option<u64>, &Scenario)> =
+            cases.iter().map(|c| (c.group.as_str(), c.map_seed, &c.scenario)).collect();
+        EvalFingerprint {
+            code_version: crate::shard::code_version().to_string(),
+            policy: policy.to_string(),
+            model_fnv1a64: model_bytes.map(|b| format!("{:016x}", crate::shard::fnv1a64(b))),
+            cnn_kernels,
+            source: source.to_string(),
+            cases: cases.len(),
+            cases_fnv1a64: fnv1a64_json(&listed),
+            vehicle_fnv1a64: fnv1a64_json(&base.vehicle),
+            control_fnv1a64: fnv1a64_json(&base.control),
+            sonar_fnv1a64: fnv1a64_json(&base.sonar),
+            expert_fnv1a64: fnv1a64_json(expert),
+            keep_all_tracks,
+        }
+    }
 }
 
 fn fmt_opt(v: Option<f64>, decimals: usize) -> String {
@@ -620,6 +713,7 @@ pub fn evaluate(
         wall_s,
         groups: summarize_groups(&missions),
         missions,
+        shard: None,
     };
     (report, runs)
 }
@@ -643,6 +737,31 @@ fn moving(s: &Scenario) -> bool {
 /// Most failure tracks drawn into `failures.png`.
 pub const MAX_FAILURE_PANELS: usize = 12;
 
+/// The tracks [`write_figures`] draws from `runs` (flown on `cases`): the first
+/// [`MAX_FAILURE_PANELS`] kept tracks of failed missions, or of every mission when all kept
+/// theirs (scenario folders), in case order. `case_index(j)` is the whole run's index of
+/// `runs[j]` (the identity for a whole run, [`Shard::global`] for a shard).
+pub fn figure_tracks(
+    runs: &[MissionRun],
+    cases: &[EvalCase],
+    case_index: &dyn Fn(usize) -> usize,
+) -> Vec<KeptTrack> {
+    let all_kept = runs.iter().all(|r| r.track.is_some());
+    runs.iter()
+        .zip(cases)
+        .enumerate()
+        .filter(|(_, (r, _))| {
+            r.track.is_some() && (all_kept || r.record.outcome != EndReason::Reached)
+        })
+        .take(MAX_FAILURE_PANELS)
+        .map(|(j, (r, c))| KeptTrack {
+            case: case_index(j),
+            scenario: c.scenario.clone(),
+            track: r.track.clone().unwrap_or_default(),
+        })
+        .collect()
+}
+
 /// Writes the figures of an evaluation into `dir`: `results.png` (success and path-cost bars
 /// per group, next to the paper's Table 1 where it has the same obstacle count), and
 /// `failures.png` (the tracks of up to [`MAX_FAILURE_PANELS`] failed missions) or, when every
@@ -651,6 +770,19 @@ pub fn write_figures(
     report: &EvalReport,
     runs: &[MissionRun],
     cases: &[EvalCase],
+    dir: &Path,
+) -> Result<Vec<PathBuf>, EvalError> {
+    let all_kept = runs.iter().all(|r| r.track.is_some());
+    write_figures_from_tracks(report, &figure_tracks(runs, cases, &|j| j), all_kept, dir)
+}
+
+/// [`write_figures`] from the selected tracks ([`figure_tracks`]; `tracks[i].case` indexes
+/// `report.missions`): what `uuv-lab merge` draws from the shards' tracks. `all_kept` names
+/// the track figure `tracks.png` instead of `failures.png`.
+pub fn write_figures_from_tracks(
+    report: &EvalReport,
+    tracks: &[KeptTrack],
+    all_kept: bool,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, EvalError> {
     let fig = |path: &Path, e: crate::figures::FigureError| EvalError::Figure {
@@ -677,28 +809,31 @@ pub fn write_figures(
     let png = dir.join("results.png");
     crate::figures::eval_bars_png(&png, &bars, &report.policy).map_err(|e| fig(&png, e))?;
     written.push(png);
-    let all_kept = runs.iter().all(|r| r.track.is_some());
-    let panels: Vec<TrackPanel> = runs
-        .iter()
-        .zip(cases)
-        .filter(|(r, _)| r.track.is_some() && (all_kept || r.record.outcome != EndReason::Reached))
-        .take(MAX_FAILURE_PANELS)
-        .map(|(r, c)| TrackPanel {
-            scenario: c.scenario.clone(),
-            track: r.track.clone().unwrap_or_default(),
-            caption: if moving(&c.scenario) {
+    let mut panels: Vec<TrackPanel> = Vec::with_capacity(tracks.len());
+    for t in tracks.iter().take(MAX_FAILURE_PANELS) {
+        let r = report.missions.get(t.case).ok_or_else(|| {
+            EvalError::Arg(format!(
+                "a kept track names mission {} of a report with {} missions",
+                t.case,
+                report.missions.len()
+            ))
+        })?;
+        panels.push(TrackPanel {
+            scenario: t.scenario.clone(),
+            track: t.track.clone(),
+            caption: if moving(&t.scenario) {
                 format!(
                     "{}: {} (obstacles at t = {:.0} s)",
-                    c.scenario.name,
-                    r.record.outcome.label(),
-                    r.record.duration_s
+                    t.scenario.name,
+                    r.outcome.label(),
+                    r.duration_s
                 )
             } else {
-                format!("{}: {}", c.scenario.name, r.record.outcome.label())
+                format!("{}: {}", t.scenario.name, r.outcome.label())
             },
-            time_s: r.record.duration_s,
-        })
-        .collect();
+            time_s: r.duration_s,
+        });
+    }
     if !panels.is_empty() {
         let name = if all_kept { "tracks.png" } else { "failures.png" };
         let png = dir.join(name);
@@ -706,6 +841,229 @@ pub fn write_figures(
         written.push(png);
     }
     Ok(written)
+}
+
+/// Runs the cases `shard` owns (case `k` with `k % N == I`) and assembles its partial report:
+/// the missions of those cases in order, their group summaries, and a [`ShardPart`] with the
+/// fingerprint and the tracks the whole run's figures may need.
+pub fn evaluate_shard(
+    base: &MissionSetup,
+    cases: &[EvalCase],
+    shard: Shard,
+    policy_for: &(dyn Fn() -> Box<dyn MissionPolicy> + Sync),
+    fingerprint: EvalFingerprint,
+    meta: ReportMeta,
+    progress: &indicatif::ProgressBar,
+) -> EvalReport {
+    let keep_all = fingerprint.keep_all_tracks;
+    let mine: Vec<EvalCase> =
+        cases.iter().enumerate().filter(|(k, _)| shard.owns(*k)).map(|(_, c)| c.clone()).collect();
+    let (mut report, runs) = evaluate(base, &mine, policy_for, keep_all, meta, progress);
+    let tracks = figure_tracks(&runs, &mine, &|j| shard.global(j));
+    report.shard = Some(ShardPart { shard, fingerprint, tracks });
+    report
+}
+
+/// A merged evaluation: the report a single process would have written, and what its figures
+/// draw.
+#[derive(Debug, Clone)]
+pub struct MergedEval {
+    /// The whole run's report (`threads`: the shards' sum; `wall_s`: the slowest shard's).
+    pub report: EvalReport,
+    /// The tracks of the figures ([`write_figures_from_tracks`]).
+    pub tracks: Vec<KeptTrack>,
+    /// Whether every mission's track was kept (`tracks.png`).
+    pub all_kept: bool,
+    /// The shards' wall times in shard order, seconds.
+    pub shard_wall_s: Vec<f64>,
+}
+
+/// Joins the partial reports of one sharded run (each with the folder it was read from, for
+/// the errors) into the report of the whole run: missions back in case order, groups
+/// summarised by [`summarize_groups`] as a single run does. Fails, naming the shard, on a
+/// report that is not a shard, shards of different counts or fingerprints (other seeds,
+/// model, policy, configuration or code version), a duplicated or missing shard, or a shard
+/// holding the wrong number of missions.
+pub fn merge_reports(parts: &[(PathBuf, EvalReport)]) -> Result<MergedEval, EvalError> {
+    let merr = |path: &Path, reason: String| EvalError::Merge { path: path.to_path_buf(), reason };
+    let Some((first_dir, first)) = parts.first() else {
+        return Err(EvalError::Arg("merge: no shard folders given".into()));
+    };
+    let part_of = |dir: &Path, r: &EvalReport| -> Result<ShardPart, EvalError> {
+        r.shard.clone().ok_or_else(|| {
+            merr(dir, "results.json is not a shard's partial result (no `shard` field)".into())
+        })
+    };
+    let p0 = part_of(first_dir, first)?;
+    let count = p0.shard.count;
+    let mut slots: Vec<Option<(&Path, &EvalReport, ShardPart)>> = vec![None; count];
+    for (dir, r) in parts {
+        let p = part_of(dir, r)?;
+        if p.shard.count != count {
+            return Err(merr(
+                dir,
+                format!(
+                    "shard {} is of a run in {} shards, but {} is shard {} of {count}",
+                    p.shard,
+                    p.shard.count,
+                    first_dir.display(),
+                    p0.shard
+                ),
+            ));
+        }
+        if let Some((field, a, b)) = first_difference(&p0.fingerprint, &p.fingerprint) {
+            return Err(merr(
+                dir,
+                format!(
+                    "shard {} is of another run: `{field}` is {b} here but {a} in shard {} ({})",
+                    p.shard,
+                    p0.shard,
+                    first_dir.display()
+                ),
+            ));
+        }
+        let i = p.shard.index;
+        if i >= count {
+            return Err(merr(dir, format!("shard index {i} is not below the count {count}")));
+        }
+        if let Some((other, _, _)) = &slots[i] {
+            return Err(merr(
+                dir,
+                format!("shard {} is given twice: also {}", p.shard, other.display()),
+            ));
+        }
+        let want = p.shard.len_of(p.fingerprint.cases);
+        if r.missions.len() != want {
+            return Err(merr(
+                dir,
+                format!(
+                    "shard {} holds {} missions, but owns {want} of the run's {}",
+                    p.shard,
+                    r.missions.len(),
+                    p.fingerprint.cases
+                ),
+            ));
+        }
+        slots[i] = Some((dir.as_path(), r, p));
+    }
+    let missing: Vec<String> = slots
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.is_none())
+        .map(|(i, _)| format!("{i}/{count}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(merr(
+            first_dir,
+            format!(
+                "shard(s) {} of this run missing from the inputs ({} given)",
+                missing.join(", "),
+                parts.len()
+            ),
+        ));
+    }
+    let slots: Vec<(&Path, &EvalReport, ShardPart)> = slots.into_iter().flatten().collect();
+    let total = p0.fingerprint.cases;
+    let missions: Vec<MissionRecord> =
+        (0..total).map(|k| slots[k % count].1.missions[k / count].clone()).collect();
+    let mut tracks: Vec<KeptTrack> =
+        slots.iter().flat_map(|(_, _, p)| p.tracks.iter().cloned()).collect();
+    tracks.sort_by_key(|t| t.case);
+    let all_kept = p0.fingerprint.keep_all_tracks
+        || missions.iter().all(|m| m.outcome != EndReason::Reached);
+    tracks.retain(|t| all_kept || missions.get(t.case).is_some_and(|m| m.outcome != EndReason::Reached));
+    tracks.truncate(MAX_FAILURE_PANELS);
+    let shard_wall_s: Vec<f64> = slots.iter().map(|(_, r, _)| r.wall_s).collect();
+    let report = EvalReport {
+        policy: first.policy.clone(),
+        model: first.model.clone(),
+        source: first.source.clone(),
+        threads: slots.iter().map(|(_, r, _)| r.threads).sum(),
+        wall_s: shard_wall_s.iter().copied().fold(0.0, f64::max),
+        groups: summarize_groups(&missions),
+        missions,
+        shard: None,
+    };
+    Ok(MergedEval { report, tracks, all_kept, shard_wall_s })
+}
+
+/// `report` with its wall-clock fields zeroed (`wall_s`, `threads`, every decision time):
+/// two runs of the same evaluation are equal after this.
+pub fn without_wall_clock(report: &EvalReport) -> EvalReport {
+    let mut r = report.clone();
+    r.wall_s = 0.0;
+    r.threads = 0;
+    for m in &mut r.missions {
+        m.mean_decision_ns = 0.0;
+        m.max_decision_ns = 0;
+    }
+    for g in &mut r.groups {
+        g.mean_decision_ms = 0.0;
+        g.max_decision_ms = 0.0;
+    }
+    r
+}
+
+fn first_json_difference(
+    path: &str,
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+) -> Option<String> {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for (k, va) in x {
+                let vb = y.get(k).unwrap_or(&Value::Null);
+                if let Some(d) = first_json_difference(&format!("{path}.{k}"), va, vb) {
+                    return Some(d);
+                }
+            }
+            y.keys()
+                .find(|k| !x.contains_key(*k))
+                .map(|k| format!("{path}.{k}: missing in the first"))
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            if x.len() != y.len() {
+                return Some(format!("{path}: {} entries against {}", x.len(), y.len()));
+            }
+            x.iter()
+                .zip(y)
+                .enumerate()
+                .find_map(|(i, (va, vb))| first_json_difference(&format!("{path}[{i}]"), va, vb))
+        }
+        _ => (a != b).then(|| format!("{path}: {a} against {b}")),
+    }
+}
+
+/// Checks that two evaluation folders hold the same result apart from wall-clock fields: the
+/// `results.json` reports after [`without_wall_clock`] (exact, bit for bit in every number),
+/// and `results.png`, `failures.png` and `tracks.png` byte for byte (present in both or in
+/// neither). The error names the first difference.
+pub fn compare_outputs(a: &Path, b: &Path) -> Result<(), EvalError> {
+    let (ra, rb) = (load_report(a)?, load_report(b)?);
+    let json = |r: &EvalReport, dir: &Path| {
+        serde_json::to_value(without_wall_clock(r))
+            .map_err(|source| EvalError::Json { path: dir.join("results.json"), source })
+    };
+    if let Some(d) = first_json_difference("results.json", &json(&ra, a)?, &json(&rb, b)?) {
+        return Err(EvalError::Differ {
+            a: a.to_path_buf(),
+            b: b.to_path_buf(),
+            what: format!("{d} (wall-clock fields ignored)"),
+        });
+    }
+    for name in ["results.png", "failures.png", "tracks.png"] {
+        let read = |dir: &Path| std::fs::read(dir.join(name)).ok();
+        let (fa, fb) = (read(a), read(b));
+        if fa != fb {
+            let what = match (&fa, &fb) {
+                (Some(_), None) | (None, Some(_)) => format!("{name} exists in only one"),
+                _ => format!("{name} differs"),
+            };
+            return Err(EvalError::Differ { a: a.to_path_buf(), b: b.to_path_buf(), what });
+        }
+    }
+    Ok(())
 }
 
 /// Errors of preparing or writing an evaluation.
@@ -745,6 +1103,24 @@ pub enum EvalError {
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// Partial results do not form one run (`uuv-lab merge`).
+    #[error("merging {path}: {reason}")]
+    Merge {
+        /// The shard's folder.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Two evaluations differ (`uuv-lab merge --compare-to`).
+    #[error("{a} and {b} differ: {what}")]
+    Differ {
+        /// The first folder.
+        a: PathBuf,
+        /// The second folder.
+        b: PathBuf,
+        /// The first difference.
+        what: String,
     },
     /// The report could not be serialised.
     #[error("serialising {path}: {source}")]
@@ -896,6 +1272,7 @@ mod tests {
             wall_s: 1.0,
             groups: summarize_groups(&ms),
             missions: ms,
+            shard: None,
         };
         let md = markdown_report(&report);
         assert!(md.contains("| 30 obstacles | 1 | 100.0 % | 0.1000 ms | 1000.0 m |"), "{md}");

@@ -1,9 +1,10 @@
-//! The offline lab: in-process missions, the expert, datasets, training, evaluation, figures
-//! and the inspection commands of `uuv-lab`.
+//! The offline lab: in-process missions, the expert, datasets, training, evaluation, figures,
+//! sharding and merging of partial results, and the inspection commands of `uuv-lab`.
 pub mod dataset;
 pub mod eval;
 pub mod expert;
 pub mod figures;
 pub mod mission;
 pub mod seeds;
+pub mod shard;
 pub mod train;

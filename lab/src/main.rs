@@ -33,6 +33,8 @@ enum Command {
     Train(commands::train::Args),
     /// Evaluate a policy on random maps or a folder of scenarios (the paper's Table 1).
     Eval(commands::eval::Args),
+    /// Join the partial results of a sharded `eval` or `dataset` run (`--shard I/N`).
+    Merge(commands::merge::Args),
     /// Draw the success per group of several evaluations as one figure.
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
@@ -73,6 +75,7 @@ fn main() -> std::process::ExitCode {
         Command::Dataset(a) => commands::dataset::run(a),
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Merge(a) => commands::merge::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
         Command::Kernels(a) => commands::kernels::run(a),

@@ -5,7 +5,10 @@ use std::path::PathBuf;
 use super::common::Setup;
 
 use anyhow::{Context, bail};
-use uuv_lab::dataset::{DEFAULT_SHARD_SAMPLES, GenerateEnv, RoundConfig, generate_round};
+use uuv_lab::dataset::{
+    DEFAULT_SHARD_SAMPLES, GenerateEnv, RoundConfig, generate_round, generate_round_shard,
+};
+use uuv_lab::shard::Shard;
 use uuv_sonar::fls::SonarConfig;
 
 /// Arguments of `uuv-lab dataset`.
@@ -55,6 +58,21 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Generate only part I of N (0-based) of one round: the episodes e with e % N == I,
+    /// whole, into a new folder, for `uuv-lab merge`; `auto` takes the part from a Slurm array
+    /// task (SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT) or a Kubernetes Indexed Job
+    /// (JOB_COMPLETION_INDEX / UUV_SHARD_COUNT).
+    #[arg(long, value_name = "I/N|auto")]
+    pub shard: Option<String>,
+    /// With --shard: the round the shard belongs to (0: expert-driven; R > 0 merges into the
+    /// dataset holding rounds 0..R).
+    #[arg(long, default_value_t = 0, requires = "shard")]
+    pub round: u32,
+    /// With --shard: samples each shard generates beyond ceil(samples / N) so the shards
+    /// together cover the round (default: 5 % plus two time limits of decisions;
+    /// docs/dataset-format.md).
+    #[arg(long, requires = "shard")]
+    pub shard_slack: Option<usize>,
 }
 
 /// Runs the command.
@@ -65,6 +83,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let Setup { vehicle, control, expert } = args.setup.load()?;
     let env =
         GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: !args.quiet };
+    if let Some(spec) = &args.shard {
+        let shard = Shard::parse(spec, &|k| std::env::var(k).ok())?;
+        if args.rounds != 1 {
+            bail!("--shard generates one round: give --rounds 1 (and --round R)");
+        }
+        let cfg = RoundConfig {
+            samples: args.samples,
+            obstacles: args.obstacles,
+            moving: args.moving,
+            moving_speed_mps: args.moving_speed_mps,
+            seed: args.seed,
+            beta: args.beta,
+            model: args.model.clone(),
+            shard_samples: args.shard_samples,
+            expert,
+            ..RoundConfig::default()
+        };
+        let p = generate_round_shard(&args.out, &cfg, &env, args.round, shard, args.shard_slack)
+            .with_context(|| {
+                format!("generating shard {shard} of round {} into {}", args.round, args.out.display())
+            })?;
+        println!(
+            "shard {shard} of round {}: {} samples from {} maps (target {}) in {:.1} s; wrote the \
+             partial round {} (join the shards with `uuv-lab merge`)",
+            args.round,
+            p.samples,
+            p.episodes.len(),
+            p.target_samples,
+            p.wall_s,
+            args.out.display()
+        );
+        return Ok(());
+    }
     let existing = args.out.join(uuv_lab::dataset::MANIFEST_FILE).exists();
     for r in 0..args.rounds {
         let first_of_dataset = !existing && r == 0;

@@ -6,7 +6,9 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, classical_by_name};
+use uuv_inference::engine::process_kernels;
 use uuv_lab::eval::{self, ReportMeta};
+use uuv_lab::shard::Shard;
 
 use super::common::Setup;
 use uuv_lab::expert::Expert;
@@ -22,7 +24,9 @@ use uuv_sonar::fls::SonarConfig;
 /// and the closest approach. Writes `DIR/results.json` (summary + every mission),
 /// `DIR/results.md`, `DIR/results.png` (success and path-cost bars next to the paper's) and
 /// `DIR/failures.png` (tracks of failed missions) or, for `--scenarios`, `DIR/tracks.png`.
-/// Random maps use the evaluation seeds 0..MAPS (never used for learning maps).
+/// Random maps use the evaluation seeds 0..MAPS (never used for learning maps). With
+/// `--shard I/N` only every N-th mission runs and `DIR/results.json` is a partial result;
+/// `uuv-lab merge` joins the N parts into exactly what one process writes.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Obstacle counts of the statistical experiment, comma-separated.
@@ -66,6 +70,12 @@ pub struct Args {
     /// Worker threads running missions (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run only part I of N (0-based) of the missions (mission k belongs to part k % N) and
+    /// write a partial `results.json` for `uuv-lab merge`; `auto` takes the part from a Slurm
+    /// array task (SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT) or a Kubernetes Indexed Job
+    /// (JOB_COMPLETION_INDEX / UUV_SHARD_COUNT).
+    #[arg(long, value_name = "I/N|auto")]
+    pub shard: Option<String>,
 }
 
 type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
@@ -101,7 +111,12 @@ fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let shard = match &args.shard {
+        None => None,
+        Some(spec) => Some(Shard::parse(spec, &|k| std::env::var(k).ok())?),
+    };
     let setup = args.setup.load()?;
+    let expert = setup.expert.clone();
     if args.scenarios.is_none() && (args.obstacles.is_empty() || args.maps == 0) {
         bail!("--obstacles and --maps must name at least one map");
     }
@@ -120,7 +135,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     };
     let make = factory(&args, &setup)?;
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/eval").join(&args.policy));
+    let out = args.out.clone().unwrap_or_else(|| {
+        let d = PathBuf::from("target/eval").join(&args.policy);
+        match shard {
+            Some(s) => d.join(format!("shard-{}-of-{}", s.index, s.count)),
+            None => d,
+        }
+    });
     std::fs::create_dir_all(&out)
         .with_context(|| format!("creating output folder {}", out.display()))?;
     let base = MissionSetup {
@@ -163,6 +184,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     let keep_all = args.scenarios.is_some();
+    if let Some(shard) = shard {
+        let model_bytes = if args.policy == "cnn" {
+            Some(
+                std::fs::read(&args.model)
+                    .with_context(|| format!("reading model {}", args.model.display()))?,
+            )
+        } else {
+            None
+        };
+        let kernels = (args.policy == "cnn")
+            .then(|| process_kernels().map(|k| k.family.to_string()).unwrap_or_default());
+        let fingerprint = eval::EvalFingerprint::new(
+            &args.policy,
+            model_bytes.as_deref(),
+            kernels,
+            &meta.source,
+            &cases,
+            &base,
+            &expert,
+            keep_all,
+        );
+        let report = pool.install(|| {
+            eval::evaluate_shard(&base, &cases, shard, make.as_ref(), fingerprint, meta, &bar)
+        });
+        bar.finish_and_clear();
+        eval::write_report(&report, &out)?;
+        println!(
+            "shard {shard} of policy {} on {}: {} of {} missions in {:.1} s on {} threads; wrote \
+             the partial result {} (join the shards with `uuv-lab merge`)",
+            report.policy,
+            report.source,
+            report.missions.len(),
+            cases.len(),
+            report.wall_s,
+            report.threads,
+            out.join("results.json").display()
+        );
+        return Ok(());
+    }
     let (report, runs) =
         pool.install(|| eval::evaluate(&base, &cases, make.as_ref(), keep_all, meta, &bar));
     bar.finish_and_clear();

@@ -7,6 +7,7 @@ pub mod dynamics;
 pub mod eval;
 pub mod infer;
 pub mod kernels;
+pub mod merge;
 pub mod mission;
 pub mod plot;
 pub mod scenario;

@@ -27,7 +27,7 @@ use uuv_sonar::world::World;
 
 use crate::figures::{EvalBar, TrackPanel};
 use crate::mission::{MissionPolicy, MissionResult, MissionSetup, Outcome, run_mission};
-use crate::shard::{Shard, first_difference, fnv1a64_json};
+use crate::shard::{Shard, describe_differences, fnv1a64_json};
 
 /// Commands with a `|yaw_delta|` up to this are ignored when counting reversals: a policy that
 /// dithers by a fraction of a degree around straight ahead is not swinging.
@@ -911,16 +911,9 @@ pub fn merge_reports(parts: &[(PathBuf, EvalReport)]) -> Result<MergedEval, Eval
                 ),
             ));
         }
-        if let Some((field, a, b)) = first_difference(&p0.fingerprint, &p.fingerprint) {
-            return Err(merr(
-                dir,
-                format!(
-                    "shard {} is of another run: `{field}` is {b} here but {a} in shard {} ({})",
-                    p.shard,
-                    p0.shard,
-                    first_dir.display()
-                ),
-            ));
+        let first_name = format!("shard {} ({})", p0.shard, first_dir.display());
+        if let Some(d) = describe_differences(&p0.fingerprint, &p.fingerprint, &first_name) {
+            return Err(merr(dir, format!("shard {} is of another run: {d}", p.shard)));
         }
         let i = p.shard.index;
         if i >= count {
@@ -969,9 +962,11 @@ pub fn merge_reports(parts: &[(PathBuf, EvalReport)]) -> Result<MergedEval, Eval
     let mut tracks: Vec<KeptTrack> =
         slots.iter().flat_map(|(_, _, p)| p.tracks.iter().cloned()).collect();
     tracks.sort_by_key(|t| t.case);
-    let all_kept = p0.fingerprint.keep_all_tracks
-        || missions.iter().all(|m| m.outcome != EndReason::Reached);
-    tracks.retain(|t| all_kept || missions.get(t.case).is_some_and(|m| m.outcome != EndReason::Reached));
+    let all_kept =
+        p0.fingerprint.keep_all_tracks || missions.iter().all(|m| m.outcome != EndReason::Reached);
+    tracks.retain(|t| {
+        all_kept || missions.get(t.case).is_some_and(|m| m.outcome != EndReason::Reached)
+    });
     tracks.truncate(MAX_FAILURE_PANELS);
     let shard_wall_s: Vec<f64> = slots.iter().map(|(_, r, _)| r.wall_s).collect();
     let report = EvalReport {

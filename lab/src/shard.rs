@@ -11,7 +11,7 @@
 //!
 //! Every partial result carries a fingerprint of its run (code version, policy, model hash,
 //! cases, configurations; [`code_version`], [`fnv1a64_json`]); the merge refuses parts whose
-//! fingerprints differ and names the field ([`first_difference`]).
+//! fingerprints differ and names the fields ([`describe_differences`]).
 
 use std::sync::OnceLock;
 
@@ -91,9 +91,11 @@ impl Shard {
             match env(var) {
                 None => Ok(None),
                 Some(v) if v.trim().is_empty() => Ok(None),
-                Some(v) => v.trim().parse().map(Some).map_err(|_| {
-                    ShardError::Env(format!("{var}=`{v}` is not a whole number"))
-                }),
+                Some(v) => v
+                    .trim()
+                    .parse()
+                    .map(Some)
+                    .map_err(|_| ShardError::Env(format!("{var}=`{v}` is not a whole number"))),
             }
         };
         let (var, index, count_var, count) = if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
@@ -202,27 +204,45 @@ fn word_hash(bytes: &[u8]) -> u64 {
     h
 }
 
-/// The first top-level field in which two fingerprints differ: `(field, a's value, b's
-/// value)` as compact JSON, or `None` when they are equal.
-pub fn first_difference<T: Serialize>(a: &T, b: &T) -> Option<(String, String, String)> {
-    let (va, vb) = (serde_json::to_value(a).ok()?, serde_json::to_value(b).ok()?);
+/// The top-level fields in which two fingerprints differ (alphabetical): `(field, a's value,
+/// b's value)` as compact JSON; empty when they are equal.
+pub fn differences<T: Serialize>(a: &T, b: &T) -> Vec<(String, String, String)> {
+    let (va, vb) = match (serde_json::to_value(a), serde_json::to_value(b)) {
+        (Ok(x), Ok(y)) => (x, y),
+        _ => return vec![("(value)".into(), "unserialisable".into(), "unserialisable".into())],
+    };
+    let null = serde_json::Value::Null;
     match (&va, &vb) {
         (serde_json::Value::Object(ma), serde_json::Value::Object(mb)) => {
-            for (k, x) in ma {
-                let y = mb.get(k).unwrap_or(&serde_json::Value::Null);
-                if x != y {
-                    return Some((k.clone(), x.to_string(), y.to_string()));
-                }
-            }
-            for (k, y) in mb {
-                if !ma.contains_key(k) {
-                    return Some((k.clone(), "null".into(), y.to_string()));
-                }
-            }
-            None
+            let mut keys: Vec<&String> = ma.keys().chain(mb.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter()
+                .filter_map(|k| {
+                    let (x, y) = (ma.get(k).unwrap_or(&null), mb.get(k).unwrap_or(&null));
+                    (x != y).then(|| (k.clone(), x.to_string(), y.to_string()))
+                })
+                .collect()
         }
-        _ => (va != vb).then(|| ("(value)".into(), va.to_string(), vb.to_string())),
+        _ if va != vb => vec![("(value)".into(), va.to_string(), vb.to_string())],
+        _ => Vec::new(),
     }
+}
+
+/// `differences(first, other)` as one sentence: "`field` is B here but A in FIRST; ...", or
+/// `None` when the fingerprints are equal.
+pub fn describe_differences<T: Serialize>(
+    first: &T,
+    other: &T,
+    first_name: &str,
+) -> Option<String> {
+    let d = differences(first, other);
+    (!d.is_empty()).then(|| {
+        d.iter()
+            .map(|(field, a, b)| format!("`{field}` is {b} here but {a} in {first_name}"))
+            .collect::<Vec<_>>()
+            .join("; ")
+    })
 }
 
 #[cfg(test)]
@@ -297,17 +317,25 @@ mod tests {
     }
 
     #[test]
-    fn first_difference_names_the_field() {
+    fn differences_name_every_differing_field() {
         #[derive(Serialize)]
         struct F {
             a: u32,
             b: String,
         }
         let x = F { a: 1, b: "m".into() };
-        assert_eq!(first_difference(&x, &F { a: 1, b: "m".into() }), None);
+        assert!(differences(&x, &F { a: 1, b: "m".into() }).is_empty());
+        assert_eq!(describe_differences(&x, &F { a: 1, b: "m".into() }, "x"), None);
         assert_eq!(
-            first_difference(&x, &F { a: 1, b: "n".into() }),
-            Some(("b".into(), "\"m\"".into(), "\"n\"".into()))
+            differences(&x, &F { a: 2, b: "n".into() }),
+            vec![
+                ("a".into(), "1".into(), "2".into()),
+                ("b".into(), "\"m\"".into(), "\"n\"".into())
+            ]
+        );
+        assert_eq!(
+            describe_differences(&x, &F { a: 1, b: "n".into() }, "shard 0").as_deref(),
+            Some("`b` is \"n\" here but \"m\" in shard 0")
         );
     }
 

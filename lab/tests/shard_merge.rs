@@ -120,10 +120,9 @@ fn eval_shards_merge_into_the_single_run_for_1_3_and_7_shards() {
     assert!(single.join("failures.png").is_file(), "the gap follower should fail somewhere");
     for n in [1, 3, 7] {
         let shards = eval_shards(&base.join(format!("n{n}")), &[], n);
-        let partial: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(shards[0].join("results.json")).unwrap(),
-        )
-        .unwrap();
+        let partial: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(shards[0].join("results.json")).unwrap())
+                .unwrap();
         assert_eq!(partial["shard"]["shard"]["count"], n);
         assert_eq!(partial["missions"].as_array().unwrap().len(), 9_usize.div_ceil(n));
         let merged = base.join(format!("merged{n}"));
@@ -231,8 +230,19 @@ fn missing_duplicated_and_mismatched_eval_shards_are_refused_by_name() {
     assert!(err.contains(s(&other_seeds[1])) && err.contains("`source`"), "{err}");
     let straight = base.join("straight");
     ok(run(&[
-        "eval", "--obstacles", "30,50,80", "--maps", "3", "--policy", "straight", "--threads", "1",
-        "--shard", "2/3", "--out", s(&straight),
+        "eval",
+        "--obstacles",
+        "30,50,80",
+        "--maps",
+        "3",
+        "--policy",
+        "straight",
+        "--threads",
+        "1",
+        "--shard",
+        "2/3",
+        "--out",
+        s(&straight),
     ]));
     let err = fails(merge(&[shards[0].clone(), shards[1].clone(), straight.clone()], &out, None));
     assert!(err.contains(s(&straight)) && err.contains("`policy`"), "{err}");
@@ -306,7 +316,10 @@ fn dataset_shards_merge_into_the_single_run_for_1_3_and_7_shards() {
         assert_eq!(bits(&got.grid), bits(&want.grid), "N = {n}");
         assert_eq!(bits(&got.side), bits(&want.side));
         assert_eq!(bits(&got.label), bits(&want.label));
-        assert_eq!((&got.map_seed, &got.cycle, &got.round), (&want.map_seed, &want.cycle, &want.round));
+        assert_eq!(
+            (&got.map_seed, &got.cycle, &got.round),
+            (&want.map_seed, &want.cycle, &want.round)
+        );
         let mut mm = uuv_lab::dataset::Manifest::load(&merged).unwrap();
         let mut ms = m.clone();
         mm.rounds[0].wall_s = 0.0;

@@ -102,7 +102,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         let p = generate_round_shard(&args.out, &cfg, &env, args.round, shard, args.shard_slack)
             .with_context(|| {
-                format!("generating shard {shard} of round {} into {}", args.round, args.out.display())
+                format!(
+                    "generating shard {shard} of round {} into {}",
+                    args.round,
+                    args.out.display()
+                )
             })?;
         println!(
             "shard {shard} of round {}: {} samples from {} maps (target {}) in {:.1} s; wrote the \

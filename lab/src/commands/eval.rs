@@ -4,9 +4,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
+use uuv_inference::engine::process_kernels;
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, classical_by_name};
-use uuv_inference::engine::process_kernels;
 use uuv_lab::eval::{self, ReportMeta};
 use uuv_lab::shard::Shard;
 

@@ -50,8 +50,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("creating output folder {}", args.out.display()))?;
         eval::write_report(&merged.report, &args.out)?;
-        let figs =
-            eval::write_figures_from_tracks(&merged.report, &merged.tracks, merged.all_kept, &args.out)?;
+        let figs = eval::write_figures_from_tracks(
+            &merged.report,
+            &merged.tracks,
+            merged.all_kept,
+            &args.out,
+        )?;
         println!(
             "merged {} shards: {} missions of policy {} on {}",
             parts.len(),

@@ -25,7 +25,7 @@ use super::{
 };
 use crate::mission::Outcome;
 use crate::seeds;
-use crate::shard::{Shard, code_version, first_difference, fnv1a64_json};
+use crate::shard::{Shard, code_version, describe_differences, fnv1a64_json};
 use rayon::prelude::*;
 
 /// The file of a partial round inside its folder.
@@ -160,7 +160,8 @@ pub fn generate_round_shard(
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let (model, model_hash) = load_student(cfg)?;
     let started = std::time::Instant::now();
-    let target = cfg.samples.div_ceil(shard.count) + slack.unwrap_or(default_slack(cfg, shard.count));
+    let target =
+        cfg.samples.div_ceil(shard.count) + slack.unwrap_or(default_slack(cfg, shard.count));
     let threads = rayon::current_num_threads().max(1);
     let mut scratch = Manifest::empty();
     let mut shard_index = 0usize;
@@ -175,7 +176,9 @@ pub fn generate_round_shard(
                 seeds::learning_seed(cfg.seed, round as u64, e).map(|s| (e, s))
             })
             .collect::<Option<Vec<_>>>()
-            .ok_or_else(|| super::cerr("samples", "needs more episodes than a round's seed block"))?;
+            .ok_or_else(|| {
+                super::cerr("samples", "needs more episodes than a round's seed block")
+            })?;
         j += threads;
         let results: Vec<Result<(Dataset, Outcome), DatasetError>> = chunk
             .par_iter()
@@ -205,7 +208,15 @@ pub fn generate_round_shard(
             )?;
         }
     }
-    flush_pending(dir, &mut pending, true, &mut scratch, round, cfg.shard_samples, &mut shard_index)?;
+    flush_pending(
+        dir,
+        &mut pending,
+        true,
+        &mut scratch,
+        round,
+        cfg.shard_samples,
+        &mut shard_index,
+    )?;
     let part = PartialRound {
         format: PARTIAL_FORMAT.into(),
         format_version: super::FORMAT_VERSION,
@@ -250,19 +261,30 @@ pub fn load_partial(dir: &Path) -> Result<PartialRound, DatasetError> {
     if in_files != part.samples || in_episodes != part.samples {
         return Err(bad(
             "samples",
-            format!("{} but the files hold {in_files} and the episodes {in_episodes}", part.samples),
+            format!(
+                "{} but the files hold {in_files} and the episodes {in_episodes}",
+                part.samples
+            ),
         ));
     }
     for (i, f) in part.files.iter().enumerate() {
         if f.file.contains('/') || f.file.contains('\\') || f.file.starts_with('.') {
-            return Err(bad(&format!("files[{i}].file"), format!("`{}` is not a plain file name", f.file)));
+            return Err(bad(
+                &format!("files[{i}].file"),
+                format!("`{}` is not a plain file name", f.file),
+            ));
         }
     }
     for (j, e) in part.episodes.iter().enumerate() {
         if e.episode != part.shard.global(j) as u64 {
             return Err(bad(
                 &format!("episodes[{j}].episode"),
-                format!("{}, but shard {} runs episode {} there", e.episode, part.shard, part.shard.global(j)),
+                format!(
+                    "{}, but shard {} runs episode {} there",
+                    e.episode,
+                    part.shard,
+                    part.shard.global(j)
+                ),
             ));
         }
     }
@@ -317,7 +339,8 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
     let Some(first_dir) = parts.first() else {
         return Err(super::cerr("inputs", "no shard folders given"));
     };
-    let loaded: Vec<PartialRound> = parts.iter().map(|d| load_partial(d)).collect::<Result<_, _>>()?;
+    let loaded: Vec<PartialRound> =
+        parts.iter().map(|d| load_partial(d)).collect::<Result<_, _>>()?;
     let p0 = &loaded[0];
     let count = p0.shard.count;
     let mut slots: Vec<Option<usize>> = vec![None; count];
@@ -327,18 +350,16 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
                 dir,
                 format!(
                     "shard {} is of a round in {} shards, but {} is shard {} of {count}",
-                    p.shard, p.shard.count, first_dir.display(), p0.shard
+                    p.shard,
+                    p.shard.count,
+                    first_dir.display(),
+                    p0.shard
                 ),
             ));
         }
-        if let Some((field, a, b)) = first_difference(&p0.fingerprint, &p.fingerprint) {
-            return Err(merr(
-                dir,
-                format!(
-                    "shard {} is of another run: `{field}` is {b} here but {a} in shard {} ({})",
-                    p.shard, p0.shard, first_dir.display()
-                ),
-            ));
+        let first_name = format!("shard {} ({})", p0.shard, first_dir.display());
+        if let Some(d) = describe_differences(&p0.fingerprint, &p.fingerprint, &first_name) {
+            return Err(merr(dir, format!("shard {} is of another run: {d}", p.shard)));
         }
         let i = p.shard.index;
         if i >= count {
@@ -357,18 +378,19 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
     if !missing.is_empty() {
         return Err(merr(
             first_dir,
-            format!("shard(s) {} of this round missing from the inputs ({} given)", missing.join(", "), parts.len()),
+            format!(
+                "shard(s) {} of this round missing from the inputs ({} given)",
+                missing.join(", "),
+                parts.len()
+            ),
         ));
     }
     let order: Vec<usize> = slots.into_iter().flatten().collect();
     let fp = &p0.fingerprint;
     let cfg = &fp.config;
     let round = fp.round;
-    let mut manifest = if out.join(MANIFEST_FILE).exists() {
-        Manifest::load(out)?
-    } else {
-        Manifest::empty()
-    };
+    let mut manifest =
+        if out.join(MANIFEST_FILE).exists() { Manifest::load(out)? } else { Manifest::empty() };
     if manifest.rounds.len() as u32 != round {
         return Err(merr(
             first_dir,
@@ -398,8 +420,9 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
     let mut pending = Dataset::default();
     let mut written = 0usize;
     let mut e = 0usize;
-    let first_seed = seeds::learning_seed(cfg.seed, round as u64, 0)
-        .ok_or_else(|| super::cerr("seed", "outside the learning-seed layout (see uuv_lab::seeds)"))?;
+    let first_seed = seeds::learning_seed(cfg.seed, round as u64, 0).ok_or_else(|| {
+        super::cerr("seed", "outside the learning-seed layout (see uuv_lab::seeds)")
+    })?;
     let mut last_seed = first_seed;
     while written + pending.len() < cfg.samples {
         let (s, pos) = (e % count, e / count);
@@ -434,11 +457,27 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
         }
         pending.append(&mut d);
         let before = pending.len();
-        flush_pending(out, &mut pending, false, &mut manifest, round, cfg.shard_samples, &mut shard_index)?;
+        flush_pending(
+            out,
+            &mut pending,
+            false,
+            &mut manifest,
+            round,
+            cfg.shard_samples,
+            &mut shard_index,
+        )?;
         written += before - pending.len();
     }
     let before = pending.len();
-    flush_pending(out, &mut pending, true, &mut manifest, round, cfg.shard_samples, &mut shard_index)?;
+    flush_pending(
+        out,
+        &mut pending,
+        true,
+        &mut manifest,
+        round,
+        cfg.shard_samples,
+        &mut shard_index,
+    )?;
     written += before - pending.len();
     let entry = RoundEntry {
         round,
@@ -475,8 +514,11 @@ pub fn compare_datasets(a: &Path, b: &Path) -> Result<(), DatasetError> {
         m
     };
     let (sa, sb) = (strip(&ma), strip(&mb));
-    if let Some((field, x, y)) = first_difference(&sa, &sb) {
-        return Err(differ(format!("manifest field `{field}`: {x} against {y} (wall_s ignored)")));
+    if let Some(d) = crate::shard::differences(&sa, &sb).first() {
+        return Err(differ(format!(
+            "manifest field `{}`: {} against {} (wall_s ignored)",
+            d.0, d.1, d.2
+        )));
     }
     for s in &ma.shards {
         let da = read_shard(&a.join(&s.file), s.samples)?;

@@ -261,7 +261,7 @@ fn missing_duplicated_and_mismatched_eval_shards_are_refused_by_name() {
     assert!(err.contains(s(&four[1])) && err.contains("in 4 shards"), "{err}");
     let single = base.join("single");
     ok(run(&[&EVAL[..], &["--out", s(&single)]].concat()));
-    let err = fails(merge(&[single.clone()], &out, None));
+    let err = fails(merge(std::slice::from_ref(&single), &out, None));
     assert!(err.contains(s(&single)) && err.contains("not a shard"), "{err}");
     // --compare-to names a difference.
     ok(merge(&shards, &out, None));
@@ -344,7 +344,7 @@ fn missing_duplicated_and_mismatched_dataset_shards_are_refused_by_name() {
     // A round-1 shard set needs the dataset of round 0 as --out.
     let r1 = base.join("r1");
     ok(run(&dataset_args(&r1, &["--shard", "0/1", "--round", "1"])));
-    let err = fails(merge(&[r1.clone()], &base.join("fresh"), None));
+    let err = fails(merge(std::slice::from_ref(&r1), &base.join("fresh"), None));
     assert!(err.contains("round 1") && err.contains("rounds 0..1"), "{err}");
     ok(merge(&shards, &out, None));
     let stdout = ok(merge(&[r1], &out, None));

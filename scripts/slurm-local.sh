@@ -40,7 +40,7 @@ if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! comm
 fi
 installed=$(date +%s)
 
-# 2. The binary.
+# 2. The binary (CI passes the one its tests just built).
 if [ -z "${UUV_LAB:-}" ]; then
     cargo build -q -p uuv-lab
     UUV_LAB="$repo/target/debug/uuv-lab"
@@ -61,7 +61,7 @@ cleanup() {
         kill -9 "$pid" 2>/dev/null || true
     done
     if [ "$rc" != 0 ] && [ -d "$tmp/log" ]; then
-        for f in "$tmp"/log/*.log; do echo "--- $f (last lines)"; tail -n 20 "$f"; done >&2
+        for f in "$tmp"/log/*; do echo "--- $f (last lines)"; tail -n 20 "$f"; done >&2
     fi
     if [ "${KEEP:-0}" = 1 ]; then say "kept $tmp"; else rm -rf "$tmp"; fi
     exit "$rc"
@@ -82,7 +82,7 @@ chmod 400 "$tmp/munge/munge.key"
 munge_socket="$tmp/munge/munge.socket"
 munged --foreground --force --key-file="$tmp/munge/munge.key" --socket="$munge_socket" \
     --pid-file="$tmp/munge/munged.pid" --log-file="$tmp/log/munged.log" \
-    --seed-file="$tmp/munge/munged.seed" &
+    --seed-file="$tmp/munge/munged.seed" >>"$tmp/log/munged.out" 2>&1 &
 pids+=($!)
 for _ in $(seq 50); do [ -S "$munge_socket" ] && break; sleep 0.1; done
 [ -S "$munge_socket" ] || { say "munged did not start" >&2; exit 1; }
@@ -122,9 +122,9 @@ NodeName=$host CPUs=$cpus State=UNKNOWN
 PartitionName=local Nodes=$host Default=YES MaxTime=INFINITE State=UP
 CONF
 export SLURM_CONF="$conf"
-slurmctld -D -f "$conf" &
+slurmctld -D -f "$conf" >>"$tmp/log/slurmctld.out" 2>&1 &
 pids+=($!)
-slurmd -D -f "$conf" -N "$host" &
+slurmd -D -f "$conf" -N "$host" >>"$tmp/log/slurmd.out" 2>&1 &
 pids+=($!)
 for _ in $(seq 100); do
     if sinfo -h -N -o '%T' 2>/dev/null | grep -qE '^(idle|mixed|allocated)'; then break; fi

@@ -9,6 +9,9 @@
 #
 #   scripts/slurm-local.sh            # 3 shards of 3 obstacle counts x 4 maps, policy gap
 #   SHARDS=4 EVAL_ARGS="--obstacles 30 --maps 20 --policy straight" scripts/slurm-local.sh
+#   MODE=pipeline scripts/slurm-local.sh   # deploy/slurm/pipeline.sh at a tiny scale instead:
+#                                          # dataset array -> merge -> train -> eval array ->
+#                                          # merge -> report, as six dependent jobs
 #
 # UUV_LAB names the uuv-lab binary (default: builds the debug one, as CI's tests do);
 # TIMEOUT_S bounds the wait for the job (default 300); KEEP=1 keeps the temporary folder.
@@ -133,8 +136,46 @@ done
 sinfo -h -N -o '%T' | grep -qE '^(idle|mixed|allocated)' || { say "the node did not come up: $(sinfo -N 2>&1)" >&2; exit 1; }
 say "cluster up on $host ($cpus CPUs) in $(($(date +%s) - installed)) s"
 
-# 4. The sharded evaluation as an array job, and the single-process run meanwhile.
+# Waits until none of the given jobs is queued or running, then checks every task completed.
+wait_jobs() {
+    local deadline=$(($(date +%s) + TIMEOUT_S)) ids
+    ids=$(IFS=,; echo "$*")
+    while [ -n "$(squeue -h -j "$ids" -o '%i' 2>/dev/null)" ]; do
+        if [ "$(date +%s)" -gt "$deadline" ]; then
+            say "jobs $ids still queued or running after ${TIMEOUT_S} s" >&2
+            squeue -j "$ids" >&2 || true
+            scancel $(echo "$ids" | tr , ' ') || true
+            return 1
+        fi
+        sleep 2
+    done
+    local states
+    states=$(for j in "$@"; do scontrol -o show job "$j" | grep -o 'JobState=[A-Z_]*'; done)
+    say "jobs $ids finished: $(echo "$states" | sort | uniq -c | tr -s ' \n' ' ')"
+    if echo "$states" | grep -qvx 'JobState=COMPLETED'; then
+        say "a task did not complete; job logs:" >&2
+        tail -n 20 "$tmp"/log/*.out "$work"/logs/* >&2 2>/dev/null || true
+        return 1
+    fi
+}
 work="$tmp/work"
+
+if [ "${MODE:-eval}" = pipeline ]; then
+    # 4'. The training pipeline of deploy/slurm/pipeline.sh at a tiny scale.
+    ids=$(UUV_LAB="$UUV_LAB" UUV_WORK="$work" UUV_REPO="$repo" UUV_SHARDS="$SHARDS" \
+        UUV_SAMPLES="${PIPE_SAMPLES:-3000}" UUV_DATASET_ARGS="--shard-samples 1000" \
+        UUV_TRAIN_ARGS="--iterations 40 --batch 64" \
+        UUV_EVAL_ARGS="--obstacles 30 --maps 3 --policy cnn" deploy/slurm/pipeline.sh)
+    say "pipeline submitted: $ids"
+    # shellcheck disable=SC2046 # the job ids of the pipeline's summary line
+    wait_jobs $(echo "$ids" | grep -oE '[0-9]+' | sort -un)
+    [ -s "$work/REPORT.md" ] || { say "no report in $work/REPORT.md" >&2; exit 1; }
+    head -n 8 "$work/REPORT.md"
+    say "pipeline done; total $(($(date +%s) - started)) s (install $((installed - started)) s)"
+    exit 0
+fi
+
+# 4. The sharded evaluation as an array job, and the single-process run meanwhile.
 job=$(UUV_LAB="$UUV_LAB" UUV_WORK="$work" UUV_EVAL_ARGS="$EVAL_ARGS" UUV_REPO="$repo" \
     sbatch --parsable --array="0-$((SHARDS - 1))" --output="$tmp/log/eval-%A_%a.out" \
     --chdir="$repo" deploy/slurm/eval-array.sbatch)
@@ -142,23 +183,7 @@ job=${job%%;*}
 say "submitted array job $job ($SHARDS shards: $EVAL_ARGS)"
 # shellcheck disable=SC2086 # EVAL_ARGS is a list of arguments
 "$UUV_LAB" eval $EVAL_ARGS --out "$work/single" >/dev/null
-deadline=$(($(date +%s) + TIMEOUT_S))
-while [ -n "$(squeue -h -j "$job" -o '%i' 2>/dev/null)" ]; do
-    if [ "$(date +%s)" -gt "$deadline" ]; then
-        say "job $job still queued or running after ${TIMEOUT_S} s" >&2
-        squeue -j "$job" >&2 || true
-        scancel "$job" || true
-        exit 1
-    fi
-    sleep 2
-done
-states=$(scontrol -o show job "$job" | grep -o 'JobState=[A-Z_]*' | sort | uniq -c)
-say "job $job finished: $(echo $states)"
-if ! scontrol -o show job "$job" | grep -o 'JobState=[A-Z_]*' | grep -qvx 'JobState=COMPLETED'; then :; else
-    say "a task of job $job did not complete" >&2
-    cat "$tmp"/log/eval-*.out >&2 || true
-    exit 1
-fi
+wait_jobs "$job"
 
 # 5. Merge and compare with the single run.
 "$UUV_LAB" merge --inputs "$work"/eval-shards/shard-* --out "$work/merged" --compare-to "$work/single"

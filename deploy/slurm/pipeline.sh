@@ -23,7 +23,7 @@ shards=${UUV_SHARDS:-8}
 export UUV_LAB=${UUV_LAB:-uuv-lab} UUV_WORK UUV_REPO=${UUV_REPO:-$(pwd)}
 mkdir -p "$UUV_WORK/logs"
 # shellcheck disable=SC2086 # SBATCH_ARGS is a list of options
-sb() { sbatch --parsable --chdir="$UUV_REPO" --output="$UUV_WORK/logs/%x-%A_%a.out" ${SBATCH_ARGS:-} "$@"; }
+sb() { sbatch --parsable --chdir="$UUV_REPO" --output="$UUV_WORK/logs/%x-%j.out" ${SBATCH_ARGS:-} "$@"; }
 data=$(UUV_ROUND=0 sb --array="0-$((shards - 1))" "$here/dataset-array.sbatch")
 merge_data=$(UUV_MERGE_IN="$UUV_WORK/dataset-shards/round0/shard-*" UUV_MERGE_OUT="$UUV_WORK/dataset" \
     sb --dependency="afterok:${data%%;*}" "$here/merge.sbatch")

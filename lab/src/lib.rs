@@ -7,4 +7,5 @@ pub mod figures;
 pub mod mission;
 pub mod seeds;
 pub mod shard;
+pub mod sweep;
 pub mod train;

@@ -35,6 +35,8 @@ enum Command {
     Eval(commands::eval::Args),
     /// Join the partial results of a sharded `eval` or `dataset` run (`--shard I/N`).
     Merge(commands::merge::Args),
+    /// Expand a grid of evaluations into array tasks, run them, gather one table and figure.
+    Sweep(commands::sweep::Args),
     /// Draw the success per group of several evaluations as one figure.
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
@@ -76,6 +78,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(a) => commands::train::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::Merge(a) => commands::merge::run(a),
+        Command::Sweep(a) => commands::sweep::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
         Command::Kernels(a) => commands::kernels::run(a),

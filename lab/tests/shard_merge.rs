@@ -356,3 +356,62 @@ fn missing_duplicated_and_mismatched_dataset_shards_are_refused_by_name() {
     let err = fails(run(&dataset_args(&base.join("y"), &["--shard", "0/3", "--rounds", "2"])));
     assert!(err.contains("--rounds 1"), "{err}");
 }
+
+#[test]
+fn a_sweep_runs_its_points_as_tasks_and_gathers_one_table_and_figure() {
+    let base = dir("sweep");
+    let file = base.join("s.toml");
+    std::fs::create_dir_all(&base).unwrap();
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"t\"\nout = \"{}\"\n[eval]\nobstacles = [30, 80]\nmaps = 2\nthreads = 1\n\
+             [grid]\npolicy = [\"gap\", \"straight\"]\nfirst_map = [0, 2]\n",
+            base.join("out").display()
+        ),
+    )
+    .unwrap();
+    let list = ok(run(&["sweep", "--config", s(&file), "--list"]));
+    assert!(list.contains("4 points") && list.contains("policy=straight first_map=2"), "{list}");
+    // Task 3 through the Kubernetes variables, the rest by index, as array tasks would.
+    ok(run_env(
+        &["sweep", "--config", s(&file), "--task", "auto"],
+        &[("JOB_COMPLETION_INDEX", "3"), ("UUV_SHARD_COUNT", "4")],
+    ));
+    let err = fails(run(&["sweep", "--config", s(&file), "--gather"]));
+    assert!(err.contains("point 0") && err.contains("no result"), "{err}");
+    for i in ["0", "1", "2"] {
+        ok(run(&["sweep", "--config", s(&file), "--task", i]));
+    }
+    let stdout = ok(run(&["sweep", "--config", s(&file), "--gather"]));
+    assert!(stdout.contains("| 3: policy=straight first_map=2 |"), "{stdout}");
+    let md = std::fs::read_to_string(base.join("out/sweep.md")).unwrap();
+    assert_eq!(md.matches("\n| ").count(), 5, "header + 4 points: {md}");
+    assert!(base.join("out/sweep.png").is_file());
+    // Point 3 is the evaluation `eval --policy straight --first-map 2` would write.
+    let single = base.join("single");
+    ok(run(&[
+        "eval",
+        "--obstacles",
+        "30,80",
+        "--maps",
+        "2",
+        "--first-map",
+        "2",
+        "--policy",
+        "straight",
+        "--out",
+        s(&single),
+    ]));
+    assert_eq!(
+        eval_json_without_wall_clock(&base.join("out/point-3")),
+        eval_json_without_wall_clock(&single)
+    );
+    let err = fails(run(&["sweep", "--config", s(&file), "--task", "4"]));
+    assert!(err.contains("outside the grid of 4 points"), "{err}");
+    let err = fails(run_env(
+        &["sweep", "--config", s(&file), "--task", "auto"],
+        &[("SLURM_ARRAY_TASK_ID", "0"), ("SLURM_ARRAY_TASK_COUNT", "3")],
+    ));
+    assert!(err.contains("3 tasks") && err.contains("4 points"), "{err}");
+}

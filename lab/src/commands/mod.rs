@@ -12,4 +12,5 @@ pub mod mission;
 pub mod plot;
 pub mod scenario;
 pub mod sonar;
+pub mod sweep;
 pub mod train;

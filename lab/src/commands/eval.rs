@@ -176,7 +176,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .num_threads(args.threads.unwrap_or(0))
         .build()
         .context("starting the mission thread pool")?;
-    let bar = indicatif::ProgressBar::new(cases.len() as u64).with_style(
+    let to_run = shard.map_or(cases.len(), |s| s.len_of(cases.len()));
+    let bar = indicatif::ProgressBar::new(to_run as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} missions ({eta} left)",
         )

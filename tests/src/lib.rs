@@ -35,28 +35,20 @@ pub fn bin_dir() -> PathBuf {
 
 static BUILD: Once = Once::new();
 
-/// Builds the supervisor and the five services (same profile as the tests) once per test
-/// binary, so plain `cargo test --workspace` works on a fresh clone.
+/// Builds the supervisor, the five services and `uuv-lab` (every binary of the workspace, same
+/// profile as the tests) once per test binary, so plain `cargo test --workspace` works on a fresh clone.
 pub fn ensure_binaries() {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let profile_dir = bin_dir();
         let release = profile_dir.file_name().is_some_and(|n| n == "release");
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(workspace_root()).arg("build").arg("--bins");
+        // Every binary of the workspace, with the workspace's feature set: after
+        // `cargo test --workspace` this only links (a `-p` list would resolve features
+        // differently and rebuild shared crates).
+        cmd.current_dir(workspace_root()).args(["build", "--workspace", "--bins"]);
         if release {
             cmd.arg("--release");
-        }
-        for p in [
-            "uuv-supervisor",
-            "uuv-sonar",
-            "uuv-dynamics",
-            "uuv-tracker",
-            "uuv-inference",
-            "uuv-control",
-            "uuv-lab",
-        ] {
-            cmd.arg("-p").arg(p);
         }
         let status = cmd.status().expect("running cargo build for the service binaries");
         assert!(status.success(), "cargo build of the service binaries failed: {status}");

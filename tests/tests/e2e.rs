@@ -9,6 +9,8 @@
 
 use std::time::Duration;
 
+use shared_types::ipc::CHILD_ROLES;
+
 use uuv_e2e::{
     Supervisor, assert_same_trace, collect_logs, fixture, in_process_mission, outcome_name,
     random_model, run_files, wait_until_gone,
@@ -181,7 +183,7 @@ fn sigterm_stops_everything_and_leaves_no_files() {
     sup.wait_for_line("clock starts", Duration::from_secs(60));
     sup.wait_for_cycle(10, Duration::from_secs(60));
     let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
-    assert_eq!(pids.len(), 4);
+    assert_eq!(pids.len(), CHILD_ROLES.len());
     sup.signal(libc::SIGTERM);
     let done = sup.finish(Duration::from_secs(30));
     assert_eq!(done.status.code(), Some(2), "{}", done.stdout);
@@ -203,15 +205,15 @@ fn killed_supervisor_children_go_safe_and_exit() {
     let (prefix, root) = sup.ipc_files();
     sup.wait_for_line("clock starts", Duration::from_secs(60));
     let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
-    assert_eq!(pids.len(), 4);
+    assert_eq!(pids.len(), CHILD_ROLES.len());
     sup.signal(libc::SIGKILL);
     let done = sup.finish(Duration::from_secs(10));
     assert!(!done.status.success());
     wait_until_gone(&pids, Duration::from_secs(20), &collect_logs(dir.path()));
     let logs = collect_logs(dir.path());
     assert!(logs.contains("supervisor lost"), "{logs}");
-    // The controller's safe state is zero thrust; all four went safe before exiting.
-    assert_eq!(logs.matches("supervisor lost").count(), 4, "{logs}");
+    // The controller's safe state is zero thrust; every child went safe before exiting.
+    assert_eq!(logs.matches("supervisor lost").count(), CHILD_ROLES.len(), "{logs}");
     // The children removed the dead supervisor's shared memory and their own; only
     // iceoryx2's 16-byte global management file stays (nobody is left to know it is unused).
     let left: Vec<_> =

@@ -28,7 +28,7 @@ use uuv_sonar::world::World;
 use crate::figures::{EvalBar, TrackPanel};
 use crate::foresight::{CollisionAnalysis, ForesightCounts, analyse_collision};
 use crate::mission::{MissionPolicy, MissionResult, MissionSetup, Outcome, run_mission};
-use crate::shard::{Shard, describe_differences, fnv1a64_json};
+use crate::shard::{Shard, fnv1a64_json, shard_order};
 
 /// Commands with a `|yaw_delta|` up to this are ignored when counting reversals: a policy that
 /// dithers by a fraction of a degree around straight ahead is not swinging.
@@ -979,35 +979,15 @@ pub fn merge_reports(parts: &[(PathBuf, EvalReport)]) -> Result<MergedEval, Eval
     };
     let p0 = part_of(first_dir, first)?;
     let count = p0.shard.count;
-    let mut slots: Vec<Option<(&Path, &EvalReport, ShardPart)>> = vec![None; count];
-    for (dir, r) in parts {
-        let p = part_of(dir, r)?;
-        if p.shard.count != count {
-            return Err(merr(
-                dir,
-                format!(
-                    "shard {} is of a run in {} shards, but {} is shard {} of {count}",
-                    p.shard,
-                    p.shard.count,
-                    first_dir.display(),
-                    p0.shard
-                ),
-            ));
-        }
-        let first_name = format!("shard {} ({})", p0.shard, first_dir.display());
-        if let Some(d) = describe_differences(&p0.fingerprint, &p.fingerprint, &first_name) {
-            return Err(merr(dir, format!("shard {} is of another run: {d}", p.shard)));
-        }
-        let i = p.shard.index;
-        if i >= count {
-            return Err(merr(dir, format!("shard index {i} is not below the count {count}")));
-        }
-        if let Some((other, _, _)) = &slots[i] {
-            return Err(merr(
-                dir,
-                format!("shard {} is given twice: also {}", p.shard, other.display()),
-            ));
-        }
+    let shard_parts: Vec<ShardPart> =
+        parts.iter().map(|(dir, r)| part_of(dir, r)).collect::<Result<_, _>>()?;
+    let listed: Vec<(&Path, Shard, &EvalFingerprint)> = parts
+        .iter()
+        .zip(&shard_parts)
+        .map(|((dir, _), p)| (dir.as_path(), p.shard, &p.fingerprint))
+        .collect();
+    let order = shard_order(&listed, "run").map_err(|(dir, reason)| merr(dir, reason))?;
+    for ((dir, r), p) in parts.iter().zip(&shard_parts) {
         let want = p.shard.len_of(p.fingerprint.cases);
         if r.missions.len() != want {
             return Err(merr(
@@ -1020,25 +1000,11 @@ pub fn merge_reports(parts: &[(PathBuf, EvalReport)]) -> Result<MergedEval, Eval
                 ),
             ));
         }
-        slots[i] = Some((dir.as_path(), r, p));
     }
-    let missing: Vec<String> = slots
-        .iter()
-        .enumerate()
-        .filter(|(_, s)| s.is_none())
-        .map(|(i, _)| format!("{i}/{count}"))
+    let slots: Vec<(&Path, &EvalReport, ShardPart)> = order
+        .into_iter()
+        .map(|k| (parts[k].0.as_path(), &parts[k].1, shard_parts[k].clone()))
         .collect();
-    if !missing.is_empty() {
-        return Err(merr(
-            first_dir,
-            format!(
-                "shard(s) {} of this run missing from the inputs ({} given)",
-                missing.join(", "),
-                parts.len()
-            ),
-        ));
-    }
-    let slots: Vec<(&Path, &EvalReport, ShardPart)> = slots.into_iter().flatten().collect();
     let total = p0.fingerprint.cases;
     let missions: Vec<MissionRecord> =
         (0..total).map(|k| slots[k % count].1.missions[k / count].clone()).collect();

@@ -13,6 +13,7 @@
 //! cases, configurations; [`code_version`], [`fnv1a64_json`]); the merge refuses parts whose
 //! fingerprints differ and names the fields ([`describe_differences`]).
 
+use std::path::Path;
 use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
@@ -243,6 +244,61 @@ pub fn describe_differences<T: Serialize>(
             .collect::<Vec<_>>()
             .join("; ")
     })
+}
+
+/// Puts the parts of one sharded `what` ("run", "round") in shard order: `parts[k]` is
+/// (the folder it was read from, its shard, its fingerprint). Every part must have the first
+/// one's count and fingerprint, each index must appear once, none may be missing. Returns the
+/// part indices in shard order, or the folder at fault and the reason.
+pub fn shard_order<'a, F: Serialize>(
+    parts: &[(&'a Path, Shard, &F)],
+    what: &str,
+) -> Result<Vec<usize>, (&'a Path, String)> {
+    let Some(&(first_dir, s0, f0)) = parts.first() else {
+        return Ok(Vec::new());
+    };
+    let count = s0.count;
+    let first_name = format!("shard {s0} ({})", first_dir.display());
+    let mut slots: Vec<Option<usize>> = vec![None; count];
+    for (k, &(dir, s, f)) in parts.iter().enumerate() {
+        if s.count != count {
+            return Err((
+                dir,
+                format!(
+                    "shard {s} is of a {what} in {} shards, but {} is shard {s0} of {count}",
+                    s.count,
+                    first_dir.display()
+                ),
+            ));
+        }
+        if let Some(d) = describe_differences(f0, f, &first_name) {
+            return Err((dir, format!("shard {s} is of another run: {d}")));
+        }
+        let i = s.index;
+        if i >= count {
+            return Err((dir, format!("shard index {i} is not below the count {count}")));
+        }
+        if let Some(other) = slots[i] {
+            return Err((
+                dir,
+                format!("shard {s} is given twice: also {}", parts[other].0.display()),
+            ));
+        }
+        slots[i] = Some(k);
+    }
+    let missing: Vec<String> =
+        (0..count).filter(|&i| slots[i].is_none()).map(|i| format!("{i}/{count}")).collect();
+    if !missing.is_empty() {
+        return Err((
+            first_dir,
+            format!(
+                "shard(s) {} of this {what} missing from the inputs ({} given)",
+                missing.join(", "),
+                parts.len()
+            ),
+        ));
+    }
+    Ok(slots.into_iter().flatten().collect())
 }
 
 #[cfg(test)]

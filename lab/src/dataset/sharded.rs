@@ -25,7 +25,7 @@ use super::{
 };
 use crate::mission::Outcome;
 use crate::seeds;
-use crate::shard::{Shard, code_version, describe_differences, fnv1a64_json};
+use crate::shard::{Shard, code_version, fnv1a64_json, shard_order};
 use rayon::prelude::*;
 
 /// The file of a partial round inside its folder.
@@ -342,50 +342,10 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
     let loaded: Vec<PartialRound> =
         parts.iter().map(|d| load_partial(d)).collect::<Result<_, _>>()?;
     let p0 = &loaded[0];
+    let listed: Vec<(&Path, Shard, &DatasetFingerprint)> =
+        parts.iter().zip(&loaded).map(|(d, p)| (d.as_path(), p.shard, &p.fingerprint)).collect();
+    let order = shard_order(&listed, "round").map_err(|(dir, reason)| merr(dir, reason))?;
     let count = p0.shard.count;
-    let mut slots: Vec<Option<usize>> = vec![None; count];
-    for (k, (dir, p)) in parts.iter().zip(&loaded).enumerate() {
-        if p.shard.count != count {
-            return Err(merr(
-                dir,
-                format!(
-                    "shard {} is of a round in {} shards, but {} is shard {} of {count}",
-                    p.shard,
-                    p.shard.count,
-                    first_dir.display(),
-                    p0.shard
-                ),
-            ));
-        }
-        let first_name = format!("shard {} ({})", p0.shard, first_dir.display());
-        if let Some(d) = describe_differences(&p0.fingerprint, &p.fingerprint, &first_name) {
-            return Err(merr(dir, format!("shard {} is of another run: {d}", p.shard)));
-        }
-        let i = p.shard.index;
-        if i >= count {
-            return Err(merr(dir, format!("shard index {i} is not below the count {count}")));
-        }
-        if let Some(other) = slots[i] {
-            return Err(merr(
-                dir,
-                format!("shard {} is given twice: also {}", p.shard, parts[other].display()),
-            ));
-        }
-        slots[i] = Some(k);
-    }
-    let missing: Vec<String> =
-        (0..count).filter(|&i| slots[i].is_none()).map(|i| format!("{i}/{count}")).collect();
-    if !missing.is_empty() {
-        return Err(merr(
-            first_dir,
-            format!(
-                "shard(s) {} of this round missing from the inputs ({} given)",
-                missing.join(", "),
-                parts.len()
-            ),
-        ));
-    }
-    let order: Vec<usize> = slots.into_iter().flatten().collect();
     let fp = &p0.fingerprint;
     let cfg = &fp.config;
     let round = fp.round;

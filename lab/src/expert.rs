@@ -90,8 +90,10 @@ pub enum Perception {
     /// A function of the sonar history only (a teacher a sonar-fed student can follow): an
     /// obstacle is known once a beam returned from it, with the shape it has; its velocity
     /// is the estimate of the obstacle tracker (`uuv_tracker`, default configuration) fed
-    /// with the same scans, of the confirmed track nearest to it when it was last seen
-    /// (zero until a track is confirmed); it stays in the plan `memory_decisions` after it
+    /// with the same scans, of the track nearest to it when it was last seen, tentative
+    /// tracks included (zero while it has none; on the validation maps an early, noisy
+    /// velocity beat waiting for confirmation: docs/evaluation.md); it stays in the plan
+    /// `memory_decisions` after it
     /// was last seen, at the position it was last seen at moved on by that velocity. The
     /// sensing-rule fields are not used.
     Tracked,
@@ -217,7 +219,7 @@ struct Perceived {
     last: Vec<(u64, Point, f64, Point)>,
 }
 
-/// A confirmed track this close to an obstacle's boundary (or inside it) is that obstacle's,
+/// A track this close to an obstacle's boundary (or inside it) is that obstacle's,
 /// metres.
 const TRACK_ASSOCIATION_M: f64 = 8.0;
 
@@ -429,7 +431,10 @@ impl Expert {
                 let estimate = per
                     .tracker
                     .tracks()
-                    .confirmed()
+                    .tracks()
+                    .iter()
+                    // A track's first hit has no velocity yet.
+                    .filter(|t| t.hits >= 2)
                     .map(|t| {
                         let q = t.position();
                         let d = geometry::boundary_distance(q, v);
@@ -439,8 +444,8 @@ impl Expert {
                     .filter(|(d, _)| *d <= TRACK_ASSOCIATION_M)
                     .min_by(|a, b| a.0.total_cmp(&b.0))
                     .map(|(_, v)| v);
-                // Without a confirmed track now (deleted and restarting, or held by a
-                // truncated cluster), the estimate of its last sighting still stands.
+                // Without a track now (deleted and restarting), the estimate of its last
+                // sighting still stands.
                 let (before, _, _, previous) = per.last[i];
                 let recent = before != u64::MAX
                     && obs.cycle.saturating_sub(before) < self.cfg.memory_decisions.max(1);

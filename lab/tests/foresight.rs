@@ -121,7 +121,12 @@ fn the_tracked_expert_plans_with_estimated_velocities_of_what_the_sonar_showed()
          velocity = [0.0, -4.0]\n\
          [[obstacles]]\nshape = \"rectangle\"\ncenter = [40.0, 300.0]\nsize = [20.0, 20.0]\n",
     );
-    let cfg = ExpertConfig { perception: Perception::Tracked, ..ExpertConfig::default() };
+    // The shipped tracked teacher (its planner remembers an obstacle 60 decisions: with the
+    // default 10 it forgets the block while it passes beside the vehicle, out of the swath).
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/expert/tracked.toml");
+    let cfg = ExpertConfig::load(&path).expect("config/expert/tracked.toml");
+    assert_eq!(cfg.perception, Perception::Tracked);
     let mut expert = Expert::new(cfg, &s.vehicle, &s.control);
     let mut best_error = f64::INFINITY;
     let mut planned_max = 0;
@@ -143,7 +148,7 @@ fn the_tracked_expert_plans_with_estimated_velocities_of_what_the_sonar_showed()
     assert!(cycles_planned >= 5, "the crossing block was planned around ({cycles_planned})");
     assert_eq!(planned_max, 1, "the block behind the start was never returned by a beam");
     assert!(best_error < 0.5, "tracker velocity within 0.5 m/s of the truth: {best_error}");
-    assert_eq!(first_velocity, Some([0.0, 0.0]), "no velocity before a track is confirmed");
+    assert_eq!(first_velocity, Some([0.0, 0.0]), "no velocity before a track has two hits");
     assert_ne!(r.outcome, Outcome::Collision);
 }
 

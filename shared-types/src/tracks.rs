@@ -51,7 +51,9 @@ pub struct TrackEstimate {
     pub id: u32,
     /// [`TrackStatus`] as its `u32` code.
     pub status: u32,
-    /// North position of the visible-surface centroid, metres.
+    /// North position of the track's point on the body, metres: the visible-surface centroid
+    /// of its last whole view, or the visible end it follows while the body is cut by the
+    /// swath edge, an occluder or the range limit (`docs/tracker.md`, section 4).
     pub x_m: f64,
     /// East position, metres.
     pub y_m: f64,

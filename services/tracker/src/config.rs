@@ -99,6 +99,24 @@ pub struct TrackerConfig {
     /// an obstacle's size, so a truncated cluster barely moves a track and never starts one.
     /// Metres.
     pub truncated_sigma_m: f64,
+    /// Error (1 sigma) along the line of sight of a cluster's end point. An end's bearing is
+    /// known to within one beam, but not how far the surface runs on behind its last return
+    /// (a face seen at a grazing angle spreads neighbouring returns by one arc / sin g, several
+    /// metres at 100 m), so a track following an end learns its bearing rate from the ends and
+    /// its range rate mostly from whole views. Metres.
+    pub end_range_sigma_m: f64,
+    /// A track's offsets from its point to the ends of its last whole view let a cluster cut
+    /// at one end measure the track's point through the other end, while the same faces are
+    /// visible: while the bearing from the sonar to the body has turned by at most this since.
+    /// Beyond it the track re-anchors on the uncut end (velocity kept). Degrees.
+    pub max_offset_view_change_deg: f64,
+    /// Error (1 sigma) across the line of sight of a cluster's end point, in beam arcs at its
+    /// range. The silhouette lies within one beam of the last return, but as the view moves
+    /// the end steps from beam to beam (a sawtooth, not white noise), so this is larger than
+    /// the uniform distribution's 0.29: at 0.5, 1.0 and 1.5 the static learning maps of the
+    /// tests gave false-speed p99s of 0.335, 0.302 and 0.293 m/s, and the tracked expert
+    /// 61.7, 58.3 and 58.3 % on the validation maps 1000..1060 at 8 kn (within noise).
+    pub end_bearing_sigma_beams: f64,
 
     // --- filter ---------------------------------------------------------------------------
     /// Power spectral density of the white acceleration of the constant-velocity model,
@@ -163,6 +181,9 @@ impl Default for TrackerConfig {
             extent_change_sigma_per_m: 1.0,
             reanchor_extent_change_m: 4.5,
             truncated_sigma_m: 10.0,
+            end_range_sigma_m: 5.0,
+            max_offset_view_change_deg: 10.0,
+            end_bearing_sigma_beams: 1.5,
             acceleration_psd_m2ps3: 0.02,
             initial_velocity_sigma_mps: 5.0,
             gate_chi2: 13.8,
@@ -233,6 +254,9 @@ impl TrackerConfig {
             ("far_truncation_margin_m", self.far_truncation_margin_m),
             ("surface_sigma_per_extent", self.surface_sigma_per_extent),
             ("truncated_sigma_m", self.truncated_sigma_m),
+            ("end_range_sigma_m", self.end_range_sigma_m),
+            ("max_offset_view_change_deg", self.max_offset_view_change_deg),
+            ("end_bearing_sigma_beams", self.end_bearing_sigma_beams),
             ("extent_change_sigma_per_m", self.extent_change_sigma_per_m),
             ("swath_margin_deg", self.swath_margin_deg),
             ("range_margin_m", self.range_margin_m),

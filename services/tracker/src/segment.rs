@@ -60,6 +60,13 @@ pub struct Cluster {
     pub truncated_end: bool,
     /// Measurement covariance of `centroid`, world frame, m^2 (see `docs/tracker.md`).
     pub covariance: [[f64; 2]; 2],
+    /// The ends of the visible surface, port end first, world `[x, y]`, m: each end's return
+    /// range on a bearing half a beam outwards (the silhouette lies between the last beam
+    /// that hits and the first that misses). An uncut end is a point fixed on the body while
+    /// the same faces stay visible.
+    pub ends: [[f64; 2]; 2],
+    /// Measurement covariance of each end, world frame, m^2.
+    pub end_covariance: [[[f64; 2]; 2]; 2],
 }
 
 impl Cluster {
@@ -71,6 +78,22 @@ impl Cluster {
     /// Whether either end may continue out of sight.
     pub fn is_truncated(&self) -> bool {
         self.truncated_start || self.truncated_end
+    }
+
+    /// The one uncut end (0 = port, 1 = starboard) of a cluster cut at the other end only.
+    pub fn single_uncut_end(&self) -> Option<usize> {
+        match (self.truncated_start, self.truncated_end) {
+            (true, false) => Some(1),
+            (false, true) => Some(0),
+            _ => None,
+        }
+    }
+
+    /// End `k` (0 = port, 1 = starboard) and its covariance.
+    pub fn end(&self, k: usize) -> (Vector2<f64>, Matrix2<f64>) {
+        let e = self.ends[k];
+        let r = self.end_covariance[k];
+        (Vector2::new(e[0], e[1]), Matrix2::new(r[0][0], r[0][1], r[1][0], r[1][1]))
     }
 }
 
@@ -367,6 +390,8 @@ impl Segmentation {
             // A cut can move the centroid by up to an obstacle's size, in any direction.
             r += Matrix2::identity() * cfg.truncated_sigma_m.powi(2);
         }
+        let (e0, r0) = self.end_measurement(cfg, pose, first, -1.0);
+        let (e1, r1) = self.end_measurement(cfg, pose, last, 1.0);
         self.clusters[self.count] = Cluster {
             first_beam: first,
             last_beam: last,
@@ -378,10 +403,42 @@ impl Segmentation {
             radius_m,
             truncated_start,
             truncated_end,
-            covariance: [[r[(0, 0)], r[(0, 1)]], [r[(1, 0)], r[(1, 1)]]],
+            covariance: mat(&r),
+            ends: [e0, e1],
+            end_covariance: [mat(&r0), mat(&r1)],
         };
         self.count += 1;
     }
+
+    /// The end point of the surface at beam `end` and its covariance. The silhouette lies
+    /// between this beam and the next one out: its bearing is this beam's moved half a beam
+    /// outwards (`side` -1 for the port end, +1 for the starboard one), with
+    /// `end_bearing_sigma_beams` arcs across the line of sight; its range is this return's, with
+    /// `end_range_sigma_m` along the line of sight (the surface may run on behind it).
+    fn end_measurement(
+        &self,
+        cfg: &TrackerConfig,
+        pose: Pose,
+        end: usize,
+        side: f64,
+    ) -> ([f64; 2], Matrix2<f64>) {
+        let r = self.range_m[end];
+        let a = pose.psi_rad + beam_bearing_rad(end) + side * 0.5 * beam_step_rad();
+        let (sa, ca) = a.sin_cos();
+        let los = Vector2::new(ca, sa);
+        let cross = Vector2::new(-sa, ca);
+        let arc = r * beam_step_rad();
+        let e = [pose.x_m + r * ca, pose.y_m + r * sa];
+        let surface2 = cfg.surface_sigma_m.powi(2);
+        let along2 = cfg.range_sigma_m.powi(2) + cfg.end_range_sigma_m.powi(2) + surface2;
+        let across2 = (cfg.end_bearing_sigma_beams * arc).powi(2) + surface2;
+        let rm: Matrix2<f64> = cross * cross.transpose() * across2 + los * los.transpose() * along2;
+        (e, rm)
+    }
+}
+
+fn mat(r: &Matrix2<f64>) -> [[f64; 2]; 2] {
+    [[r[(0, 0)], r[(0, 1)]], [r[(1, 0)], r[(1, 1)]]]
 }
 
 /// Distance along the unit ray from the pose position in direction `d` to the line through

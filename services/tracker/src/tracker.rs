@@ -71,6 +71,32 @@ pub struct ScanReport {
     pub dropped_clusters: u32,
 }
 
+/// Which point of the body a track's position follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Anchor {
+    /// The visible-surface centroid of its last clean (uncut) cluster.
+    Centroid,
+    /// The port (0) or starboard (1) end of the visible surface: the track started from, or
+    /// re-anchored on, a cluster cut at its other end.
+    End(usize),
+}
+
+/// How a (track, cluster) pair is used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum PairUse {
+    /// A clean cluster updates a centroid track with its centroid.
+    Centroid,
+    /// The cluster's end `k` (minus the track's offset to it) measures the track's point: a
+    /// cluster cut at the other end, or a clean one for a track anchored on end `k` (which
+    /// then moves to the centroid).
+    End(usize),
+    /// A cluster cut at one end whose uncut end `k` the track has no offset for: the position
+    /// jumps to that end, the velocity is kept.
+    Reanchor(usize),
+    /// A cluster cut at both ends: the track is kept alive, its state untouched.
+    Hold,
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Track {
     active: bool,
@@ -90,6 +116,14 @@ struct Track {
     observable: bool,
     /// Associated with a truncated cluster this scan (alive, state not updated).
     held: bool,
+    /// The point of the body the position follows.
+    anchor: Anchor,
+    /// From the position's point to the port and starboard ends of the visible surface, as
+    /// last measured (unknown for the far end of a track anchored on one end).
+    offsets: [Option<[f64; 2]>; 2],
+    /// World bearing from the sonar to the body when `offsets` were measured, radians: they
+    /// hold while the same faces are visible, i.e. while the view turns little.
+    offsets_view_rad: f64,
 }
 
 impl Track {
@@ -113,7 +147,53 @@ impl Track {
         radius_m: 0.0,
         observable: true,
         held: false,
+        anchor: Anchor::Centroid,
+        offsets: [None, None],
+        offsets_view_rad: 0.0,
     };
+
+    /// How cluster `c`, seen from `pose`, serves this track.
+    fn pair_use(&self, cfg: &TrackerConfig, c: &Cluster, pose: Pose) -> PairUse {
+        let offset_holds = |k: usize| {
+            self.anchor == Anchor::End(k)
+                || (self.offsets[k].is_some()
+                    && wrap_pi(pose.psi_rad + c.bearing_rad - self.offsets_view_rad).abs()
+                        <= cfg.max_offset_view_change_deg.to_radians())
+        };
+        match (c.single_uncut_end(), c.is_truncated(), self.anchor) {
+            (_, false, Anchor::Centroid) => PairUse::Centroid,
+            (_, false, Anchor::End(k)) => PairUse::End(k),
+            (Some(k), _, _) if offset_holds(k) => PairUse::End(k),
+            (Some(k), _, _) => PairUse::Reanchor(k),
+            (None, _, _) => PairUse::Hold,
+        }
+    }
+
+    /// The measurement of this track's point by cluster `c` used as `u`, and its covariance
+    /// (for `Reanchor` and `Hold`, the cluster's centroid with its truncation error: gating
+    /// only).
+    fn measurement(
+        &self,
+        cfg: &TrackerConfig,
+        c: &Cluster,
+        u: PairUse,
+    ) -> (Vector2<f64>, Matrix2<f64>) {
+        match u {
+            PairUse::Centroid => (cluster_z(c), pair_r(cfg, c, self.extent_m)),
+            PairUse::End(k) => {
+                let (e, r) = c.end(k);
+                let o = self.offsets[k].unwrap_or([0.0, 0.0]);
+                (e - Vector2::new(o[0], o[1]), r)
+            }
+            PairUse::Reanchor(_) | PairUse::Hold => (cluster_z(c), cluster_r(c)),
+        }
+    }
+}
+
+/// The offsets from the centroid of clean cluster `c` to its two ends.
+fn centroid_offsets(c: &Cluster) -> [Option<[f64; 2]>; 2] {
+    let o = |k: usize| Some([c.ends[k][0] - c.centroid[0], c.ends[k][1] - c.centroid[1]]);
+    [o(0), o(1)]
 }
 
 fn cluster_r(c: &Cluster) -> Matrix2<f64> {
@@ -140,6 +220,8 @@ pub struct Tracker {
     tracks: [Track; MAX_TRACKS],
     /// Gated squared Mahalanobis distance per (track slot, cluster); infinity outside the gate.
     cost: [[f64; BEAM_COUNT]; MAX_TRACKS],
+    /// How each gated (track slot, cluster) pair is used.
+    uses: [[PairUse; BEAM_COUNT]; MAX_TRACKS],
     /// Cluster assigned to each slot this scan.
     assigned: [Option<usize>; MAX_TRACKS],
     /// Cluster used by a track this scan.
@@ -161,6 +243,7 @@ impl Tracker {
             seg: Segmentation::new(),
             tracks: [Track::EMPTY; MAX_TRACKS],
             cost: [[f64::INFINITY; BEAM_COUNT]; MAX_TRACKS],
+            uses: [[PairUse::Hold; BEAM_COUNT]; MAX_TRACKS],
             assigned: [None; MAX_TRACKS],
             used: [false; BEAM_COUNT],
             gated: [false; BEAM_COUNT],
@@ -232,15 +315,15 @@ impl Tracker {
         for t in self.tracks.iter_mut().filter(|t| t.active) {
             t.filter.predict(dt, self.cfg.acceleration_psd_m2ps3);
         }
-        self.gate();
+        self.gate(pose);
         self.assign();
         self.apply(time_s, pose);
-        self.start_tracks(time_s);
+        self.start_tracks(time_s, pose);
         self.write_output(time_s, pose);
         Ok(&self.out)
     }
 
-    fn gate(&mut self) {
+    fn gate(&mut self, pose: Pose) {
         let n = self.seg.clusters().len();
         self.used[..].fill(false);
         self.gated[..].fill(false);
@@ -254,14 +337,35 @@ impl Tracker {
                 // Besides the statistical gate, the predicted reference point may move at most
                 // within the body (half the larger extent) plus a slack: a coasting track's
                 // grown covariance must not reach a neighbouring obstacle.
-                let z = cluster_z(c);
-                let jump = (z[0] - t.filter.state[0]).hypot(z[1] - t.filter.state[1]);
                 let max_jump = 0.5 * c.extent_m.max(t.extent_m) + self.cfg.association_slack_m;
-                if jump <= max_jump
-                    && let Some(d2) = t.filter.mahalanobis2(z, &cluster_r(c))
-                    && d2 <= self.cfg.gate_chi2
+                let gate = |z: Vector2<f64>, r: &Matrix2<f64>| {
+                    let jump = (z[0] - t.filter.state[0]).hypot(z[1] - t.filter.state[1]);
+                    if jump > max_jump {
+                        return None;
+                    }
+                    t.filter.mahalanobis2(z, r).filter(|d2| *d2 <= self.cfg.gate_chi2)
+                };
+                let mut u = t.pair_use(&self.cfg, c, pose);
+                let mut d2 = match u {
+                    PairUse::Centroid => gate(cluster_z(c), &cluster_r(c)),
+                    _ => {
+                        let (z, r) = t.measurement(&self.cfg, c, u);
+                        gate(z, &r)
+                    }
+                };
+                // An end that does not fit the track's offset to it belongs to another set of
+                // visible faces (the view changed while the body was hidden or cut): if the
+                // cluster is near enough for a cut one, the track re-anchors on that end.
+                if d2.is_none()
+                    && let PairUse::End(k) = u
+                    && c.single_uncut_end() == Some(k)
                 {
+                    d2 = gate(cluster_z(c), &cluster_r(c));
+                    u = PairUse::Reanchor(k);
+                }
+                if let Some(d2) = d2 {
                     self.cost[j][m] = d2;
+                    self.uses[j][m] = u;
                     self.gated[m] = true;
                 }
             }
@@ -342,38 +446,71 @@ impl Tracker {
             t.held = false;
             if let Some(m) = self.assigned[j] {
                 let c = self.seg.clusters()[m];
-                if c.is_truncated() {
-                    // Seen, but cut off: its centroid slides as the cut moves, so it keeps the
-                    // track alive without touching its state.
-                    self.report.held += 1;
+                let u = self.uses[j][m];
+                let done = match u {
+                    PairUse::Hold => {
+                        // Cut at both ends: its centroid slides as the cuts move, so it keeps
+                        // the track alive without touching its state.
+                        self.report.held += 1;
+                        t.held = true;
+                        true
+                    }
+                    PairUse::Centroid => {
+                        let r = pair_r(&self.cfg, &c, t.extent_m);
+                        // Both ends of a cluster are quantised to a beam: allow two arcs.
+                        let threshold = self
+                            .cfg
+                            .reanchor_extent_change_m
+                            .max(2.0 * c.range_m * beam_step_rad());
+                        let reanchor = (c.extent_m - t.extent_m).abs() > threshold;
+                        if reanchor {
+                            t.filter.reanchor(cluster_z(&c), &r);
+                            self.report.reanchored += 1;
+                        }
+                        reanchor || t.filter.update(cluster_z(&c), &r)
+                    }
+                    PairUse::End(k) => {
+                        let (z, r) = t.measurement(&self.cfg, &c, u);
+                        let ok = t.filter.update(z, &r);
+                        if ok && !c.is_truncated() {
+                            // Anchored on end k and now seen whole: move to the centroid.
+                            let (e, _) = c.end(k);
+                            t.filter.state[0] += c.centroid[0] - e[0];
+                            t.filter.state[1] += c.centroid[1] - e[1];
+                            t.anchor = Anchor::Centroid;
+                        }
+                        ok
+                    }
+                    PairUse::Reanchor(k) => {
+                        let (e, r) = c.end(k);
+                        t.filter.reanchor(e, &r);
+                        t.anchor = Anchor::End(k);
+                        t.offsets = [None, None];
+                        t.offsets[k] = Some([0.0, 0.0]);
+                        self.report.reanchored += 1;
+                        true
+                    }
+                };
+                if done {
+                    updated = true;
                     t.hits = t.hits.saturating_add(1);
                     t.misses = 0;
                     t.history = (t.history << 1) | 1;
                     t.observed = t.observed.saturating_add(1);
                     t.observable = true;
-                    t.held = true;
-                    updated = true;
-                } else {
-                    let r = pair_r(&self.cfg, &c, t.extent_m);
-                    // Both ends of a cluster are quantised to a beam: allow two arcs.
-                    let threshold =
-                        self.cfg.reanchor_extent_change_m.max(2.0 * c.range_m * beam_step_rad());
-                    let reanchor = (c.extent_m - t.extent_m).abs() > threshold;
-                    if reanchor {
-                        t.filter.reanchor(cluster_z(&c), &r);
-                        self.report.reanchored += 1;
-                    }
-                    if reanchor || t.filter.update(cluster_z(&c), &r) {
-                        updated = true;
+                    if u != PairUse::Hold {
                         self.report.associated += 1;
-                        t.hits = t.hits.saturating_add(1);
-                        t.misses = 0;
-                        t.history = (t.history << 1) | 1;
-                        t.observed = t.observed.saturating_add(1);
                         t.last_update_s = time_s;
+                    }
+                    if !c.is_truncated() {
+                        t.offsets = centroid_offsets(&c);
+                        t.offsets_view_rad = pose.psi_rad + c.bearing_rad;
+                    }
+                    // A centroid track keeps the extent of its last whole view; an end track
+                    // takes the visible part's.
+                    if !c.is_truncated() || t.anchor != Anchor::Centroid {
                         t.extent_m = c.extent_m;
                         t.radius_m = c.radius_m;
-                        t.observable = true;
                     }
                 }
             }
@@ -413,11 +550,18 @@ impl Tracker {
         }
     }
 
-    fn start_tracks(&mut self, time_s: f64) {
+    fn start_tracks(&mut self, time_s: f64, pose: Pose) {
         let n = self.seg.clusters().len();
         for m in 0..n {
             let c = self.seg.clusters()[m];
-            if self.used[m] || self.gated[m] || c.is_truncated() {
+            // A clean cluster starts a centroid track, one cut at one end a track on its
+            // uncut end; one cut at both ends starts none.
+            let anchor = match (c.is_truncated(), c.single_uncut_end()) {
+                (false, _) => Anchor::Centroid,
+                (true, Some(k)) => Anchor::End(k),
+                (true, None) => continue,
+            };
+            if self.used[m] || self.gated[m] {
                 continue;
             }
             let Some(j) = self.tracks.iter().position(|t| !t.active) else {
@@ -426,8 +570,16 @@ impl Tracker {
             };
             let id = self.next_id;
             self.next_id = self.next_id.checked_add(1).unwrap_or(1);
-            let filter =
-                CvFilter::new(cluster_z(&c), &cluster_r(&c), self.cfg.initial_velocity_sigma_mps);
+            let (z, r, offsets) = match anchor {
+                Anchor::Centroid => (cluster_z(&c), cluster_r(&c), centroid_offsets(&c)),
+                Anchor::End(k) => {
+                    let (e, r) = c.end(k);
+                    let mut offsets = [None, None];
+                    offsets[k] = Some([0.0, 0.0]);
+                    (e, r, offsets)
+                }
+            };
+            let filter = CvFilter::new(z, &r, self.cfg.initial_velocity_sigma_mps);
             let confirmed = self.cfg.confirm_hits <= 1
                 && self.cfg.initial_velocity_sigma_mps <= self.cfg.confirm_velocity_sigma_mps;
             self.tracks[j] = Track {
@@ -445,6 +597,9 @@ impl Tracker {
                 radius_m: c.radius_m,
                 observable: true,
                 held: false,
+                anchor,
+                offsets,
+                offsets_view_rad: pose.psi_rad + c.bearing_rad,
             };
             self.report.started += 1;
             self.report.confirmed += confirmed as u32;

@@ -8,11 +8,12 @@ use uuv_tracker::{TrackStatus, Tracker, TrackerConfig};
 
 #[test]
 fn occluded_track_coasts_and_keeps_its_id_when_it_reappears() {
-    // Static 10 x 12 m block 45 m ahead; a 20 x 20 m block 80 m ahead crossing east at 8 kn
-    // passes behind it.
+    // Static 10 x 30 m block 45 m ahead; a 20 x 20 m block 80 m ahead crossing east at 8 kn
+    // passes behind it. Its shadow is ~53 m wide at the mover's range, so the mover is wholly
+    // hidden for several scans (while it is partly hidden its uncut end updates the track).
     let s = scenario(&format!(
         "{}{}",
-        rect([150.0, 400.0], [10.0, 12.0], 0.0, [0.0, 0.0]),
+        rect([150.0, 400.0], [10.0, 30.0], 0.0, [0.0, 0.0]),
         rect([180.0, 330.0], [20.0, 20.0], 0.0, [0.0, EIGHT_KNOTS])
     ));
     let mut mover_ids = Vec::new();

@@ -101,3 +101,63 @@ fn large_rotated_rectangle_is_tracked_with_a_noisier_velocity() {
     assert!(errs.len() >= 10, "tracked for at least 10 scans");
     assert!(mean < 1.0, "mean velocity error {mean}");
 }
+
+/// A 20 m x 20 m block closing in from outside the port swath edge at 8 kn: 60 m from the
+/// static vehicle at -75 deg, moving east. While it straddles the edge its clusters are cut at
+/// beam 0; the track follows their uncut (starboard) end, so it is confirmed with a good
+/// velocity before the block is wholly inside the swath. (Without end tracking no track started
+/// until then.)
+#[test]
+fn block_closing_in_across_the_swath_edge_is_tracked_while_it_straddles_it() {
+    use shared_types::BEAM_COUNT;
+    use uuv_sonar::{Sonar, SonarConfig, World};
+    use uuv_tracker::Tracker;
+
+    let b = (-75f64).to_radians();
+    let s = scenario(&rect(
+        [100.0 + 60.0 * b.cos(), 400.0 + 60.0 * b.sin()],
+        [20.0, 20.0],
+        0.0,
+        [0.0, EIGHT_KNOTS],
+    ));
+    let mut world = World::new(&s);
+    let sonar = Sonar::new(SonarConfig::default(), 0);
+    let mut tracker = Tracker::new(TrackerConfig::default()).expect("config");
+    let mut ranges = [0.0f32; BEAM_COUNT];
+    // Per scan: the block seen at all, seen cut by the port edge, the confirmed track's error.
+    let mut rows = Vec::new();
+    for k in 0..20 {
+        let t = k as f64;
+        world.set_time(t);
+        let p = north_pose(0.0, t);
+        sonar.scan(&world, p, k, &mut ranges);
+        let set = tracker.update(t, p, &ranges).expect("update");
+        let truth_p = world.obstacle_centroid(0);
+        let track = nearest(set, truth_p, 25.0).filter(|t| t.is_confirmed());
+        let err = track.map(|t| velocity_error(&t, world.obstacle_velocity(0)));
+        let clusters = tracker.segmentation().clusters();
+        let seen = !clusters.is_empty();
+        let straddling = clusters.iter().any(|c| c.first_beam == 0);
+        println!(
+            "scan {:2}: seen {seen:5} straddling the edge {straddling:5} confirmed |v err| {err:?}",
+            k + 1
+        );
+        rows.push((seen, straddling, err));
+    }
+    let first_seen = rows.iter().position(|r| r.0).expect("the block comes into view");
+    let inside = rows.iter().position(|r| r.0 && !r.1).expect("it gets wholly inside");
+    let confirmed = rows.iter().position(|r| r.2.is_some()).expect("it is tracked");
+    println!(
+        "FIGURE edge crossing: seen from scan {}, wholly inside from scan {}, confirmed from \
+         scan {} with |v err| {:.3} m/s; at the first wholly-inside scan {:?}",
+        first_seen + 1,
+        inside + 1,
+        confirmed + 1,
+        rows[confirmed].2.unwrap_or(f64::NAN),
+        rows[inside].2
+    );
+    assert!(inside >= first_seen + 4, "the test geometry straddles the edge for a while");
+    assert!(confirmed < inside, "confirmed while straddling the edge");
+    let e = rows[inside].2.expect("confirmed when wholly inside");
+    assert!(e < 0.5, "velocity error {e} m/s when it gets wholly inside");
+}

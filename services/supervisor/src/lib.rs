@@ -2,7 +2,12 @@
 //! restarts failed children and records the run.
 //!
 //! - [`config`]: `config/runtime.toml` (every key and its default).
-//! - [`runner`]: one supervised mission ([`runner::run`]) and its [`runner::Summary`].
+//! - [`runner`]: one supervised mission ([`runner::run`]) and its [`runner::Summary`]; its
+//!   event loop (`run_inner`) is the wait, the drain, the reactions and the clock, each in
+//!   its own private module: `ports` (the run's topics), `children` (the child table:
+//!   spawn, detect, stop), `reactions` (what a stopped child means: start-up error, restart
+//!   or abort), `clock` (ticks, lockstep replays, real-time overruns) and `mission` (the
+//!   bookkeeping behind the trace and the summary).
 //! - [`restart`]: the restart decision (policy, window, doubling backoff).
 //! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queue, drops counted).
 //! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
@@ -22,7 +27,12 @@
 //! 1 configuration or startup error.
 #![warn(missing_docs)]
 
+mod children;
+mod clock;
 pub mod config;
+mod mission;
+mod ports;
+mod reactions;
 pub mod recorder;
 pub mod restart;
 pub mod runner;

@@ -1,0 +1,306 @@
+//! Mission bookkeeping: what the supervisor learns from the messages it drains. The current
+//! cycle and whether it is complete, the mission's end (collision, out of map, target), the
+//! state a restarted dynamics resumes from, the path length, one trace row per decision
+//! (real guidance or fail-safe), the deadline misses, overruns and replays, and the per-stage
+//! latencies behind the summary's statistics. Every buffer is sized at the start of the run.
+
+use std::time::Instant;
+
+use shared_types::ipc;
+use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
+
+use crate::runner::{Outcome, StageStats};
+use crate::stats::Samples;
+use crate::trace::TraceRow;
+
+/// Mission bookkeeping from the messages the supervisor drains.
+pub(crate) struct Mission {
+    pub(crate) time_limit_s: f64,
+    pub(crate) cycle: u64,
+    pub(crate) started: bool,
+    pub(crate) tick_sent_at: Instant,
+    pub(crate) cycle_complete: bool,
+    pub(crate) end: Option<Outcome>,
+    pub(crate) resume: Option<VehicleState>,
+    pub(crate) last_state: Option<VehicleState>,
+    /// Every new state with the path length up to it (preallocated), to cut the summary at
+    /// the state where the mission ended: the services may integrate a few ticks more before
+    /// the stop tick reaches them.
+    pub(crate) track: Vec<(VehicleState, f64)>,
+    pub(crate) end_time_s: Option<f64>,
+    pub(crate) last_key: (u64, u32),
+    pub(crate) path_length_m: f64,
+    pub(crate) rows: Vec<TraceRow>,
+    pub(crate) row: Option<TraceRow>,
+    pub(crate) row_has_cmd: bool,
+    pub(crate) misses: u64,
+    pub(crate) overruns: u64,
+    pub(crate) replays: u64,
+    pub(crate) cycle_ns: Vec<u64>,
+    pub(crate) stage_ns: Vec<[u64; STAGES]>,
+    pub(crate) progress: bool,
+}
+
+const STAGE_SONAR: usize = 0;
+const STAGE_INFERENCE: usize = 1;
+const STAGE_CONTROL: usize = 2;
+const STAGE_DYNAMICS: usize = 3;
+/// Off the critical path: not subtracted from the cycle in the overhead.
+const STAGE_TRACKER: usize = 4;
+const STAGES: usize = 5;
+const CRITICAL_STAGES: usize = 4;
+
+impl Mission {
+    /// A mission of at most `max_cycles` decisions, not started.
+    pub(crate) fn new(time_limit_s: f64, max_cycles: usize, progress: bool) -> Self {
+        Self {
+            time_limit_s,
+            cycle: 0,
+            started: false,
+            tick_sent_at: Instant::now(),
+            cycle_complete: false,
+            end: None,
+            resume: None,
+            last_state: None,
+            track: Vec::with_capacity(
+                max_cycles * (shared_types::CONTROL_TICKS_PER_DECISION as usize + 1) + 16,
+            ),
+            end_time_s: None,
+            last_key: (0, 0),
+            path_length_m: 0.0,
+            rows: Vec::with_capacity(max_cycles),
+            row: None,
+            row_has_cmd: false,
+            misses: 0,
+            overruns: 0,
+            replays: 0,
+            cycle_ns: vec![0; max_cycles],
+            stage_ns: vec![[0; STAGES]; max_cycles],
+            progress,
+        }
+    }
+
+    fn slot(v: &mut [[u64; STAGES]], cycle: u64) -> Option<&mut [u64; STAGES]> {
+        let i = cycle as usize;
+        if i < v.len() { Some(&mut v[i]) } else { None }
+    }
+
+    pub(crate) fn on_state(&mut self, v: &VehicleState) {
+        if v.tick == 0 || v.tick == shared_types::CONTROL_TICKS_PER_DECISION {
+            let mut r = *v;
+            if v.tick != 0 {
+                r.cycle += 1;
+                r.tick = 0;
+                r.sim_time_s = ipc::decision_time_s(r.cycle);
+            }
+            self.resume = Some(r);
+        }
+        let key = (v.cycle, v.tick);
+        let key_n =
+            if v.tick == shared_types::CONTROL_TICKS_PER_DECISION { (v.cycle + 1, 0) } else { key };
+        if key_n > self.last_key || self.last_state.is_none() {
+            if let Some(p) = self.last_state
+                && key_n > self.last_key
+            {
+                self.path_length_m += (v.x_m - p.x_m).hypot(v.y_m - p.y_m);
+            }
+            self.last_key = key_n;
+            self.last_state = Some(*v);
+            if self.track.len() < self.track.capacity() {
+                self.track.push((*v, self.path_length_m));
+            }
+        }
+        if v.tick == 0 && v.cycle == self.cycle {
+            let row = self.row.get_or_insert_with(TraceRow::default);
+            row.cycle = v.cycle;
+            row.time_s = v.sim_time_s;
+            row.state = [v.x_m, v.y_m, v.psi_rad, v.u_mps, v.v_mps, v.r_radps];
+        }
+    }
+
+    pub(crate) fn on_guidance(&mut self, g: &Guidance) {
+        if g.cycle != self.cycle {
+            return;
+        }
+        let row = self.row.get_or_insert_with(TraceRow::default);
+        if g.is_fail_safe() {
+            if !row.fail_safe {
+                self.misses += 1;
+                tracing::warn!(
+                    cycle = g.cycle,
+                    "guidance deadline missed: controller in fail-safe"
+                );
+            }
+            row.fail_safe = true;
+            row.yaw_delta_rad = g.yaw_delta_rad;
+            row.speed_mps = g.speed_mps;
+            self.row_has_cmd = true;
+        } else if !self.row_has_cmd {
+            row.yaw_delta_rad = g.yaw_delta_rad;
+            row.speed_mps = g.speed_mps;
+            self.row_has_cmd = true;
+        }
+        if let Some(s) = Self::slot(&mut self.stage_ns, g.cycle)
+            && !g.is_fail_safe()
+        {
+            s[STAGE_INFERENCE] = g.compute_ns;
+        }
+    }
+
+    pub(crate) fn on_health(&mut self, rep: &HealthReport) {
+        let stage = match ProcessRole::from_code(rep.role) {
+            Some(ProcessRole::Sonar) => STAGE_SONAR,
+            Some(ProcessRole::Control) => STAGE_CONTROL,
+            Some(ProcessRole::Dynamics) => STAGE_DYNAMICS,
+            Some(ProcessRole::Tracker) => STAGE_TRACKER,
+            _ => return,
+        };
+        if rep.last_step_ns > 0
+            && let Some(s) = Self::slot(&mut self.stage_ns, rep.cycle)
+        {
+            s[stage] = rep.last_step_ns;
+        }
+    }
+
+    pub(crate) fn on_world(&mut self, w: &WorldStatus, now: Instant) {
+        if w.cycle == self.cycle && w.sim_time_s == ipc::decision_time_s(self.cycle) {
+            let row = self.row.get_or_insert_with(TraceRow::default);
+            row.clearance_m = w.clearance_m;
+            row.target_distance_m = w.target_distance_m;
+        }
+        if self.end.is_none() && w.cycle <= self.cycle + 1 {
+            let end = if w.is_collision() {
+                Some(Outcome::Collision)
+            } else if w.is_out_of_map() {
+                Some(Outcome::OutOfMap)
+            } else if w.is_target_reached() {
+                Some(Outcome::Reached)
+            } else {
+                None
+            };
+            if let Some(o) = end {
+                tracing::info!(
+                    cycle = w.cycle,
+                    t = w.sim_time_s,
+                    outcome = o.name(),
+                    "mission ends"
+                );
+                self.end = Some(o);
+                self.end_time_s = Some(w.sim_time_s);
+                // The decision of this cycle was taken only if the status ending it came after
+                // the decision time (run_mission checks before deciding).
+                if w.sim_time_s != ipc::decision_time_s(w.cycle) {
+                    self.push_row();
+                }
+                return;
+            }
+        }
+        if w.cycle == self.cycle
+            && !self.cycle_complete
+            && w.sim_time_s
+                == ipc::tick_time_s(self.cycle, shared_types::CONTROL_TICKS_PER_DECISION)
+        {
+            self.cycle_complete = true;
+            let ns = now.duration_since(self.tick_sent_at).as_nanos() as u64;
+            if let Some(c) = self.cycle_ns.get_mut(self.cycle as usize) {
+                *c = ns;
+            }
+            self.push_row();
+            if self.progress
+                && self.cycle.is_multiple_of(10)
+                && let Some(s) = self.last_state
+            {
+                {
+                    println!(
+                        "cycle {:4}  t={:6.1}s  x={:7.1} y={:6.1}  target {:6.1} m  clearance {:6.1} m",
+                        self.cycle, w.sim_time_s, s.x_m, s.y_m, w.target_distance_m, w.clearance_m
+                    );
+                }
+            }
+        }
+    }
+
+    pub(crate) fn push_row(&mut self) {
+        if let Some(r) = self.row.take()
+            && self.row_has_cmd
+        {
+            self.rows.push(r);
+        }
+        self.row_has_cmd = false;
+    }
+
+    /// Cycle `cycle` starts now (its tick is being sent): a new cycle gets a new trace row; a
+    /// replay of the current one keeps the row, whose command will be sent again.
+    pub(crate) fn begin_cycle(&mut self, cycle: u64) {
+        if cycle != self.cycle || !self.started {
+            self.row = None;
+            self.row_has_cmd = false;
+        } else if let Some(r) = self.row.as_mut() {
+            // Replay of the current cycle: the command will be sent again.
+            r.fail_safe = false;
+            self.row_has_cmd = false;
+        }
+        self.cycle = cycle;
+        self.cycle_complete = false;
+        self.started = true;
+        self.tick_sent_at = Instant::now();
+    }
+
+    pub(crate) fn stats(&self) -> StageStats {
+        let n = self.cycle_ns.len();
+        // [cycle, the STAGES stages, overhead]
+        let mut st: [Samples; STAGES + 2] = Default::default();
+        for s in st.iter_mut() {
+            *s = Samples::with_capacity(n);
+        }
+        for (k, &c) in self.cycle_ns.iter().enumerate() {
+            let sn = self.stage_ns[k];
+            for (j, &v) in sn.iter().enumerate() {
+                if v > 0 {
+                    st[j + 1].push(v);
+                }
+            }
+            if c > 0 {
+                st[0].push(c);
+                let critical = &sn[..CRITICAL_STAGES];
+                if critical.iter().all(|&v| v > 0) {
+                    st[STAGES + 1].push(c.saturating_sub(critical.iter().sum()));
+                }
+            }
+        }
+        StageStats {
+            cycle: st[0].percentiles(),
+            sonar: st[1 + STAGE_SONAR].percentiles(),
+            inference: st[1 + STAGE_INFERENCE].percentiles(),
+            control: st[1 + STAGE_CONTROL].percentiles(),
+            dynamics: st[1 + STAGE_DYNAMICS].percentiles(),
+            tracker: st[1 + STAGE_TRACKER].percentiles(),
+            overhead: st[STAGES + 1].percentiles(),
+        }
+    }
+}
+impl Mission {
+    /// The state the mission ended at and the path length up to it: the last recorded state
+    /// at or before the end time (a timeout ends at the next decision time), so the few ticks
+    /// the services integrate before the stop tick reaches them do not count.
+    pub(crate) fn final_cut(&self, outcome: &Outcome) -> (VehicleState, f64) {
+        let end_time = match outcome {
+            Outcome::Timeout => Some(ipc::decision_time_s(self.cycle + 1)),
+            _ => self.end_time_s,
+        };
+        let last = (self.last_state.unwrap_or_default(), self.path_length_m);
+        let cut = match end_time {
+            Some(t) => {
+                self.track.iter().rev().find(|(v, _)| v.sim_time_s <= t).copied().unwrap_or(last)
+            }
+            None => last,
+        };
+        tracing::debug!(
+            ?end_time,
+            track = self.track.len(),
+            final_t = cut.0.sim_time_s,
+            "summary cut"
+        );
+        cut
+    }
+}

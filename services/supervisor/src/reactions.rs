@@ -1,0 +1,76 @@
+//! Fault reactions: the one place that decides what a stopped child means for the run (after
+//! copper-rs's monitor, where every task error goes to one monitor that returns a decision).
+//!
+//! A child that stopped before it ever reported ready at its first start is a start-up error
+//! (its own error line, exit 1, no restart); any later stop goes to the restart policy
+//! ([`crate::restart`]): a restart after the backoff, or the mission aborted when the policy
+//! gives up. Detection (exit, hang, ready timeout) is the child table's
+//! ([`crate::children::Children::detect`]).
+
+use std::time::Instant;
+
+use shared_types::ipc::{RunIpc, role_name};
+
+use crate::children::Children;
+use crate::restart::Decision;
+use crate::runner::{RunError, child_error_line};
+
+/// What the run does after the children were checked.
+#[derive(Debug)]
+pub(crate) enum Verdict {
+    /// Every child is running or has a restart scheduled.
+    Continue,
+    /// A child failed before its first ready: the run stops with this error (exit 1).
+    StartUp(RunError),
+    /// The restart policy gave up on a child: the mission is aborted with this reason.
+    Abort(String),
+}
+
+/// Checks every child and reacts to each one that stopped.
+pub(crate) fn check(children: &mut Children, run: &RunIpc, now: Instant) -> Verdict {
+    if children.external {
+        children.check_external(now, run);
+        return Verdict::Continue;
+    }
+    for i in 0..children.slots.len() {
+        let Some(failure) = children.detect(i, now) else { continue };
+        // Remove what the dead process left in shared memory; iceoryx2 then wakes the
+        // listeners of its services with the dead-notifier event.
+        match run.cleanup_dead_nodes() {
+            Ok(names) if !names.is_empty() => {
+                tracing::info!(?names, "stale resources of dead nodes removed")
+            }
+            _ => {}
+        }
+        let log_file = children.log_path(children.slots[i].role);
+        let progress = children.progress;
+        let cfg_restart = children.cfg.restart.clone();
+        let slot = &mut children.slots[i];
+        let role = role_name(slot.role);
+        tracing::warn!(role, pid = slot.pid, ?failure, "child stopped");
+        if !slot.ever_ready && slot.starts == 1 {
+            // Never ready at its first start: a start-up error, not a fault to restart.
+            return Verdict::StartUp(RunError::StartUp {
+                role,
+                failure: failure.describe(),
+                line: child_error_line(&log_file),
+                log: log_file.display().to_string(),
+            });
+        }
+        if progress {
+            println!("child {} (pid {}) stopped: {:?}", role, slot.pid, failure);
+        }
+        match slot.tracker.decide(&cfg_restart, failure, now) {
+            Decision::Restart(delay) => {
+                tracing::info!(role, ?delay, "restart scheduled");
+                slot.restart_at = Some(now + delay);
+            }
+            Decision::GiveUp(reason) => {
+                return Verdict::Abort(format!(
+                    "{role} stopped ({failure:?}); restart policy gives up ({reason:?})"
+                ));
+            }
+        }
+    }
+    Verdict::Continue
+}

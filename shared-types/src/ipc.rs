@@ -30,7 +30,8 @@ use crate::{
 pub const ENV_RUN_ID: &str = "UUV_RUN_ID";
 /// Environment variable carrying the run's iceoryx2 root path.
 pub const ENV_IPC_ROOT: &str = "UUV_IPC_ROOT";
-/// Environment variable with a test-only fault to inject (same syntax as `--fault`).
+/// Environment variable with faults to inject (`--fault` specs separated by `;`), read when
+/// a service gets no `--fault`.
 pub const ENV_FAULT: &str = "UUV_FAULT";
 /// Environment variable: heartbeat (health report) period of a service, milliseconds.
 pub const ENV_HEARTBEAT_MS: &str = "UUV_HEARTBEAT_MS";
@@ -141,8 +142,15 @@ pub enum IpcError {
         detail: String,
     },
     /// A `--fault` specification could not be parsed.
-    #[error("invalid fault {0:?}: expected hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N")]
-    InvalidFault(String),
+    #[error(
+        "invalid fault {spec:?}: {why} (expected KIND,at_cycle=N[,KEY=VALUE]..., docs/faults.md)"
+    )]
+    InvalidFault {
+        /// The spec as given.
+        spec: String,
+        /// What is wrong in it.
+        why: String,
+    },
 }
 
 /// The iceoryx2 identity of one run: file prefix and root path, shared by all its processes.
@@ -741,7 +749,7 @@ impl HealthReporter {
 pub const EXIT_SUPERVISOR_LOST: u8 = 4;
 
 /// What every service process holds: its run, node, timing, health reporter, supervisor
-/// watch and optional test fault.
+/// watch and the faults it plays.
 #[derive(Debug)]
 pub struct ServiceCore {
     /// Role of the process.
@@ -756,22 +764,22 @@ pub struct ServiceCore {
     pub health: HealthReporter,
     /// Lost-supervisor detection.
     pub watch: SupervisorWatch,
-    /// Test-only fault to play.
-    pub fault: Option<Fault>,
+    /// Faults to play (empty unless configured).
+    pub faults: FaultPlan,
 }
 
 impl ServiceCore {
     /// Joins the run from the environment, creates the node and reports `Starting`.
-    pub fn start(role: ProcessRole, fault_arg: Option<&str>) -> Result<Self, IpcError> {
+    pub fn start(role: ProcessRole, fault_args: &[String]) -> Result<Self, IpcError> {
         let watch = SupervisorWatch::new();
-        let fault = Fault::from_arg_or_env(fault_arg)?;
+        let faults = FaultPlan::from_args_or_env(fault_args)?;
         let run = RunIpc::from_env()?;
         let timing = ServiceTiming::from_env();
         let node = run.node(node_name(role), true)?;
         let mut health =
             HealthReporter::new(&node, role, Open::Existing { timeout: Duration::from_secs(10) })?;
         health.set_state(HealthState::Starting)?;
-        Ok(Self { role, run, node, timing, health, watch, fault })
+        Ok(Self { role, run, node, timing, health, watch, faults })
     }
 
     /// Opens an existing topic of the run.
@@ -795,11 +803,9 @@ impl ServiceCore {
         self.watch.lost(&self.run)
     }
 
-    /// Plays the test fault if `cycle` triggers it.
-    pub fn fault_at(&self, cycle: u64) {
-        if let Some(f) = self.fault {
-            f.trigger(cycle);
-        }
+    /// Plays the process faults cycle `cycle`'s tick fires ([`FaultPlan::at_tick`]).
+    pub fn fault_at(&mut self, cycle: u64) {
+        self.faults.at_tick(cycle);
     }
 
     /// Reports the safe state and removes the dead supervisor's stale resources.
@@ -868,62 +874,338 @@ impl Default for SupervisorWatch {
     }
 }
 
-/// A test-only fault a service plays on purpose (`--fault` or `UUV_FAULT`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Fault {
-    /// Stop responding (sleep forever, no health reports) when cycle N starts.
-    HangAtCycle(u64),
-    /// Exit abruptly with code 101 (no destructors: iceoryx2 resources stay stale, as after
-    /// a crash) when cycle N starts.
-    ExitAtCycle(u64),
-    /// Abort (SIGABRT, no cleanup at all, as if killed) when cycle N starts.
-    KillAtCycle(u64),
+/// A fault a service plays on purpose at a decision cycle: off unless configured (the
+/// runtime TOML's `[[faults.inject]]` or `uuv-supervisor run --fault ROLE:SPEC`), handed to
+/// the child as `--fault SPEC` (or `UUV_FAULT`, specs separated by `;`) at its first start
+/// only, so a restarted child runs clean. SPEC is `KIND,at_cycle=N[,KEY=VALUE]...` with the
+/// keys of the TOML form ([`Fault::parse`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    /// What happens.
+    pub kind: FaultKind,
+    /// The decision cycle whose tick (crash, stall, slow) or frame (sonar faults) fires it.
+    pub at_cycle: u64,
 }
 
-impl Fault {
-    /// Parses `hang-at-cycle=N`, `exit-at-cycle=N` or `kill-at-cycle=N`.
-    pub fn parse(text: &str) -> Result<Self, IpcError> {
-        let bad = || IpcError::InvalidFault(text.to_string());
-        let (kind, n) = text.split_once('=').ok_or_else(bad)?;
-        let n: u64 = n.trim().parse().map_err(|_| bad())?;
-        match kind.trim() {
-            "hang-at-cycle" => Ok(Fault::HangAtCycle(n)),
-            "exit-at-cycle" => Ok(Fault::ExitAtCycle(n)),
-            "kill-at-cycle" => Ok(Fault::KillAtCycle(n)),
-            _ => Err(bad()),
-        }
-    }
+/// The fault classes a service can play (docs/faults.md: detection, reaction, recovery, test).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum FaultKind {
+    /// `exit`: exit at once with code [`EXIT_FAULT`] (no destructors: iceoryx2 resources stay
+    /// stale, as after a crash).
+    Exit,
+    /// `panic`: a Rust panic in the service loop (exit code 101, the message in the log).
+    Panic,
+    /// `abort`: SIGABRT, no cleanup at all (as if killed).
+    Abort,
+    /// `hang`: stop responding for good (no step, no health report).
+    Hang,
+    /// `stall,stall_s=S`: stop responding for S seconds, once, then resume.
+    Stall {
+        /// Length of the stall.
+        stall_s: f64,
+    },
+    /// `slow,delay_ms=D,cycles=N`: D ms late on each of N cycles from `at_cycle` (the
+    /// step runs D ms after its tick).
+    Slow {
+        /// Delay per cycle, milliseconds.
+        delay_ms: u32,
+        /// Number of cycles.
+        cycles: u32,
+    },
+    /// `corrupt,values=V` (sonar): the cycle's frame carries corrupt ranges on every beam.
+    Corrupt(Corruption),
+    /// `stale-frame` (sonar): the previous frame (previous sequence number) is published
+    /// again instead of the cycle's own.
+    StaleFrame,
+    /// `repeat-frame` (sonar): the cycle's frame is published twice (same sequence number).
+    RepeatFrame,
+}
 
-    /// The fault from an optional CLI value, falling back to `UUV_FAULT`.
-    pub fn from_arg_or_env(arg: Option<&str>) -> Result<Option<Self>, IpcError> {
-        match arg {
-            Some(a) => Self::parse(a).map(Some),
-            None => match std::env::var(ENV_FAULT) {
-                Ok(v) if !v.is_empty() => Self::parse(&v).map(Some),
-                _ => Ok(None),
-            },
-        }
-    }
+/// What a corrupt sonar frame holds on every beam (`values=` of [`FaultKind::Corrupt`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Corruption {
+    /// `nan`.
+    Nan,
+    /// `inf`: +infinity.
+    Inf,
+    /// `-inf`.
+    NegInf,
+    /// `negative`: -1 m.
+    Negative,
+    /// `over-range`: 1.5 x the maximum range (180 m).
+    OverRange,
+    /// `zero`: 0 m everywhere (no real frame reads this: the head inside an obstacle is a
+    /// collision, which ends the mission before the scan).
+    Zero,
+}
 
-    /// Plays the fault if `cycle` is its trigger: never returns then.
-    pub fn trigger(self, cycle: u64) {
+impl Corruption {
+    const NAMES: [(&'static str, Corruption); 6] = [
+        ("nan", Corruption::Nan),
+        ("inf", Corruption::Inf),
+        ("-inf", Corruption::NegInf),
+        ("negative", Corruption::Negative),
+        ("over-range", Corruption::OverRange),
+        ("zero", Corruption::Zero),
+    ];
+
+    /// The value every beam gets.
+    pub fn value(self) -> f32 {
         match self {
-            Fault::HangAtCycle(n) if n == cycle => {
-                tracing::warn!(cycle, "fault injection: hanging (test-only)");
-                loop {
-                    std::thread::sleep(Duration::from_secs(3600));
+            Corruption::Nan => f32::NAN,
+            Corruption::Inf => f32::INFINITY,
+            Corruption::NegInf => f32::NEG_INFINITY,
+            Corruption::Negative => -1.0,
+            Corruption::OverRange => 1.5 * crate::MAX_RANGE_M,
+            Corruption::Zero => 0.0,
+        }
+    }
+
+    /// The `values=` name.
+    pub fn name(self) -> &'static str {
+        Self::NAMES.iter().find(|(_, c)| *c == self).map_or("?", |(n, _)| n)
+    }
+}
+
+/// What a sonar does with the frame of a cycle a fault fires in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameFault {
+    /// Overwrite every range.
+    Corrupt(Corruption),
+    /// Publish the previous frame instead.
+    Stale,
+    /// Publish the frame twice.
+    Repeat,
+}
+
+/// Exit code of the `exit` fault.
+pub const EXIT_FAULT: i32 = 101;
+
+impl Fault {
+    /// Parses `KIND,at_cycle=N[,KEY=VALUE]...`: KIND one of `exit`, `panic`, `abort`, `hang`,
+    /// `stall` (`stall_s=S`, S > 0), `slow` (`delay_ms=D`, `cycles=N`, both > 0),
+    /// `corrupt` (`values=nan|inf|-inf|negative|over-range|zero`), `stale-frame`,
+    /// `repeat-frame`. The older `hang-at-cycle=N`, `exit-at-cycle=N` and `kill-at-cycle=N`
+    /// (= abort) are accepted too. The error names the spec and what is wrong in it.
+    pub fn parse(text: &str) -> Result<Self, IpcError> {
+        let bad = |why: String| IpcError::InvalidFault { spec: text.to_string(), why };
+        let t = text.trim();
+        for (old, kind) in [
+            ("hang-at-cycle=", FaultKind::Hang),
+            ("exit-at-cycle=", FaultKind::Exit),
+            ("kill-at-cycle=", FaultKind::Abort),
+        ] {
+            if let Some(n) = t.strip_prefix(old) {
+                let at_cycle = n.trim().parse().map_err(|_| bad(format!("cycle {n:?}")))?;
+                return Ok(Fault { kind, at_cycle });
+            }
+        }
+        let mut parts = t.split(',').map(str::trim);
+        let kind = parts.next().unwrap_or_default();
+        let (mut at_cycle, mut stall_s, mut delay_ms, mut cycles, mut values) =
+            (None, None, None, None, None);
+        for p in parts {
+            let (k, v) = p.split_once('=').ok_or_else(|| bad(format!("{p:?} is not KEY=VALUE")))?;
+            let (k, v) = (k.trim(), v.trim());
+            let num = |what: &str| bad(format!("{what} {v:?} is not a valid number"));
+            match k {
+                "at_cycle" => at_cycle = Some(v.parse::<u64>().map_err(|_| num(k))?),
+                "stall_s" => stall_s = Some(v.parse::<f64>().map_err(|_| num(k))?),
+                "delay_ms" => delay_ms = Some(v.parse::<u32>().map_err(|_| num(k))?),
+                "cycles" => cycles = Some(v.parse::<u32>().map_err(|_| num(k))?),
+                "values" => values = Some(v),
+                _ => return Err(bad(format!("unknown key {k:?}"))),
+            }
+        }
+        let at_cycle = at_cycle.ok_or_else(|| bad("at_cycle=N is missing".into()))?;
+        let need = |present: bool, key: &str| {
+            if present { Ok(()) } else { Err(bad(format!("{key} is missing for {kind}"))) }
+        };
+        let only = |allowed: &[&str]| -> Result<(), IpcError> {
+            for (key, set) in [
+                ("stall_s", stall_s.is_some()),
+                ("delay_ms", delay_ms.is_some()),
+                ("cycles", cycles.is_some()),
+                ("values", values.is_some()),
+            ] {
+                if set && !allowed.contains(&key) {
+                    return Err(bad(format!("{key} does not apply to {kind}")));
                 }
             }
-            Fault::ExitAtCycle(n) if n == cycle => {
-                tracing::warn!(cycle, "fault injection: exiting abruptly (test-only)");
-                std::process::exit(101);
+            Ok(())
+        };
+        let kind = match kind {
+            "exit" | "panic" | "abort" | "hang" | "stale-frame" | "repeat-frame" => {
+                only(&[])?;
+                match kind {
+                    "exit" => FaultKind::Exit,
+                    "panic" => FaultKind::Panic,
+                    "abort" => FaultKind::Abort,
+                    "hang" => FaultKind::Hang,
+                    "stale-frame" => FaultKind::StaleFrame,
+                    _ => FaultKind::RepeatFrame,
+                }
             }
-            Fault::KillAtCycle(n) if n == cycle => {
-                tracing::warn!(cycle, "fault injection: aborting (test-only)");
-                std::process::abort();
+            "stall" => {
+                only(&["stall_s"])?;
+                need(stall_s.is_some(), "stall_s")?;
+                let s = stall_s.unwrap_or_default();
+                if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
+                    return Err(bad(format!("stall_s {s} must be in (0, 3600]")));
+                }
+                FaultKind::Stall { stall_s: s }
             }
-            _ => {}
+            "slow" => {
+                only(&["delay_ms", "cycles"])?;
+                need(delay_ms.is_some(), "delay_ms")?;
+                need(cycles.is_some(), "cycles")?;
+                let (d, n) = (delay_ms.unwrap_or_default(), cycles.unwrap_or_default());
+                if d == 0 || n == 0 {
+                    return Err(bad("delay_ms and cycles must be positive".into()));
+                }
+                FaultKind::Slow { delay_ms: d, cycles: n }
+            }
+            "corrupt" => {
+                only(&["values"])?;
+                let v = values.ok_or_else(|| bad("values=... is missing for corrupt".into()))?;
+                let c = Corruption::NAMES.iter().find(|(n, _)| *n == v).map(|(_, c)| *c);
+                FaultKind::Corrupt(c.ok_or_else(|| {
+                    bad(format!(
+                        "values {v:?}: expected nan, inf, -inf, negative, over-range or zero"
+                    ))
+                })?)
+            }
+            other => {
+                return Err(bad(format!(
+                    "unknown kind {other:?} (exit, panic, abort, hang, stall, slow, corrupt, \
+                     stale-frame, repeat-frame)"
+                )));
+            }
+        };
+        Ok(Fault { kind, at_cycle })
+    }
+
+    /// Whether only the sonar can play this fault (it is about the sonar's frames).
+    pub fn is_sonar_only(&self) -> bool {
+        matches!(self.kind, FaultKind::Corrupt(_) | FaultKind::StaleFrame | FaultKind::RepeatFrame)
+    }
+}
+
+impl core::fmt::Display for Fault {
+    /// The canonical spec ([`Fault::parse`] reads it back).
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let n = self.at_cycle;
+        match self.kind {
+            FaultKind::Exit => write!(f, "exit,at_cycle={n}"),
+            FaultKind::Panic => write!(f, "panic,at_cycle={n}"),
+            FaultKind::Abort => write!(f, "abort,at_cycle={n}"),
+            FaultKind::Hang => write!(f, "hang,at_cycle={n}"),
+            FaultKind::Stall { stall_s } => write!(f, "stall,at_cycle={n},stall_s={stall_s}"),
+            FaultKind::Slow { delay_ms, cycles } => {
+                write!(f, "slow,at_cycle={n},delay_ms={delay_ms},cycles={cycles}")
+            }
+            FaultKind::Corrupt(c) => write!(f, "corrupt,at_cycle={n},values={}", c.name()),
+            FaultKind::StaleFrame => write!(f, "stale-frame,at_cycle={n}"),
+            FaultKind::RepeatFrame => write!(f, "repeat-frame,at_cycle={n}"),
         }
+    }
+}
+
+/// The faults one service process plays, each at most once per cycle it fires in (a stall
+/// once at all), as given at its start.
+#[derive(Debug, Clone, Default)]
+pub struct FaultPlan {
+    faults: Vec<(Fault, bool)>,
+}
+
+impl FaultPlan {
+    /// The plan of `--fault` values, or else of `UUV_FAULT` (specs separated by `;`).
+    pub fn from_args_or_env(args: &[String]) -> Result<Self, IpcError> {
+        let specs: Vec<String> = if args.is_empty() {
+            match std::env::var(ENV_FAULT) {
+                Ok(v) => {
+                    v.split(';').filter(|s| !s.trim().is_empty()).map(str::to_string).collect()
+                }
+                Err(_) => Vec::new(),
+            }
+        } else {
+            args.to_vec()
+        };
+        let faults =
+            specs.iter().map(|s| Fault::parse(s).map(|f| (f, false))).collect::<Result<_, _>>()?;
+        Ok(Self { faults })
+    }
+
+    /// A plan of these faults.
+    pub fn new(faults: &[Fault]) -> Self {
+        Self { faults: faults.iter().map(|f| (*f, false)).collect() }
+    }
+
+    /// Whether no fault is planned.
+    pub fn is_empty(&self) -> bool {
+        self.faults.is_empty()
+    }
+
+    /// Plays the process faults that cycle `cycle`'s tick fires: exit, panic, abort and hang
+    /// never return; a stall or a slow cycle sleeps, then returns.
+    pub fn at_tick(&mut self, cycle: u64) {
+        for (f, fired) in &mut self.faults {
+            let n = f.at_cycle;
+            match f.kind {
+                FaultKind::Exit if n == cycle => {
+                    tracing::warn!(cycle, "fault injection: exiting abruptly");
+                    std::process::exit(EXIT_FAULT);
+                }
+                FaultKind::Panic if n == cycle => {
+                    tracing::warn!(cycle, "fault injection: panicking");
+                    panic!("fault injection: panic at cycle {cycle}");
+                }
+                FaultKind::Abort if n == cycle => {
+                    tracing::warn!(cycle, "fault injection: aborting");
+                    std::process::abort();
+                }
+                FaultKind::Hang if n == cycle => {
+                    tracing::warn!(cycle, "fault injection: hanging for good");
+                    loop {
+                        std::thread::sleep(Duration::from_secs(3600));
+                    }
+                }
+                FaultKind::Stall { stall_s } if n == cycle && !*fired => {
+                    *fired = true;
+                    tracing::warn!(cycle, stall_s, "fault injection: stalling");
+                    std::thread::sleep(Duration::from_secs_f64(stall_s));
+                    tracing::warn!(cycle, "fault injection: stall over, resuming");
+                }
+                FaultKind::Slow { delay_ms, cycles }
+                    if cycle >= n && cycle < n + u64::from(cycles) =>
+                {
+                    tracing::warn!(cycle, delay_ms, "fault injection: slow cycle");
+                    std::thread::sleep(Duration::from_millis(u64::from(delay_ms)));
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// The frame fault of cycle `cycle`, once per cycle (a replayed cycle's frame is clean).
+    pub fn frame_fault(&mut self, cycle: u64) -> Option<FrameFault> {
+        for (f, fired) in &mut self.faults {
+            if f.at_cycle != cycle || *fired {
+                continue;
+            }
+            let ff = match f.kind {
+                FaultKind::Corrupt(c) => FrameFault::Corrupt(c),
+                FaultKind::StaleFrame => FrameFault::Stale,
+                FaultKind::RepeatFrame => FrameFault::Repeat,
+                _ => continue,
+            };
+            *fired = true;
+            tracing::warn!(cycle, fault = %f, "fault injection: sonar frame");
+            return Some(ff);
+        }
+        None
     }
 }
 
@@ -1089,10 +1371,49 @@ mod tests {
 
     #[test]
     fn faults_parse() {
-        assert_eq!(Fault::parse("hang-at-cycle=3").ok(), Some(Fault::HangAtCycle(3)));
-        assert_eq!(Fault::parse("exit-at-cycle=12").ok(), Some(Fault::ExitAtCycle(12)));
+        let f = |kind, at_cycle| Some(Fault { kind, at_cycle });
+        assert_eq!(Fault::parse("hang-at-cycle=3").ok(), f(FaultKind::Hang, 3));
+        assert_eq!(Fault::parse("exit-at-cycle=12").ok(), f(FaultKind::Exit, 12));
+        assert_eq!(Fault::parse("kill-at-cycle=5").ok(), f(FaultKind::Abort, 5));
         assert!(Fault::parse("explode=1").is_err());
         assert!(Fault::parse("exit-at-cycle=x").is_err());
+        // Every kind round-trips through its canonical spec.
+        for spec in [
+            "exit,at_cycle=1",
+            "panic,at_cycle=2",
+            "abort,at_cycle=3",
+            "hang,at_cycle=4",
+            "stall,at_cycle=5,stall_s=1.5",
+            "slow,at_cycle=6,delay_ms=700,cycles=3",
+            "corrupt,at_cycle=7,values=nan",
+            "corrupt,at_cycle=7,values=inf",
+            "corrupt,at_cycle=7,values=-inf",
+            "corrupt,at_cycle=7,values=negative",
+            "corrupt,at_cycle=7,values=over-range",
+            "corrupt,at_cycle=7,values=zero",
+            "stale-frame,at_cycle=8",
+            "repeat-frame,at_cycle=9",
+        ] {
+            let parsed = Fault::parse(spec).unwrap_or_else(|e| panic!("{spec}: {e}"));
+            assert_eq!(parsed.to_string(), spec);
+        }
+        // Errors name the spec and the defect.
+        for (spec, why) in [
+            ("panic", "at_cycle"),
+            ("panic,at_cycle=2,stall_s=1", "does not apply"),
+            ("stall,at_cycle=2", "stall_s is missing"),
+            ("stall,at_cycle=2,stall_s=-1", "stall_s"),
+            ("stall,at_cycle=2,stall_s=NaN", "stall_s"),
+            ("slow,at_cycle=1,delay_ms=0,cycles=2", "positive"),
+            ("corrupt,at_cycle=1,values=purple", "purple"),
+            ("corrupt,at_cycle=1", "values"),
+            ("explode,at_cycle=1", "unknown kind"),
+            ("exit,at_cycle=1,color=red", "unknown key"),
+            ("exit,at_cycle=-1", "at_cycle"),
+        ] {
+            let e = Fault::parse(spec).expect_err(spec).to_string();
+            assert!(e.contains(spec) && e.contains(why), "{spec}: {e}");
+        }
     }
 
     #[test]

@@ -109,6 +109,36 @@ pub struct SonarFrame {
     pub ranges_m: [f32; BEAM_COUNT],
 }
 
+/// Why a whole sonar frame cannot be used ([`SonarFrame::defect`]); a single bad range is
+/// not a defect of the frame: receivers sanitise or reject it beam by beam.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum FrameDefect {
+    /// Time or pose is not finite.
+    NonFinitePose,
+    /// Every beam reads exactly 0: the head inside an obstacle on all 80 beams, which a real
+    /// scan never shows (a collision ends the mission before the scan).
+    AllZero,
+}
+
+impl SonarFrame {
+    /// What makes the whole frame unusable, if anything.
+    pub fn defect(&self) -> Option<FrameDefect> {
+        let p = &self.pose;
+        if !(self.sim_time_s.is_finite()
+            && p.x_m.is_finite()
+            && p.y_m.is_finite()
+            && p.psi_rad.is_finite())
+        {
+            Some(FrameDefect::NonFinitePose)
+        } else if self.ranges_m.iter().all(|&r| r == 0.0) {
+            Some(FrameDefect::AllZero)
+        } else {
+            None
+        }
+    }
+}
+
 impl Default for SonarFrame {
     fn default() -> Self {
         Self {
@@ -390,6 +420,18 @@ mod tests {
             assert_eq!(ProcessRole::from_code(r).map(|x| x as u32), Some(r));
         }
         assert_eq!(ProcessRole::from_code(8), None);
+    }
+
+    #[test]
+    fn frame_defects() {
+        let mut f = SonarFrame::default();
+        assert_eq!(f.defect(), None);
+        f.ranges_m = [0.0; BEAM_COUNT];
+        assert_eq!(f.defect(), Some(FrameDefect::AllZero));
+        f.ranges_m[3] = 0.5;
+        assert_eq!(f.defect(), None, "one return is a real reading");
+        f.pose.psi_rad = f64::NAN;
+        assert_eq!(f.defect(), Some(FrameDefect::NonFinitePose));
     }
 
     #[test]

@@ -8,8 +8,8 @@
 //! services used to write four times: the WaitSet with the clock's supervisor deadline, the
 //! heartbeat interval and the inputs' listeners; the health states (`Ready`, `Stopping`,
 //! `Safe`); draining every inbox into a fixed buffer on each wake, data before the clock; the
-//! stop tick and SIGINT/SIGTERM; the test-only fault at the start of a cycle
-//! ([`crate::ipc::Fault`]); and a lost supervisor (the step's safe state, then exit code
+//! stop tick and SIGINT/SIGTERM; the injected process faults at the start of a cycle
+//! ([`crate::ipc::Fault`], off unless configured); and a lost supervisor (the step's safe state, then exit code
 //! [`crate::ipc::EXIT_SUPERVISOR_LOST`]).
 //!
 //! Each wake, in this order: drain every input (declaration order), then the clock; stop on a
@@ -78,8 +78,9 @@ type IpcService = iceoryx2::service::ipc::Service;
 /// [`service_main`].
 #[derive(Debug, Clone, Default)]
 pub struct NodeArgs {
-    /// `--fault` (hidden, TEST ONLY): hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N.
-    pub fault: Option<String>,
+    /// `--fault SPEC`, repeatable: the faults to play ([`crate::ipc::Fault::parse`]; the
+    /// supervisor passes them from its `[faults]` configuration and `--fault ROLE:SPEC`).
+    pub faults: Vec<String>,
 }
 
 impl NodeArgs {
@@ -89,15 +90,22 @@ impl NodeArgs {
         cmd.arg(
             clap::Arg::new("fault")
                 .long("fault")
-                .value_name("FAULT")
-                .hide(true)
-                .help("TEST ONLY: hang-at-cycle=N, exit-at-cycle=N or kill-at-cycle=N"),
+                .value_name("SPEC")
+                .action(clap::ArgAction::Append)
+                .help(
+                    "Fault to inject (repeatable; given by uuv-supervisor): \
+                     KIND,at_cycle=N[,KEY=VALUE]... with KIND exit, panic, abort, hang, \
+                     stall (stall_s), slow (delay_ms, cycles), corrupt (values), \
+                     stale-frame or repeat-frame; see docs/faults.md",
+                ),
         )
     }
 
     /// The loop's options from the parsed command line.
     pub fn from_matches(matches: &clap::ArgMatches) -> Self {
-        Self { fault: matches.get_one::<String>("fault").cloned() }
+        Self {
+            faults: matches.get_many::<String>("fault").into_iter().flatten().cloned().collect(),
+        }
     }
 }
 
@@ -220,12 +228,18 @@ impl Context<'_> {
     pub fn role(&self) -> ProcessRole {
         self.core.role
     }
+
+    /// The sonar-frame fault planned for cycle `cycle`, once per cycle (a replayed cycle's
+    /// frame is clean); `None` without one.
+    pub fn frame_fault(&mut self, cycle: u64) -> Option<ipc::FrameFault> {
+        self.core.faults.frame_fault(cycle)
+    }
 }
 
 /// What a service does, called by [`ServiceLoop::run`] on every wake (order: module docs).
 /// Every method has a default that does nothing; a step implements the ones it needs.
 pub trait Step {
-    /// A clock tick of cycle `tick.cycle` (called after the test fault had its chance). A tick
+    /// A clock tick of cycle `tick.cycle` (called after an injected fault had its chance). A tick
     /// for the cycle already running means "rerun this cycle" (restarts and the supervisor's
     /// stall watchdog replay ticks); a tick older than the current cycle is stale.
     fn on_tick(&mut self, _cx: &mut Context<'_>, _tick: &ClockTick) -> Result<(), IpcError> {
@@ -270,7 +284,7 @@ impl ServiceLoop {
     /// service loads its model or configuration after this, before [`ServiceLoop::run`]
     /// reports `Ready`.
     pub fn start(role: ProcessRole, args: &NodeArgs) -> Result<Self, IpcError> {
-        let core = ServiceCore::start(role, args.fault.as_deref())?;
+        let core = ServiceCore::start(role, &args.faults)?;
         Ok(Self { core, inputs: Vec::new() })
     }
 

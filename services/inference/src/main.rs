@@ -2,7 +2,9 @@
 //! (or a classical policy) before reporting ready, then answers each sonar frame k with
 //! guidance k, built from the same `Observation` as the in-process mission loop. A repeated
 //! frame (a replayed cycle) gets the cached answer, so the policy's history sees each cycle
-//! once. Started by `uuv-supervisor`.
+//! once. A stale frame (of a cycle before the latest tick) or a defective one (non-finite
+//! pose, every beam 0) is rejected and counted without an answer; bad single ranges are
+//! sanitised and counted by the policy. Started by `uuv-supervisor`.
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -11,7 +13,7 @@ use anyhow::Context as _;
 use clap::Parser;
 use shared_types::ipc::{IpcError, Outbox};
 use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
-use shared_types::{Guidance, ProcessRole, SonarFrame, VehicleState};
+use shared_types::{ClockTick, Guidance, ProcessRole, SonarFrame, VehicleState};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
 
@@ -71,6 +73,8 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         decision_state: None,
         pending: None,
         cached: None,
+        current: None,
+        rejected_frames: 0,
     };
     Ok(node.run(step)?)
 }
@@ -85,13 +89,45 @@ struct InferenceStep {
     pending: Option<SonarFrame>,
     /// The last answer, sent again for a repeated frame.
     cached: Option<Guidance>,
+    /// The latest cycle whose tick came: a frame of an earlier cycle is stale.
+    current: Option<u64>,
+    /// Whole frames refused (stale, or defective: [`SonarFrame::defect`]).
+    rejected_frames: u64,
+}
+
+impl InferenceStep {
+    fn report_rejections(&self, cx: &mut Context<'_>) {
+        cx.report_mut().rejected_inputs = self.policy.rejected_inputs() + self.rejected_frames;
+    }
 }
 
 impl Step for InferenceStep {
-    fn on_input(&mut self, _cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+    fn on_tick(&mut self, _cx: &mut Context<'_>, tick: &ClockTick) -> Result<(), IpcError> {
+        self.current = self.current.max(Some(tick.cycle));
+        Ok(())
+    }
+
+    fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
         match input {
             Input::VehicleState(v) if v.tick == 0 => self.decision_state = Some(*v),
-            Input::SonarFrame(f) => self.pending = Some(*f),
+            Input::SonarFrame(f) => {
+                // A frame of a cycle already over, or one no real scan can be, never reaches
+                // the policy: counted, no answer (control's budget then gives its fail-safe).
+                let stale = self.current.is_some_and(|c| f.cycle < c);
+                if stale || f.defect().is_some() {
+                    self.rejected_frames += 1;
+                    tracing::warn!(
+                        cycle = f.cycle,
+                        current = self.current,
+                        defect = ?f.defect(),
+                        stale,
+                        "sonar frame rejected"
+                    );
+                    self.report_rejections(cx);
+                } else {
+                    self.pending = Some(*f);
+                }
+            }
             _ => {}
         }
         Ok(())
@@ -130,7 +166,7 @@ impl Step for InferenceStep {
         };
         self.guid_out.publish(g)?;
         self.cached = Some(g);
-        cx.report_mut().rejected_inputs = self.policy.rejected_inputs();
+        self.report_rejections(cx);
         cx.cycle_done(f.cycle, ns)
     }
 }

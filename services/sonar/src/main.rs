@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::Parser;
-use shared_types::ipc::{self, IpcError, Outbox};
+use shared_types::ipc::{self, FrameFault, IpcError, Outbox};
 use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
 use shared_types::{
     BEAM_COUNT, CONTROL_TICKS_PER_DECISION, ClockTick, MAX_RANGE_M, ProcessRole, SonarFrame,
@@ -66,6 +66,7 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         decision_state: None,
         ranges: [MAX_RANGE_M; BEAM_COUNT],
         step_ns: 0,
+        last_frame: None,
     };
     Ok(node.run(step)?)
 }
@@ -82,6 +83,8 @@ struct SonarStep {
     decision_state: Option<VehicleState>,
     ranges: [f32; BEAM_COUNT],
     step_ns: u64,
+    /// The last frame published (what a `stale-frame` fault publishes again).
+    last_frame: Option<SonarFrame>,
 }
 
 impl Step for SonarStep {
@@ -117,7 +120,7 @@ impl Step for SonarStep {
 
     /// Decision step once tick k and the state (k, 0) are both there: world to t_k, status,
     /// scan (the mission loop's steps 1-3).
-    fn on_wake(&mut self, _cx: &mut Context<'_>) -> Result<(), IpcError> {
+    fn on_wake(&mut self, cx: &mut Context<'_>) -> Result<(), IpcError> {
         let (Some(k), Some(s)) = (self.pending, self.decision_state) else { return Ok(()) };
         if s.cycle != k {
             return Ok(());
@@ -133,12 +136,24 @@ impl Step for SonarStep {
         } else {
             self.world_out.publish_quiet(msg)?;
             self.sonar.scan(&self.world, s.pose(), k, &mut self.ranges);
-            self.frame_out.publish(SonarFrame {
-                cycle: k,
-                sim_time_s: t_k,
-                pose: s.pose(),
-                ranges_m: self.ranges,
-            })?;
+            let frame =
+                SonarFrame { cycle: k, sim_time_s: t_k, pose: s.pose(), ranges_m: self.ranges };
+            // An injected frame fault (off unless configured; docs/faults.md).
+            match cx.frame_fault(k) {
+                None => self.frame_out.publish(frame)?,
+                Some(FrameFault::Corrupt(c)) => {
+                    self.frame_out
+                        .publish(SonarFrame { ranges_m: [c.value(); BEAM_COUNT], ..frame })?;
+                }
+                Some(FrameFault::Stale) => {
+                    self.frame_out.publish(self.last_frame.unwrap_or(frame))?;
+                }
+                Some(FrameFault::Repeat) => {
+                    self.frame_out.publish(frame)?;
+                    self.frame_out.publish(frame)?;
+                }
+            }
+            self.last_frame = Some(frame);
         }
         self.step_ns = started.elapsed().as_nanos() as u64;
         Ok(())

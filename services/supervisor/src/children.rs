@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use shared_types::ipc::{self, RunIpc, role_name};
+use shared_types::ipc::{self, Fault, RunIpc, role_name};
 use shared_types::{HealthReport, HealthState, ProcessRole, VehicleState};
 
 use crate::config::RuntimeConfig;
@@ -47,7 +47,7 @@ pub(crate) struct Children {
     pub(crate) log_dir: PathBuf,
     pub(crate) cfg: RuntimeConfig,
     pub(crate) env: Vec<(String, String)>,
-    pub(crate) faults: Vec<(ProcessRole, String)>,
+    pub(crate) faults: Vec<(ProcessRole, Fault)>,
     /// A restarted child became ready: the lockstep cycle in flight must be replayed.
     pub(crate) replay_needed: bool,
     /// Services are external (systemd): adopt, do not spawn.
@@ -71,7 +71,7 @@ impl Children {
         cfg: &RuntimeConfig,
         log_dir: PathBuf,
         env: Vec<(String, String)>,
-        faults: Vec<(ProcessRole, String)>,
+        faults: Vec<(ProcessRole, Fault)>,
         external: bool,
         progress: bool,
     ) -> Self {
@@ -149,9 +149,9 @@ impl Children {
             }
         }
         if first {
-            for (r, spec) in &self.faults {
+            for (r, fault) in &self.faults {
                 if *r == role {
-                    a.extend(["--fault".into(), spec.clone()]);
+                    a.extend(["--fault".into(), fault.to_string()]);
                 }
             }
         }

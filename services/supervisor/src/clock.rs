@@ -83,6 +83,12 @@ impl Clock {
                 // Watchdog: nothing completed the cycle (no fault seen either).
                 m.replays += 1;
                 tracing::warn!(cycle = m.cycle, "cycle stalled: replaying it");
+                m.faults.push(
+                    m.cycle,
+                    "supervisor",
+                    "cycle not complete within budget + liveness timeout".into(),
+                    "cycle replayed".into(),
+                );
                 self.tick(m, recorder, m.cycle)?;
                 return Ok(Beat::Running);
             }
@@ -94,6 +100,12 @@ impl Clock {
             if !m.cycle_complete {
                 m.overruns += 1;
                 tracing::warn!(cycle = m.cycle, "cycle not complete when the next tick was due");
+                m.faults.push(
+                    m.cycle,
+                    "supervisor",
+                    "cycle not complete when the next tick was due".into(),
+                    "overrun counted; the next cycle starts on time".into(),
+                );
                 m.push_row();
             }
             if self.next_cycle(m, recorder)? == Beat::TimeLimit {

@@ -30,10 +30,20 @@
 //! | `restart.backoff_max_s` | `2.0` | cap of the delay |
 //! | `recording.enabled` | `true` | write the MCAP recording |
 //! | `recording.queue_capacity` | `65536` | messages buffered for the recorder thread |
+//! | `faults.inject` | `[]` | faults to inject, `[[faults.inject]]` tables (below) |
+//!
+//! A `[[faults.inject]]` table: `role` (`sonar`, `dynamics`, `tracker`, `inference`,
+//! `control`), `kind` (`exit`, `panic`, `abort`, `hang`, `stall`, `slow`, `corrupt`,
+//! `stale-frame`, `repeat-frame`; the last three sonar only), `at_cycle`, and per kind
+//! `stall_s` (stall), `delay_ms` and `cycles` (slow), `values` (corrupt: `nan`, `inf`,
+//! `-inf`, `negative`, `over-range`, `zero`). Each fault goes to its role's first start only.
+//! What each does and how the runtime reacts: `docs/faults.md`.
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+use shared_types::ProcessRole;
+use shared_types::ipc::Fault;
 
 /// Default location of the runtime configuration, relative to the repository root.
 pub const DEFAULT_RUNTIME_PATH: &str = "config/runtime.toml";
@@ -85,6 +95,8 @@ pub struct RuntimeConfig {
     pub restart: RestartConfig,
     /// MCAP recording.
     pub recording: RecordingConfig,
+    /// Fault injection (none by default).
+    pub faults: FaultsConfig,
 }
 
 /// Where the service binaries are.
@@ -274,6 +286,116 @@ impl Default for RecordingConfig {
     }
 }
 
+/// Fault injection: off unless faults are listed (`[[faults.inject]]`); `uuv-supervisor run
+/// --fault ROLE:SPEC` adds more. Each fault goes to its role's first start only.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct FaultsConfig {
+    /// The faults, in any order.
+    pub inject: Vec<FaultInjection>,
+}
+
+/// One injected fault, the TOML form of `--fault ROLE:SPEC` (keys: docs/faults.md).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultInjection {
+    /// `sonar`, `dynamics`, `tracker`, `inference` or `control`.
+    pub role: String,
+    /// `exit`, `panic`, `abort`, `hang`, `stall`, `slow`, `corrupt`, `stale-frame`,
+    /// `repeat-frame`.
+    pub kind: String,
+    /// The decision cycle it fires at.
+    pub at_cycle: u64,
+    /// `stall`: seconds without a response.
+    #[serde(default)]
+    pub stall_s: Option<f64>,
+    /// `slow`: delay per cycle, milliseconds.
+    #[serde(default)]
+    pub delay_ms: Option<u32>,
+    /// `slow`: number of slow cycles.
+    #[serde(default)]
+    pub cycles: Option<u32>,
+    /// `corrupt`: `nan`, `inf`, `-inf`, `negative`, `over-range` or `zero`.
+    #[serde(default)]
+    pub values: Option<String>,
+}
+
+impl FaultInjection {
+    /// The `--fault` spec of this entry (`KIND,at_cycle=N[,KEY=VALUE]...`).
+    pub fn spec(&self) -> String {
+        let mut s = format!("{},at_cycle={}", self.kind, self.at_cycle);
+        if let Some(v) = self.stall_s {
+            s += &format!(",stall_s={v}");
+        }
+        if let Some(v) = self.delay_ms {
+            s += &format!(",delay_ms={v}");
+        }
+        if let Some(v) = self.cycles {
+            s += &format!(",cycles={v}");
+        }
+        if let Some(v) = &self.values {
+            s += &format!(",values={v}");
+        }
+        s
+    }
+}
+
+/// A `--fault ROLE:SPEC` or `[[faults.inject]]` entry that does not parse.
+#[derive(Debug, thiserror::Error)]
+pub enum FaultArgError {
+    /// No `:` between role and spec.
+    #[error("--fault {0:?}: expected ROLE:SPEC (e.g. inference:panic,at_cycle=12)")]
+    Shape(String),
+    /// The role is not a child role.
+    #[error("fault {spec:?}: unknown role {role:?} (sonar, dynamics, tracker, inference, control)")]
+    Role {
+        /// The whole entry.
+        spec: String,
+        /// The role given.
+        role: String,
+    },
+    /// The spec does not parse.
+    #[error(transparent)]
+    Spec(#[from] shared_types::ipc::IpcError),
+    /// A sonar-frame fault given to another role.
+    #[error("fault {spec:?}: {kind} is a sonar fault (role must be sonar, not {role})")]
+    SonarOnly {
+        /// The whole entry.
+        spec: String,
+        /// The kind.
+        kind: String,
+        /// The role given.
+        role: String,
+    },
+}
+
+/// The child role of a name (`sonar`, `dynamics`, `tracker`, `inference`, `control`).
+pub fn child_role(name: &str) -> Option<ProcessRole> {
+    shared_types::ipc::CHILD_ROLES
+        .iter()
+        .copied()
+        .find(|r| shared_types::ipc::role_name(*r) == name)
+}
+
+/// Parses a role and a fault spec into what the supervisor hands to the child.
+pub fn parse_fault(role: &str, spec: &str) -> Result<(ProcessRole, Fault), FaultArgError> {
+    let whole = format!("{role}:{spec}");
+    let r = child_role(role.trim())
+        .ok_or_else(|| FaultArgError::Role { spec: whole.clone(), role: role.to_string() })?;
+    let f = Fault::parse(spec)?;
+    if f.is_sonar_only() && r != ProcessRole::Sonar {
+        let kind = spec.split(',').next().unwrap_or_default().to_string();
+        return Err(FaultArgError::SonarOnly { spec: whole, kind, role: role.to_string() });
+    }
+    Ok((r, f))
+}
+
+/// Parses `--fault ROLE:SPEC`.
+pub fn parse_fault_arg(arg: &str) -> Result<(ProcessRole, Fault), FaultArgError> {
+    let (role, spec) = arg.split_once(':').ok_or_else(|| FaultArgError::Shape(arg.to_string()))?;
+    parse_fault(role, spec)
+}
+
 impl RuntimeConfig {
     /// Loads and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -321,6 +443,7 @@ impl RuntimeConfig {
                 detail: "must exceed liveness.heartbeat_interval_s".into(),
             });
         }
+        self.injected_faults(origin)?;
         if self.recording.queue_capacity == 0 {
             return Err(ConfigError::Value {
                 path: origin.to_string(),
@@ -329,6 +452,22 @@ impl RuntimeConfig {
             });
         }
         Ok(())
+    }
+
+    /// The `[[faults.inject]]` entries as (role, fault); an error names the entry.
+    pub fn injected_faults(&self, origin: &str) -> Result<Vec<(ProcessRole, Fault)>, ConfigError> {
+        self.faults
+            .inject
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                parse_fault(&f.role, &f.spec()).map_err(|e| ConfigError::Value {
+                    path: origin.to_string(),
+                    field: "faults.inject",
+                    detail: format!("[{i}]: {e}"),
+                })
+            })
+            .collect()
     }
 
     /// Wall-clock length of one decision period.
@@ -373,5 +512,60 @@ mod tests {
         let e = RuntimeConfig::from_toml_str("[restart]\npolicy = \"sometimes\"\n", "rt.toml")
             .unwrap_err();
         assert!(e.to_string().contains("policy"), "{e}");
+    }
+
+    #[test]
+    fn faults_parse_from_toml_and_bad_entries_are_named() {
+        let text = r#"
+[[faults.inject]]
+role = "inference"
+kind = "panic"
+at_cycle = 12
+
+[[faults.inject]]
+role = "inference"
+kind = "slow"
+at_cycle = 3
+delay_ms = 700
+cycles = 2
+
+[[faults.inject]]
+role = "sonar"
+kind = "corrupt"
+at_cycle = 4
+values = "-inf"
+"#;
+        let cfg = RuntimeConfig::from_toml_str(text, "rt.toml").expect("faults");
+        let faults = cfg.injected_faults("rt.toml").expect("valid");
+        let specs: Vec<String> = faults.iter().map(|(_, f)| f.to_string()).collect();
+        assert_eq!(
+            specs,
+            [
+                "panic,at_cycle=12",
+                "slow,at_cycle=3,delay_ms=700,cycles=2",
+                "corrupt,at_cycle=4,values=-inf"
+            ]
+        );
+        assert_eq!(faults[2].0, ProcessRole::Sonar);
+        // Unknown keys, unknown roles, sonar faults elsewhere and bad values are errors that
+        // name the file, the entry and the defect.
+        for (entry, needle) in [
+            ("role = \"sonar\"\nkind = \"exit\"\nat_cycle = 1\ncolour = 2", "colour"),
+            ("role = \"radar\"\nkind = \"exit\"\nat_cycle = 1", "radar"),
+            ("role = \"control\"\nkind = \"stale-frame\"\nat_cycle = 1", "sonar fault"),
+            ("role = \"sonar\"\nkind = \"stall\"\nat_cycle = 1", "stall_s"),
+            ("role = \"sonar\"\nkind = \"exit\"", "at_cycle"),
+        ] {
+            let e =
+                RuntimeConfig::from_toml_str(&format!("[[faults.inject]]\n{entry}\n"), "rt.toml")
+                    .expect_err(entry)
+                    .to_string();
+            assert!(e.contains("rt.toml") && e.contains(needle), "{entry}: {e}");
+        }
+        assert_eq!(
+            parse_fault_arg("tracker:abort,at_cycle=9").expect("arg").1.to_string(),
+            "abort,at_cycle=9"
+        );
+        assert!(parse_fault_arg("tracker").is_err());
     }
 }

@@ -5,8 +5,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use shared_types::ProcessRole;
-use uuv_supervisor::config::{ClockModeConfig, DEFAULT_RUNTIME_PATH, RuntimeConfig};
+use uuv_supervisor::config::{
+    ClockModeConfig, DEFAULT_RUNTIME_PATH, RuntimeConfig, parse_fault_arg,
+};
 use uuv_supervisor::runner::{self, Outcome, RunOptions};
 
 /// Supervisor of the UUV runtime: starts sonar, dynamics, inference and control as processes
@@ -64,26 +65,15 @@ struct RunArgs {
     /// Do not draw the figures after the mission.
     #[arg(long)]
     no_figures: bool,
-    /// TEST ONLY: inject a fault into a service at its first start, ROLE:SPEC with ROLE one
-    /// of sonar, dynamics, inference, control and SPEC hang-at-cycle=N, exit-at-cycle=N or
-    /// kill-at-cycle=N.
-    #[arg(long, hide = true)]
+    /// Inject a fault into a service at its first start (repeatable; added to the config's
+    /// [[faults.inject]]). ROLE is sonar, dynamics, tracker, inference or control; SPEC is
+    /// KIND,at_cycle=N[,KEY=VALUE]... with KIND one of: exit, panic, abort (crash), hang (for
+    /// good), stall (stall_s=S: once, then resume), slow (delay_ms=D,cycles=N), and for the
+    /// sonar corrupt (values=nan|inf|-inf|negative|over-range|zero), stale-frame,
+    /// repeat-frame. Example: --fault inference:slow,at_cycle=5,delay_ms=800,cycles=2.
+    /// Detection and reaction per fault: docs/faults.md.
+    #[arg(long, value_name = "ROLE:SPEC")]
     fault: Vec<String>,
-}
-
-fn parse_fault(s: &str) -> anyhow::Result<(ProcessRole, String)> {
-    let (role, spec) =
-        s.split_once(':').with_context(|| format!("--fault {s:?}: expected ROLE:SPEC"))?;
-    let role = match role {
-        "sonar" => ProcessRole::Sonar,
-        "dynamics" => ProcessRole::Dynamics,
-        "inference" => ProcessRole::Inference,
-        "control" => ProcessRole::Control,
-        "tracker" => ProcessRole::Tracker,
-        other => anyhow::bail!("--fault {s:?}: unknown role {other:?}"),
-    };
-    shared_types::ipc::Fault::parse(spec)?;
-    Ok((role, spec.to_string()))
 }
 
 fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
@@ -127,7 +117,10 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             cfg.mission.model.display()
         );
     }
-    let faults = a.fault.iter().map(|f| parse_fault(f)).collect::<anyhow::Result<Vec<_>>>()?;
+    let mut faults = cfg.injected_faults(&a.config.display().to_string())?;
+    for f in &a.fault {
+        faults.push(parse_fault_arg(f)?);
+    }
     if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
         tracing::info!("service binaries built with cargo");
     }

@@ -9,6 +9,7 @@ use std::time::Instant;
 use shared_types::ipc;
 use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
 
+use crate::reactions::FaultLog;
 use crate::runner::{Outcome, StageStats};
 use crate::stats::Samples;
 use crate::trace::TraceRow;
@@ -39,6 +40,11 @@ pub(crate) struct Mission {
     pub(crate) cycle_ns: Vec<u64>,
     pub(crate) stage_ns: Vec<[u64; STAGES]>,
     pub(crate) progress: bool,
+    /// Faults seen and the reactions, for the summary.
+    pub(crate) faults: FaultLog,
+    /// Per role code: (pid of the last report, its rejected-input count, the counts of
+    /// earlier processes of the role).
+    rejected: [(u32, u64, u64); 8],
 }
 
 const STAGE_SONAR: usize = 0;
@@ -77,7 +83,37 @@ impl Mission {
             cycle_ns: vec![0; max_cycles],
             stage_ns: vec![[0; STAGES]; max_cycles],
             progress,
+            faults: FaultLog::new(),
+            rejected: [(0, 0, 0); 8],
         }
+    }
+
+    /// Counts the inputs a child rejected (its report holds its process's running total) and
+    /// records each increase as a fault.
+    pub(crate) fn note_rejections(&mut self, rep: &HealthReport) {
+        let Some(r) = self.rejected.get_mut(rep.role as usize) else { return };
+        if r.0 != rep.pid {
+            // A new process of the role (restart): its count starts again at 0.
+            r.2 += r.1;
+            r.1 = 0;
+            r.0 = rep.pid;
+        }
+        if rep.rejected_inputs > r.1 {
+            let n = rep.rejected_inputs - r.1;
+            r.1 = rep.rejected_inputs;
+            let role = ProcessRole::from_code(rep.role).map_or("?", ipc::role_name);
+            self.faults.push(
+                self.cycle,
+                role,
+                format!("{n} input(s) rejected (corrupt, stale or out of order)"),
+                "sanitised or dropped by the receiver and counted, never used raw".into(),
+            );
+        }
+    }
+
+    /// Inputs a role's processes rejected in all, over its restarts.
+    pub(crate) fn rejected_total(&self, role: ProcessRole) -> u64 {
+        self.rejected.get(role as usize).map_or(0, |r| r.1 + r.2)
     }
 
     fn slot(v: &mut [[u64; STAGES]], cycle: u64) -> Option<&mut [u64; STAGES]> {
@@ -130,6 +166,12 @@ impl Mission {
                     cycle = g.cycle,
                     "guidance deadline missed: controller in fail-safe"
                 );
+                self.faults.push(
+                    g.cycle,
+                    "inference",
+                    "no guidance within the cycle budget".into(),
+                    "control's fail-safe command (hold heading, slow down)".into(),
+                );
             }
             row.fail_safe = true;
             row.yaw_delta_rad = g.yaw_delta_rad;
@@ -148,6 +190,7 @@ impl Mission {
     }
 
     pub(crate) fn on_health(&mut self, rep: &HealthReport) {
+        self.note_rejections(rep);
         let stage = match ProcessRole::from_code(rep.role) {
             Some(ProcessRole::Sonar) => STAGE_SONAR,
             Some(ProcessRole::Control) => STAGE_CONTROL,

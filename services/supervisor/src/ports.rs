@@ -144,7 +144,10 @@ impl Ports {
         self.world_in.take(|w| recorder.record(Msg::World(*w)))?;
         self.tracks_in.take(|t| recorder.record_tracks(t))?;
         for h in &self.health_in {
-            h.take(|rep| recorder.record(Msg::Health(*rep)))?;
+            h.take(|rep| {
+                m.note_rejections(rep);
+                recorder.record(Msg::Health(*rep));
+            })?;
         }
         Ok(())
     }

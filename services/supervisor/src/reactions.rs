@@ -12,8 +12,33 @@ use std::time::Instant;
 use shared_types::ipc::{RunIpc, role_name};
 
 use crate::children::Children;
-use crate::restart::Decision;
-use crate::runner::{RunError, child_error_line};
+use crate::restart::{Decision, Failure};
+use crate::runner::{FaultEvent, RunError, child_error_line};
+
+/// The fault events of a run, for the summary: bounded, so a fault storm cannot grow it
+/// without limit (events past the capacity are counted).
+#[derive(Debug)]
+pub(crate) struct FaultLog {
+    pub(crate) events: Vec<FaultEvent>,
+    pub(crate) left_out: u64,
+}
+
+impl FaultLog {
+    const CAPACITY: usize = 4096;
+
+    pub(crate) fn new() -> Self {
+        Self { events: Vec::with_capacity(64), left_out: 0 }
+    }
+
+    /// Records a fault and its reaction.
+    pub(crate) fn push(&mut self, cycle: u64, role: &str, fault: String, reaction: String) {
+        if self.events.len() < Self::CAPACITY {
+            self.events.push(FaultEvent { cycle, role: role.to_string(), fault, reaction });
+        } else {
+            self.left_out += 1;
+        }
+    }
+}
 
 /// What the run does after the children were checked.
 #[derive(Debug)]
@@ -27,7 +52,13 @@ pub(crate) enum Verdict {
 }
 
 /// Checks every child and reacts to each one that stopped.
-pub(crate) fn check(children: &mut Children, run: &RunIpc, now: Instant) -> Verdict {
+pub(crate) fn check(
+    children: &mut Children,
+    run: &RunIpc,
+    now: Instant,
+    log: &mut FaultLog,
+    cycle: u64,
+) -> Verdict {
     if children.external {
         children.check_external(now, run);
         return Verdict::Continue;
@@ -48,7 +79,12 @@ pub(crate) fn check(children: &mut Children, run: &RunIpc, now: Instant) -> Verd
         let slot = &mut children.slots[i];
         let role = role_name(slot.role);
         tracing::warn!(role, pid = slot.pid, ?failure, "child stopped");
+        let mut what = failure.describe();
+        if matches!(failure, Failure::Crashed(_) | Failure::Killed(_)) {
+            what = format!("{what}; its log: {}", child_error_line(&log_file));
+        }
         if !slot.ever_ready && slot.starts == 1 {
+            log.push(cycle, role, what, "start-up error: the run stops (exit 1)".into());
             // Never ready at its first start: a start-up error, not a fault to restart.
             return Verdict::StartUp(RunError::StartUp {
                 role,
@@ -64,8 +100,15 @@ pub(crate) fn check(children: &mut Children, run: &RunIpc, now: Instant) -> Verd
             Decision::Restart(delay) => {
                 tracing::info!(role, ?delay, "restart scheduled");
                 slot.restart_at = Some(now + delay);
+                let reaction = format!(
+                    "restart {} after {} ms; the cycle in flight is replayed",
+                    slot.tracker.total(),
+                    delay.as_millis()
+                );
+                log.push(cycle, role, what, reaction);
             }
             Decision::GiveUp(reason) => {
+                log.push(cycle, role, what, format!("restart policy gives up ({reason:?}): abort"));
                 return Verdict::Abort(format!(
                     "{role} stopped ({failure:?}); restart policy gives up ({reason:?})"
                 ));

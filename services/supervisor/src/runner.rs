@@ -18,6 +18,7 @@ use shared_types::ipc::{
 };
 
 use shared_types::ProcessRole;
+use shared_types::ipc::Fault;
 
 use crate::children::Children;
 use crate::clock::{Beat, Clock};
@@ -40,8 +41,8 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// Run folder; `None`: `<runs_dir>/<UTC timestamp>`.
     pub run_dir: Option<PathBuf>,
-    /// Test-only faults handed to a child at its first start (`role`, `spec`).
-    pub faults: Vec<(ProcessRole, String)>,
+    /// Faults handed to a child at its first start (`[faults]` of the config and `--fault`).
+    pub faults: Vec<(ProcessRole, Fault)>,
     /// Print progress lines to stdout.
     pub progress: bool,
     /// Build the service binaries with cargo first (when started by `cargo run`).
@@ -137,6 +138,27 @@ pub struct Summary {
     pub wall_s: f64,
     /// Files of the run left after cleanup (should be empty).
     pub leftovers: Vec<PathBuf>,
+    /// Faults injected on purpose (`ROLE:SPEC`, from `[faults]` and `--fault`).
+    pub injected: Vec<String>,
+    /// Inputs each child rejected or sanitised (values, frames), summed over its restarts.
+    pub rejected_inputs: Vec<(String, u64)>,
+    /// Every fault the supervisor saw and its reaction, in order of detection.
+    pub faults: Vec<FaultEvent>,
+    /// Fault events beyond the capacity of `faults` (counted, not listed).
+    pub faults_left_out: u64,
+}
+
+/// One fault the supervisor saw and what was done about it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct FaultEvent {
+    /// The decision cycle it was seen in (the child's last completed cycle for rejections).
+    pub cycle: u64,
+    /// The role it concerns (`supervisor` for the clock's own faults).
+    pub role: String,
+    /// What was detected.
+    pub fault: String,
+    /// The reaction.
+    pub reaction: String,
 }
 
 /// Failure of the supervisor itself (not of the mission).
@@ -185,13 +207,18 @@ pub enum RunError {
     },
 }
 
-/// The last `error: ...` line of a child's log (without the prefix), else its last
-/// non-empty line, else a note that the log is empty.
+/// The last `error: ...` line of a child's log (without the prefix), else the message of
+/// its last panic, else its last non-empty line, else a note that the log is empty.
 pub fn child_error_line(log: &Path) -> String {
     let text = std::fs::read_to_string(log).unwrap_or_default();
     let lines: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
     if let Some(l) = lines.iter().rev().find(|l| l.starts_with("error: ")) {
         return l.trim_start_matches("error: ").to_string();
+    }
+    if let Some(i) = lines.iter().rposition(|l| l.contains("panicked at"))
+        && let Some(msg) = lines.get(i + 1)
+    {
+        return format!("panicked: {msg}");
     }
     match lines.last() {
         Some(l) => (*l).to_string(),
@@ -443,7 +470,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         if let Some(o) = m.end.clone() {
             break o;
         }
-        match reactions::check(&mut children, run, now) {
+        match reactions::check(&mut children, run, now, &mut m.faults, m.cycle) {
             Verdict::Continue => {}
             // The other children are killed when `children` drops; the caller removes the
             // run's iceoryx2 files.
@@ -501,6 +528,14 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         final_state: [fs.x_m, fs.y_m, fs.psi_rad, fs.u_mps, fs.v_mps, fs.r_radps],
         wall_s: 0.0,
         leftovers: Vec::new(),
+        injected: opts.faults.iter().map(|(r, f)| format!("{}:{f}", role_name(*r))).collect(),
+        rejected_inputs: children
+            .slots
+            .iter()
+            .map(|s| (role_name(s.role).to_string(), m.rejected_total(s.role)))
+            .collect(),
+        faults_left_out: m.faults.left_out,
+        faults: std::mem::take(&mut m.faults.events),
     })
 }
 
@@ -542,6 +577,24 @@ pub fn summary_text(s: &Summary) -> String {
             us(p.max_ns),
             p.count
         );
+    }
+    if !s.injected.is_empty() {
+        t += &format!("injected faults:  {}\n", s.injected.join(" "));
+    }
+    let rejected: Vec<String> =
+        s.rejected_inputs.iter().filter(|(_, n)| *n > 0).map(|(r, n)| format!("{r} {n}")).collect();
+    if !rejected.is_empty() {
+        t += &format!("rejected inputs:  {}\n", rejected.join(", "));
+    }
+    const SHOWN: usize = 20;
+    if !s.faults.is_empty() {
+        t += &format!("faults seen:      {}\n", s.faults.len() as u64 + s.faults_left_out);
+        for e in s.faults.iter().take(SHOWN) {
+            t += &format!("  cycle {:4} {:<10} {} -> {}\n", e.cycle, e.role, e.fault, e.reaction);
+        }
+        if s.faults.len() > SHOWN {
+            t += &format!("  ... {} more in summary.json\n", s.faults.len() - SHOWN);
+        }
     }
     t += &format!("recording:        {} messages, {} dropped", s.recorded, s.recorder_dropped);
     if let Some(p) = &s.recording {

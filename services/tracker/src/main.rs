@@ -11,7 +11,7 @@ use anyhow::Context as _;
 use clap::Parser;
 use shared_types::ipc::{IpcError, Outbox};
 use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
-use shared_types::{ClockTick, ObstacleTracks, ProcessRole, SonarFrame};
+use shared_types::{ObstacleTracks, ProcessRole, SonarFrame};
 use uuv_tracker::{Tracker, TrackerConfig};
 
 /// Obstacle tracking service of the UUV runtime (started by uuv-supervisor).
@@ -39,13 +39,7 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     };
     let tracker = Tracker::new(cfg).context("tracker configuration")?;
     node.input::<SonarFrame>(Wakeup::Sample)?;
-    let step = TrackerStep {
-        tracker,
-        out: node.output()?,
-        cached: None,
-        rejected_scans: 0,
-        current: None,
-    };
+    let step = TrackerStep { tracker, out: node.output()?, cached: None, rejected_scans: 0 };
     Ok(node.run(step)?)
 }
 
@@ -58,19 +52,14 @@ struct TrackerStep {
     /// Frames refused (stale, defective, or refused by the tracker: non-finite pose or time,
     /// time not increasing).
     rejected_scans: u64,
-    /// The latest cycle whose tick came: a frame of an earlier cycle is stale.
-    current: Option<u64>,
 }
 
 impl Step for TrackerStep {
-    fn on_tick(&mut self, _cx: &mut Context<'_>, tick: &ClockTick) -> Result<(), IpcError> {
-        self.current = self.current.max(Some(tick.cycle));
-        Ok(())
-    }
-
     fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
         let Input::SonarFrame(f) = input else { return Ok(()) };
-        let stale = self.current.is_some_and(|c| f.cycle < c);
+        // Off the critical path, the tracker may read frame k after tick k + 1: a frame is
+        // stale only when its sequence number goes back behind the last answered one.
+        let stale = self.cached.as_ref().is_some_and(|c| f.cycle < c.cycle);
         if stale || f.defect().is_some() {
             self.rejected_scans += 1;
             tracing::warn!(cycle = f.cycle, stale, defect = ?f.defect(), "sonar frame rejected");

@@ -3,9 +3,9 @@
 //! Fixtures (tests/fixtures/): `short.toml` (a 40 s mission), `long.toml` (open water, does not
 //! end while the test runs), `runtime-fast.toml` (short budget and liveness windows, for the
 //! fault tests), `runtime-lockstep.toml` (default budget, generous liveness: bit-for-bit tests). Faulty
-//! services are the real binaries with the test-only `--fault` hook, passed by the supervisor
-//! at a child's first start: `kill-at-cycle=N` aborts (no cleanup, as if killed),
-//! `hang-at-cycle=N` stops responding.
+//! services are the real binaries with a `--fault` passed by the supervisor at a child's first
+//! start: `abort` (no cleanup, as if killed), `hang` (stops responding), `repeat-frame` (the
+//! sonar publishes a frame twice). The other fault classes: `tests/faults.rs`.
 
 use std::time::Duration;
 
@@ -101,12 +101,12 @@ fn lockstep_run_equals_in_process_mission() {
 }
 
 #[test]
-fn killed_child_is_restarted_and_the_mission_completes() {
+fn killed_child_and_repeated_frame_leave_the_mission_bit_for_bit() {
     let dir = tempfile::tempdir().expect("tmp");
     let model = random_model();
     let scenario = fixture("short.toml");
     let expected = in_process_mission(&scenario, &model);
-    assert!(expected.steps.len() > 6, "fixture too short for a kill at cycle 5");
+    assert!(expected.steps.len() > 9, "fixture too short for faults at cycles 5 and 8");
 
     let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-lockstep.toml")));
     let sup = Supervisor::start(
@@ -120,7 +120,11 @@ fn killed_child_is_restarted_and_the_mission_completes() {
             &cfg,
             "--lockstep",
             "--fault",
-            "dynamics:kill-at-cycle=5",
+            "dynamics:abort,at_cycle=5",
+            // The frame of cycle 8 arrives twice: inference and tracker answer the second
+            // from their cache, so the policy's history sees it once (else the trace differs).
+            "--fault",
+            "sonar:repeat-frame,at_cycle=8",
         ],
     );
     let done = sup.finish(Duration::from_secs(90));
@@ -135,6 +139,13 @@ fn killed_child_is_restarted_and_the_mission_completes() {
     // mission is still the in-process one, bit for bit.
     assert_eq!(done.outcome(), outcome_name(expected.outcome), "{}", done.stdout);
     assert_same_trace(&done.run_dir, &expected);
+    let summary = done.summary();
+    assert_eq!(summary["injected"].as_array().map(Vec::len), Some(2), "{summary}");
+    assert_eq!(summary["deadline_misses"], 0);
+    // A repeated frame is not a corrupt one: nothing rejected.
+    for e in summary["rejected_inputs"].as_array().expect("rejected_inputs") {
+        assert_eq!(e[1], 0, "{summary}");
+    }
 }
 
 #[test]
@@ -153,13 +164,20 @@ fn hung_child_is_killed_and_restarted() {
             &cfg,
             "--lockstep",
             "--fault",
-            "inference:hang-at-cycle=3",
+            "inference:hang,at_cycle=3",
         ],
     );
     let done = sup.finish(Duration::from_secs(90));
     assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
     assert_eq!(done.restarts("inference"), 1, "{}", done.stdout);
     assert!(done.stdout.contains("Hung"), "{}", done.stdout);
+    let summary = done.summary();
+    let hung = summary["faults"].as_array().expect("faults").iter().any(|e| {
+        e["role"] == "inference"
+            && e["fault"].as_str().is_some_and(|f| f.starts_with("hung"))
+            && e["reaction"].as_str().is_some_and(|r| r.starts_with("restart 1"))
+    });
+    assert!(hung, "{summary}");
     // The controller held the deadline without guidance: fail-safe commands, counted.
     let misses = done.summary()["deadline_misses"].as_u64().expect("misses");
     assert!(misses >= 1, "{}", done.stdout);

@@ -347,3 +347,51 @@ impl Mission {
         cut
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(role: ProcessRole, pid: u32, rejected_inputs: u64) -> HealthReport {
+        HealthReport { role: role as u32, pid, rejected_inputs, ..Default::default() }
+    }
+
+    #[test]
+    fn rejections_are_summed_over_restarts_and_each_increase_is_a_fault() {
+        let mut m = Mission::new(40.0, 42, false);
+        m.note_rejections(&report(ProcessRole::Inference, 10, 0));
+        assert!(m.faults.events.is_empty(), "nothing rejected yet");
+        m.note_rejections(&report(ProcessRole::Inference, 10, 80));
+        m.note_rejections(&report(ProcessRole::Inference, 10, 80));
+        m.note_rejections(&report(ProcessRole::Inference, 10, 81));
+        // A restarted inference counts from 0 again; the run's total keeps the old count.
+        m.note_rejections(&report(ProcessRole::Inference, 11, 2));
+        m.note_rejections(&report(ProcessRole::Tracker, 12, 5));
+        assert_eq!(m.rejected_total(ProcessRole::Inference), 83);
+        assert_eq!(m.rejected_total(ProcessRole::Tracker), 5);
+        assert_eq!(m.rejected_total(ProcessRole::Control), 0);
+        let faults: Vec<(&str, &str)> =
+            m.faults.events.iter().map(|e| (e.role.as_str(), e.fault.as_str())).collect();
+        assert_eq!(faults.len(), 4, "{faults:?}");
+        assert!(faults[0].1.starts_with("80 input(s)"), "{faults:?}");
+        assert_eq!(
+            faults[2],
+            ("inference", "2 input(s) rejected (corrupt, stale or out of order)")
+        );
+        assert_eq!(faults[3].0, "tracker");
+    }
+
+    #[test]
+    fn a_fail_safe_guidance_is_one_miss_and_one_fault_per_cycle() {
+        let mut m = Mission::new(40.0, 42, false);
+        m.begin_cycle(3);
+        let g = Guidance { cycle: 3, fail_safe: 1, ..Default::default() };
+        m.on_guidance(&g);
+        m.on_guidance(&g);
+        // Guidance of another cycle is not this cycle's.
+        m.on_guidance(&Guidance { cycle: 2, fail_safe: 1, ..Default::default() });
+        assert_eq!(m.misses, 1);
+        assert_eq!(m.faults.events.len(), 1);
+        assert_eq!(m.faults.events[0].cycle, 3);
+    }
+}

@@ -83,7 +83,7 @@ struct SonarStep {
     decision_state: Option<VehicleState>,
     ranges: [f32; BEAM_COUNT],
     step_ns: u64,
-    /// The last frame published (what a `stale-frame` fault publishes again).
+    /// The last frame scanned, uncorrupted (what a `stale-frame` fault publishes again).
     last_frame: Option<SonarFrame>,
 }
 

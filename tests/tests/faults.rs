@@ -48,13 +48,16 @@ fn rejected(summary: &Value, role: &str) -> u64 {
 /// Runs a lockstep mission with `faults` and the given policy; checks what every fault test
 /// needs: a clean exit, a finished mission, no process and no file left. Returns the run and
 /// its trace.
+/// `injected`: the faults the summary must list (`faults` plus the runtime file's
+/// `[[faults.inject]]` entries).
 fn run_with_faults(
     dir: &Path,
     policy: &str,
-    runtime: &str,
+    runtime: &Path,
     faults: &[&str],
+    injected: usize,
 ) -> (Finished, Vec<TraceRow>) {
-    let (sc, mo, cfg) = (s(&fixture("faults.toml")), s(&random_model()), s(&fixture(runtime)));
+    let (sc, mo, cfg) = (s(&fixture("faults.toml")), s(&random_model()), s(runtime));
     let mut args: Vec<&str> =
         vec!["--scenario", &sc, "--model", &mo, "--config", &cfg, "--policy", policy, "--lockstep"];
     for f in faults {
@@ -73,13 +76,8 @@ fn run_with_faults(
     wait_until_gone(&all_child_pids(&done.stdout), Duration::from_secs(10), &done.stdout);
     assert_eq!(run_files(&prefix, &root), Vec::<PathBuf>::new());
     let summary = done.summary();
-    let injected: Vec<&str> = summary["injected"]
-        .as_array()
-        .expect("injected")
-        .iter()
-        .filter_map(Value::as_str)
-        .collect();
-    assert_eq!(injected.len(), faults.len(), "{summary}");
+    let listed = summary["injected"].as_array().map_or(0, Vec::len);
+    assert_eq!(listed, injected, "{summary}");
     let rows = read_trace(&dir.join("trace.csv")).expect("trace.csv");
     (done, rows)
 }
@@ -87,11 +85,17 @@ fn run_with_faults(
 #[test]
 fn crashes_by_exit_panic_and_abort_are_restarted_and_the_mission_completes() {
     let dir = tempfile::tempdir().expect("tmp");
+    // Two faults from the command line, one from the runtime TOML: both ways reach the child.
+    let runtime = dir.path().join("runtime.toml");
+    let base = std::fs::read_to_string(fixture("runtime-faults.toml")).expect("fixture");
+    let toml = "[[faults.inject]]\nrole = \"tracker\"\nkind = \"abort\"\nat_cycle = 6\n";
+    std::fs::write(&runtime, format!("{base}\n{toml}")).expect("runtime.toml");
     let (done, rows) = run_with_faults(
         dir.path(),
         "straight",
-        "runtime-faults.toml",
-        &["control:exit,at_cycle=2", "inference:panic,at_cycle=4", "tracker:abort,at_cycle=6"],
+        &runtime,
+        &["control:exit,at_cycle=2", "inference:panic,at_cycle=4"],
+        3,
     );
     let summary = done.summary();
     // Detection: each crash seen as what it was; reaction: one restart each.
@@ -123,11 +127,12 @@ fn stall_and_slow_inference_give_fail_safe_commands_then_guidance_resumes() {
     let (done, rows) = run_with_faults(
         dir.path(),
         "straight",
-        "runtime-faults.toml",
+        &fixture("runtime-faults.toml"),
         &[
             "inference:stall,at_cycle=2,stall_s=0.8",
             "inference:slow,at_cycle=9,delay_ms=800,cycles=2",
         ],
+        2,
     );
     let summary = done.summary();
     // A stall shorter than the liveness window and a slow cycle are not hangs: no restart.
@@ -165,7 +170,8 @@ fn corrupt_stale_and_zero_sonar_frames_are_rejected_counted_and_kept_from_the_ne
     faults.push("sonar:corrupt,at_cycle=7,values=zero".into());
     faults.push("sonar:stale-frame,at_cycle=8".into());
     let faults: Vec<&str> = faults.iter().map(String::as_str).collect();
-    let (done, rows) = run_with_faults(dir.path(), "cnn", "runtime-faults.toml", &faults);
+    let (done, rows) =
+        run_with_faults(dir.path(), "cnn", &fixture("runtime-faults.toml"), &faults, faults.len());
     let summary = done.summary();
     assert!(rows.iter().any(|r| r.cycle > 8), "mission too short for the faults: {}", done.stdout);
     // Every corrupt value (80 beams x 5 frames) is sanitised by the CNN policy and rejected by

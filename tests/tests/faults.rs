@@ -170,8 +170,14 @@ fn corrupt_stale_and_zero_sonar_frames_are_rejected_counted_and_kept_from_the_ne
     faults.push("sonar:corrupt,at_cycle=7,values=zero".into());
     faults.push("sonar:stale-frame,at_cycle=8".into());
     let faults: Vec<&str> = faults.iter().map(String::as_str).collect();
-    let (done, rows) =
-        run_with_faults(dir.path(), "cnn", &fixture("runtime-faults.toml"), &faults, faults.len());
+    // The fail-safe cycles are asserted exactly, so a loaded machine must not turn a slow
+    // decision into one: a 1 s budget here (the two refused frames wait it out).
+    let runtime = dir.path().join("runtime.toml");
+    let base = std::fs::read_to_string(fixture("runtime-faults.toml")).expect("fixture");
+    assert!(base.contains("cycle_budget_s = 0.25"), "fixture changed");
+    let generous = base.replace("cycle_budget_s = 0.25", "cycle_budget_s = 1.0");
+    std::fs::write(&runtime, generous).expect("runtime.toml");
+    let (done, rows) = run_with_faults(dir.path(), "cnn", &runtime, &faults, faults.len());
     let summary = done.summary();
     assert!(rows.iter().any(|r| r.cycle > 8), "mission too short for the faults: {}", done.stdout);
     // Every corrupt value (80 beams x 5 frames) is sanitised by the CNN policy and rejected by

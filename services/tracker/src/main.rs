@@ -49,13 +49,24 @@ struct TrackerStep {
     out: Outbox<ObstacleTracks>,
     /// The last answer, sent again for a repeated frame.
     cached: Option<ObstacleTracks>,
-    /// Frames the tracker refused (non-finite pose or time, time not increasing).
+    /// Frames refused (stale, defective, or refused by the tracker: non-finite pose or time,
+    /// time not increasing).
     rejected_scans: u64,
 }
 
 impl Step for TrackerStep {
     fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
         let Input::SonarFrame(f) = input else { return Ok(()) };
+        // Off the critical path, the tracker may read frame k after tick k + 1: a frame is
+        // stale only when its sequence number goes back behind the last answered one.
+        let stale = self.cached.as_ref().is_some_and(|c| f.cycle < c.cycle);
+        if stale || f.defect().is_some() {
+            self.rejected_scans += 1;
+            tracing::warn!(cycle = f.cycle, stale, defect = ?f.defect(), "sonar frame rejected");
+            cx.report_mut().rejected_inputs =
+                self.rejected_scans + self.tracker.tracks().rejected_beams_total;
+            return Ok(());
+        }
         if let Some(c) = self.cached.as_ref().filter(|c| c.cycle == f.cycle) {
             return self.out.publish(*c);
         }

@@ -612,6 +612,28 @@ pub fn statistical_cases(
     first_map: usize,
     moving: &[MovingSpec],
 ) -> Result<Vec<EvalCase>, EvalError> {
+    statistical_cases_on(MapSeeds::Evaluation, obstacles, maps, first_map, moving)
+}
+
+/// Which seeds the random maps of [`statistical_cases_on`] take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MapSeeds {
+    /// Evaluation seeds ([`crate::seeds::eval_seed`]): the reported experiment.
+    Evaluation,
+    /// Learning maps reserved for tuning ([`crate::seeds::tuning_seed`]): never reported as
+    /// an evaluation.
+    Tuning,
+}
+
+/// [`statistical_cases`] on the evaluation or the tuning seeds (map `i` has seed
+/// `eval_seed(i)` or `tuning_seed(i)`).
+pub fn statistical_cases_on(
+    seeds: MapSeeds,
+    obstacles: &[usize],
+    maps: usize,
+    first_map: usize,
+    moving: &[MovingSpec],
+) -> Result<Vec<EvalCase>, EvalError> {
     let variants: Vec<Option<MovingSpec>> = if moving.is_empty() {
         vec![None]
     } else {
@@ -641,9 +663,14 @@ pub fn statistical_cases(
                 }
             }
             for i in first_map..first_map.saturating_add(maps) {
-                let seed = crate::seeds::eval_seed(i as u64).ok_or_else(|| {
+                let seed = match seeds {
+                    MapSeeds::Evaluation => crate::seeds::eval_seed(i as u64),
+                    MapSeeds::Tuning => crate::seeds::tuning_seed(i as u64),
+                }
+                .ok_or_else(|| {
                     EvalError::Arg(format!(
-                        "--first-map {first_map} --maps {maps}: past the last evaluation seed"
+                        "--first-map {first_map} --maps {maps}: past the last {} seed",
+                        if seeds == MapSeeds::Tuning { "tuning" } else { "evaluation" }
                     ))
                 })?;
                 let (mut scenario, group) = match variant {

@@ -44,6 +44,16 @@ pub fn learning_seed(generator_seed: u64, round: u64, episode: u64) -> Option<u6
     LEARNING_SEED_START.checked_add(block)?.checked_add(episode)
 }
 
+/// Generator seed whose learning maps are reserved for tuning the classical planners
+/// (`uuv-lab eval --tuning-maps`, docs/baselines.md): tuning map `i` is episode `i` of its
+/// round 0. Datasets use small generator seeds; this is the largest one accepted.
+pub const TUNING_GENERATOR_SEED: u64 = MAX_GENERATOR_SEED;
+
+/// The seed of tuning map `index` (a learning seed, never an evaluation seed).
+pub fn tuning_seed(index: u64) -> Option<u64> {
+    learning_seed(TUNING_GENERATOR_SEED, 0, index)
+}
+
 /// Whether `seed` lies in the evaluation range.
 pub fn is_eval_seed(seed: u64) -> bool {
     (EVAL_SEED_START..EVAL_SEED_END).contains(&seed)
@@ -71,6 +81,11 @@ mod tests {
             assert!(is_eval_seed(s) && s < LEARNING_SEED_START);
         }
         assert_eq!(eval_seed(EVAL_SEED_END - EVAL_SEED_START), None);
+        for i in [0, 1, 59, LEARNING_EPISODES_PER_ROUND - 1] {
+            let s = tuning_seed(i).expect("in range");
+            assert!(!is_eval_seed(s) && s >= LEARNING_SEED_START, "tuning seed {s}");
+        }
+        assert_eq!(tuning_seed(LEARNING_EPISODES_PER_ROUND), None);
     }
 
     #[test]

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use uuv_control::ControllerConfig;
 use uuv_dynamics::VehicleParams;
-use uuv_inference::policy::classical_by_name;
+use uuv_inference::policy::StraightToTarget;
 use uuv_lab::eval::{self, EvalCase};
 use uuv_lab::expert::{Expert, ExpertConfig, Perception};
 use uuv_lab::foresight::{Foresight, analyse_collision};
@@ -36,7 +36,7 @@ fn setup(obstacles: &str) -> MissionSetup {
 }
 
 fn straight() -> Box<dyn MissionPolicy> {
-    Box::new(SensorOnly(classical_by_name("straight", 4.1).expect("a classical policy")))
+    Box::new(SensorOnly(StraightToTarget::new(4.1, std::f32::consts::FRAC_PI_4)))
 }
 
 #[test]

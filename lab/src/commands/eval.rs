@@ -52,12 +52,21 @@ pub struct Args {
         conflicts_with = "scenarios"
     )]
     pub moving_speed_mps: Vec<f64>,
+    /// Take the random maps from the learning maps reserved for tuning (seeds
+    /// `uuv_lab::seeds::tuning_seed(FIRST..FIRST+MAPS)`) instead of the evaluation seeds: for
+    /// tuning a planner's parameters (docs/baselines.md), never for reported figures.
+    #[arg(long, conflicts_with = "scenarios")]
+    pub tuning_maps: bool,
     /// Evaluate every `*.toml` scenario of this folder instead of random maps.
     #[arg(long)]
     pub scenarios: Option<PathBuf>,
-    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`).
+    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`, `vfh`, `apf`).
     #[arg(long)]
     pub policy: String,
+    /// Parameter file of a classical planner (`vfh`, `apf`; e.g. config/policies/vfh.toml);
+    /// default: its built-in parameters.
+    #[arg(long)]
+    pub policy_params: Option<PathBuf>,
     /// Model file for `--policy cnn`.
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
@@ -86,7 +95,7 @@ pub struct Args {
 type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
 
 fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
-    let cruise = setup.vehicle.cruise_speed_mps as f32;
+    let cruise = setup.vehicle.cruise_speed_mps;
     Ok(match args.policy.as_str() {
         "cnn" => {
             let m = Model::load(&args.model)
@@ -103,11 +112,15 @@ fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
             Box::new(move || Box::new(Expert::new(e.clone(), &v, &c)) as Box<dyn MissionPolicy>)
         }
         other => {
-            classical_by_name(other, cruise)
+            // Built once to check the name and the parameter file, then cloned per mission.
+            let params = args.policy_params.as_deref();
+            classical_by_name(other, &setup.vehicle, cruise, params)
                 .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
-            let name = other.to_string();
+            let (name, vehicle, params) =
+                (other.to_string(), setup.vehicle.clone(), args.policy_params.clone());
             Box::new(move || {
-                let p = classical_by_name(&name, cruise).expect("name checked above");
+                let p = classical_by_name(&name, &vehicle, cruise, params.as_deref())
+                    .expect("name and parameters checked above");
                 Box::new(SensorOnly(p)) as Box<dyn MissionPolicy>
             })
         }
@@ -136,7 +149,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             } else {
                 Vec::new()
             };
-            eval::statistical_cases(&args.obstacles, args.maps, args.first_map, &moving)?
+            let seeds =
+                if args.tuning_maps { eval::MapSeeds::Tuning } else { eval::MapSeeds::Evaluation };
+            eval::statistical_cases_on(seeds, &args.obstacles, args.maps, args.first_map, &moving)?
         }
     };
     let make = factory(&args, &setup)?;
@@ -162,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         source: match &args.scenarios {
             Some(d) => format!("scenario folder {}", d.display()),
             None => format!(
-                "{} random maps per obstacle count ({}{}), evaluation seeds {}..{}",
+                "{} random maps per obstacle count ({}{}), {} {}..{}",
                 args.maps,
                 args.obstacles.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", "),
                 if args.moving > 0 {
@@ -171,6 +186,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     format!("; {} moving at {} m/s", args.moving, v.join(" / "))
                 } else {
                     String::new()
+                },
+                if args.tuning_maps {
+                    "TUNING maps (learning seeds, uuv_lab::seeds::tuning_seed)"
+                } else {
+                    "evaluation seeds"
                 },
                 args.first_map,
                 args.first_map + args.maps

@@ -32,9 +32,13 @@ pub struct Args {
     /// or `dynamic:N:M:SEED` for that map with M of them moving at 8 kn.
     #[arg(long)]
     pub scenario: String,
-    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`).
+    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`, `vfh`, `apf`).
     #[arg(long)]
     pub policy: String,
+    /// Parameter file of a classical planner (`vfh`, `apf`; e.g. config/policies/vfh.toml);
+    /// default: its built-in parameters.
+    #[arg(long)]
+    pub policy_params: Option<PathBuf>,
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
@@ -101,6 +105,7 @@ pub fn make_policy(
     vehicle: &VehicleParams,
     control: &ControllerConfig,
     cruise_speed_mps: f64,
+    policy_params: Option<&Path>,
 ) -> anyhow::Result<Box<dyn MissionPolicy>> {
     Ok(match name {
         "expert" => Box::new(Expert::new(expert.clone(), vehicle, control)),
@@ -111,7 +116,7 @@ pub fn make_policy(
             Box::new(SensorOnly(p))
         }
         other => {
-            let p = classical_by_name(other, cruise_speed_mps as f32)
+            let p = classical_by_name(other, vehicle, cruise_speed_mps, policy_params)
                 .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
             Box::new(SensorOnly(DynPolicy(p)))
         }
@@ -127,7 +132,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vehicle.cruise_speed_mps
     };
-    let mut policy = make_policy(&args.policy, &args.model, &expert, &vehicle, &control, cruise)?;
+    let mut policy = make_policy(
+        &args.policy,
+        &args.model,
+        &expert,
+        &vehicle,
+        &control,
+        cruise,
+        args.policy_params.as_deref(),
+    )?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output folder {}", args.out.display()))?;
     let setup = MissionSetup {

@@ -25,10 +25,14 @@ struct Args {
     /// Model file (policy cnn).
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     model: std::path::PathBuf,
-    /// Policy: cnn, or a classical policy (straight, gap).
+    /// Policy: cnn, or a classical policy (straight, gap, vfh, apf).
     #[arg(long, default_value = "cnn")]
     policy: String,
-    /// Vehicle parameters (cruise speed of the classical policies).
+    /// Parameter file of a classical planner (vfh, apf; e.g. config/policies/vfh.toml);
+    /// default: its built-in parameters.
+    #[arg(long)]
+    policy_params: Option<std::path::PathBuf>,
+    /// Vehicle parameters (cruise speed, hull and turning radius of the classical policies).
     #[arg(long, default_value = uuv_dynamics::DEFAULT_VEHICLE_PATH)]
     vehicle: std::path::PathBuf,
 }
@@ -52,7 +56,8 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     } else {
         let vehicle = uuv_dynamics::VehicleParams::load(&a.vehicle)
             .with_context(|| format!("loading vehicle {}", a.vehicle.display()))?;
-        classical_by_name(&a.policy, vehicle.cruise_speed_mps as f32).context("--policy")?
+        classical_by_name(&a.policy, &vehicle, vehicle.cruise_speed_mps, a.policy_params.as_deref())
+            .with_context(|| format!("--policy {}", a.policy))?
     };
     policy.reset();
     let kind = policy.kind() as u32;

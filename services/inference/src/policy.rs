@@ -1,5 +1,9 @@
 //! Policies: the [`Policy`] trait the lab and the runtime call once per decision, the CNN
-//! policy and two classical reactive policies.
+//! policy and the classical policies: two simple reactive ones here ([`StraightToTarget`],
+//! [`GapFollower`]) and the two planners a vehicle team would pick, each in its own module
+//! with its parameters in a TOML file ([`vfh`]: VFH+, `config/policies/vfh.toml`; [`apf`]:
+//! an artificial potential field, `config/policies/apf.toml`). [`classical_by_name`] builds
+//! any classical policy by name.
 //!
 //! Input sanitising (all policies): a sonar range that is NaN, negative, infinite or above
 //! `MAX_RANGE_M` is not fed as is. Negative values become 0, values above the maximum (and
@@ -8,11 +12,22 @@
 //! policies, which have no history). Each substituted value, and a non-finite target
 //! bearing/distance, counts once in [`Policy::rejected_inputs`].
 
+use std::path::Path;
+
 use shared_types::{BEAM_COUNT, HISTORY_T, MAX_RANGE_M, PolicyKind, Pose, beam_bearing_rad};
+use uuv_dynamics::VehicleParams;
 
 use crate::engine::Workspace;
 use crate::model::Model;
 use crate::policy_input::{GRID_LEN, PolicyHistory, SIDE_LEN, target_relative};
+
+pub mod apf;
+pub mod params;
+pub mod vfh;
+
+pub use apf::{ApfConfig, PotentialField};
+pub use params::ParamsError;
+pub use vfh::{VfhConfig, VfhPlus};
 
 /// What a policy sees at one decision.
 #[derive(Clone, Copy, Debug)]
@@ -71,6 +86,15 @@ pub enum PolicyError {
     /// The model does not take the standard input (80 x T grid, 2 + 2T side, 2 outputs).
     #[error("model does not fit the policy input: {0}")]
     ModelShape(String),
+    /// A parameter file could not be used (names the file and the field).
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    /// A parameter file was given to a policy that has none.
+    #[error("policy `{0}` takes no parameter file (only vfh and apf do)")]
+    ParamsNotTaken(String),
+    /// The policy cannot be set up for this vehicle.
+    #[error("{0}")]
+    Setup(String),
 }
 
 /// Sanitises one scan into `out`; returns the number of substituted values. NaN takes
@@ -361,22 +385,37 @@ impl Policy for GapFollower {
 }
 
 /// Names accepted by [`classical_by_name`].
-pub const CLASSICAL_POLICIES: &str = "straight, gap";
+pub const CLASSICAL_POLICIES: &str = "straight, gap, vfh, apf";
 
-/// A classical policy by name (`straight` = [`StraightToTarget`], `gap` = [`GapFollower`]),
-/// cruising at `cruise_speed_mps`.
+/// A classical policy by name, for `vehicle` cruising at `cruise_speed_mps`:
+/// `straight` = [`StraightToTarget`], `gap` = [`GapFollower`], `vfh` = [`VfhPlus`] and
+/// `apf` = [`PotentialField`]. The last two read their parameters from `params` (a TOML
+/// file, see `config/policies/`) or, without one, take the built-in defaults (equal to
+/// `config/policies/vfh.toml` and `apf.toml`); the first two take no file.
 pub fn classical_by_name(
     name: &str,
-    cruise_speed_mps: f32,
+    vehicle: &VehicleParams,
+    cruise_speed_mps: f64,
+    params: Option<&Path>,
 ) -> Result<Box<dyn Policy>, PolicyError> {
+    if params.is_some() && matches!(name, "straight" | "gap") {
+        return Err(PolicyError::ParamsNotTaken(name.to_string()));
+    }
+    let cruise = cruise_speed_mps as f32;
     match name {
-        "straight" => {
-            Ok(Box::new(StraightToTarget::new(cruise_speed_mps, std::f32::consts::FRAC_PI_4)))
-        }
+        "straight" => Ok(Box::new(StraightToTarget::new(cruise, std::f32::consts::FRAC_PI_4))),
         "gap" => Ok(Box::new(GapFollower::new(GapFollowerConfig {
-            cruise_speed_mps,
+            cruise_speed_mps: cruise,
             ..GapFollowerConfig::default()
         }))),
+        "vfh" => {
+            let cfg = params.map(VfhConfig::load).transpose()?.unwrap_or_default();
+            Ok(Box::new(VfhPlus::new(cfg, vehicle, cruise_speed_mps)?))
+        }
+        "apf" => {
+            let cfg = params.map(ApfConfig::load).transpose()?.unwrap_or_default();
+            Ok(Box::new(PotentialField::new(cfg, vehicle, cruise_speed_mps)?))
+        }
         _ => Err(PolicyError::Unknown { name: name.to_string(), known: CLASSICAL_POLICIES }),
     }
 }

@@ -149,8 +149,18 @@ fn gap_follower_goes_straight_when_clear_and_around_a_blocking_obstacle() {
 
 #[test]
 fn classical_policies_by_name() {
-    assert!(classical_by_name("gap", 4.0).is_ok());
-    assert_eq!(classical_by_name("straight", 4.0).unwrap().kind(), PolicyKind::Classical);
-    let e = classical_by_name("dwa", 4.0).err().unwrap();
-    assert!(e.to_string().contains("dwa") && e.to_string().contains("gap"));
+    let v = uuv_dynamics::VehicleParams::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(uuv_dynamics::DEFAULT_VEHICLE_PATH),
+    )
+    .unwrap();
+    for name in ["straight", "gap", "vfh", "apf"] {
+        let p = classical_by_name(name, &v, 4.0, None).unwrap();
+        assert_eq!(p.kind(), PolicyKind::Classical, "{name}");
+    }
+    let e = classical_by_name("dwa", &v, 4.0, None).err().unwrap();
+    assert!(e.to_string().contains("dwa") && e.to_string().contains("vfh"));
+    let e = classical_by_name("gap", &v, 4.0, Some(std::path::Path::new("x.toml"))).err().unwrap();
+    assert_eq!(e, PolicyError::ParamsNotTaken("gap".into()));
 }

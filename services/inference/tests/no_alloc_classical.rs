@@ -1,0 +1,65 @@
+//! The classical planners' `decide` allocates nothing, counted with a counting global
+//! allocator (this test binary only, one test so no other thread allocates meanwhile).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use shared_types::Pose;
+use uuv_inference::policy::{Observation, classical_by_name};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: delegates every call unchanged to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn classical_decide_allocates_nothing() {
+    let vehicle = uuv_dynamics::VehicleParams::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(uuv_dynamics::DEFAULT_VEHICLE_PATH),
+    )
+    .unwrap();
+    for name in ["straight", "gap", "vfh", "apf"] {
+        let mut policy = classical_by_name(name, &vehicle, 4.1, None).unwrap();
+        let mut ranges = [120.0f32; 80];
+        let before = ALLOCS.load(Ordering::SeqCst);
+        // Walls, NaNs and a stalled pose (the potential field's escape fires) included.
+        for k in 0..80u64 {
+            ranges[(k % 80) as usize] = 10.0 + (k % 13) as f32;
+            ranges[40] = if k % 7 == 0 { f32::NAN } else { 15.0 };
+            let obs = Observation {
+                cycle: k,
+                time_s: k as f64,
+                pose: Pose { x_m: 10.0, y_m: 400.0, psi_rad: 0.01 * k as f64 },
+                speed_mps: 4.0,
+                ranges_m: &ranges,
+                target_x_m: 1100.0,
+                target_y_m: 400.0,
+            };
+            let c = policy.decide(&obs);
+            assert!(c.yaw_delta_rad.is_finite());
+        }
+        let n = ALLOCS.load(Ordering::SeqCst) - before;
+        assert_eq!(n, 0, "{name}: decide allocated {n} times");
+    }
+}

@@ -367,6 +367,32 @@ pub fn in_process_mission(scenario: &Path, model: &Path) -> uuv_lab::mission::Mi
     uuv_lab::mission::run_mission(&setup, &mut policy)
 }
 
+/// The in-process mission of a scenario with the classical policy `name` (parameters from
+/// `params`, or built in), set up as `uuv-inference` sets it up: the default vehicle and its
+/// cruise speed.
+pub fn in_process_classical(
+    scenario: &Path,
+    name: &str,
+    params: Option<&Path>,
+) -> uuv_lab::mission::MissionResult {
+    let root = workspace_root();
+    let vehicle = uuv_dynamics::VehicleParams::load(&root.join("config/vehicles/npsauv.toml"))
+        .expect("vehicle");
+    let policy =
+        uuv_inference::policy::classical_by_name(name, &vehicle, vehicle.cruise_speed_mps, params)
+            .expect("classical policy");
+    let setup = uuv_lab::mission::MissionSetup {
+        scenario: uuv_sonar::Scenario::load(scenario).expect("scenario"),
+        vehicle,
+        control: uuv_control::ControllerConfig::load(&root.join("config/control.toml"))
+            .expect("control"),
+        sonar: uuv_sonar::SonarConfig::default(),
+        sonar_seed: 1,
+    };
+    let mut policy = uuv_lab::mission::SensorOnly(policy);
+    uuv_lab::mission::run_mission(&setup, &mut policy)
+}
+
 /// Asserts that a run's `trace.csv` equals an in-process mission bit for bit: same number of
 /// decisions, same state at each decision, same command.
 pub fn assert_same_trace(run_dir: &Path, expected: &uuv_lab::mission::MissionResult) {

@@ -12,8 +12,8 @@ use std::time::Duration;
 use shared_types::ipc::CHILD_ROLES;
 
 use uuv_e2e::{
-    Supervisor, assert_same_trace, collect_logs, fixture, in_process_mission, outcome_name,
-    random_model, run_files, wait_until_gone,
+    Supervisor, assert_same_trace, collect_logs, fixture, in_process_classical, in_process_mission,
+    outcome_name, random_model, run_files, wait_until_gone,
 };
 
 fn s(p: &std::path::Path) -> String {
@@ -98,6 +98,37 @@ fn lockstep_run_equals_in_process_mission() {
     }
     assert!(confirmed > 0, "the fixture's obstacles give confirmed tracks");
     assert!(summary["stages"]["tracker"]["count"].as_u64().unwrap_or(0) > 0, "tracker latency");
+}
+
+#[test]
+fn lockstep_run_equals_in_process_mission_for_vfh_and_apf() {
+    let scenario = fixture("short.toml");
+    let root = uuv_e2e::workspace_root();
+    for policy in ["vfh", "apf"] {
+        let dir = tempfile::tempdir().expect("tmp");
+        let params = root.join(format!("config/policies/{policy}.toml"));
+        let expected = in_process_classical(&scenario, policy, Some(&params));
+        assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
+        let (sc, pa, cfg) = (s(&scenario), s(&params), s(&fixture("runtime-lockstep.toml")));
+        let sup = Supervisor::start(
+            dir.path(),
+            &[
+                "--scenario",
+                &sc,
+                "--policy",
+                policy,
+                "--policy-params",
+                &pa,
+                "--config",
+                &cfg,
+                "--lockstep",
+            ],
+        );
+        let done = sup.finish(Duration::from_secs(90));
+        assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+        assert_eq!(done.outcome(), outcome_name(expected.outcome), "{policy}: {}", done.stdout);
+        assert_same_trace(&done.run_dir, &expected);
+    }
 }
 
 #[test]

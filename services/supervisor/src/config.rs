@@ -11,7 +11,8 @@
 //! | `mission.model` | `models/default.safetensors` | CNN model |
 //! | `mission.vehicle` | `config/vehicles/npsauv.toml` | vehicle parameters |
 //! | `mission.control` | `config/control.toml` | controller gains |
-//! | `mission.policy` | `cnn` | `uuv-inference --policy` value |
+//! | `mission.policy` | `cnn` | `uuv-inference --policy` value (`cnn`, `straight`, `gap`, `vfh`, `apf`) |
+//! | `mission.policy_params` | none | parameter file of `vfh` / `apf` (`uuv-inference --policy-params`, e.g. `config/policies/vfh.toml`); none: built-in |
 //! | `mission.sonar_seed` | `1` | seed of the sonar noise |
 //! | `mission.runs_dir` | `runs` | parent of the per-run folders |
 //! | `clock.mode` | `realtime` | `realtime` or `lockstep` |
@@ -135,6 +136,8 @@ pub struct MissionFiles {
     pub control: PathBuf,
     /// Policy of `uuv-inference` (`cnn` or a classical policy name).
     pub policy: String,
+    /// Parameter file of a classical planner (`vfh`, `apf`); `None`: its built-in parameters.
+    pub policy_params: Option<PathBuf>,
     /// Seed of the sonar noise.
     pub sonar_seed: u64,
     /// Configuration of `uuv-tracker` (keys of `uuv_tracker::TrackerConfig`); `None`: its
@@ -152,6 +155,7 @@ impl Default for MissionFiles {
             vehicle: "config/vehicles/npsauv.toml".into(),
             control: "config/control.toml".into(),
             policy: "cnn".into(),
+            policy_params: None,
             sonar_seed: 1,
             tracker: None,
             runs_dir: "runs".into(),

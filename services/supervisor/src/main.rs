@@ -34,9 +34,13 @@ struct RunArgs {
     /// Model file (default: mission.model of the config).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Policy of uuv-inference: cnn or a classical policy name.
+    /// Policy of uuv-inference: cnn or a classical policy (straight, gap, vfh, apf).
     #[arg(long)]
     policy: Option<String>,
+    /// Parameter file of a classical planner (vfh, apf; default: mission.policy_params of the
+    /// config, else its built-in parameters).
+    #[arg(long)]
+    policy_params: Option<PathBuf>,
     /// Real-time clock scaled by this factor (simulated seconds per wall second).
     #[arg(long, conflicts_with = "lockstep")]
     time_scale: Option<f64>,
@@ -101,6 +105,12 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(p) = a.policy {
         cfg.mission.policy = p;
+    }
+    if let Some(p) = a.policy_params {
+        cfg.mission.policy_params = Some(p);
+    }
+    if let Some(p) = &cfg.mission.policy_params {
+        anyhow::ensure!(p.exists(), "policy parameters {} not found", p.display());
     }
     if let Some(s) = a.sonar_seed {
         cfg.mission.sonar_seed = s;

@@ -331,6 +331,11 @@ impl Children {
             }
             ProcessRole::Inference => {
                 a.extend(["--model".into(), s(&m.model), "--policy".into(), m.policy.clone()]);
+                // The classical policies take cruise speed, hull and turning radius from it.
+                a.extend(["--vehicle".into(), s(&m.vehicle)]);
+                if let Some(p) = &m.policy_params {
+                    a.extend(["--policy-params".into(), s(p)]);
+                }
             }
             ProcessRole::Tracker => {
                 if let Some(t) = &m.tracker {

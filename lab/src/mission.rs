@@ -513,9 +513,24 @@ where
         .collect()
 }
 
+/// Flies every labelled policy once on the same setup (in order, one after the other), as the
+/// paper's Figures 5 and 6 compare two policies on one environment.
+pub fn run_policies(
+    setup: &MissionSetup,
+    policies: Vec<(String, Box<dyn MissionPolicy>)>,
+) -> Vec<(String, MissionResult)> {
+    policies
+        .into_iter()
+        .map(|(label, mut p)| {
+            let r = run_mission(setup, &mut p);
+            (label, r)
+        })
+        .collect()
+}
+
 /// Colours of successive missions in [`write_mission_png`].
-const SERIES_COLORS: [(u8, u8, u8); 4] =
-    [(200, 20, 120), (30, 90, 200), (20, 150, 60), (120, 60, 170)];
+const SERIES_COLORS: [(u8, u8, u8); 5] =
+    [(200, 20, 120), (30, 90, 200), (20, 150, 60), (120, 60, 170), (230, 130, 0)];
 
 /// Draws the missions' tracks over the scenario's map (obstacles at t = 0 with velocity
 /// arrows) and their commanded yaw change against time, like the paper's Figures 5-7.

@@ -10,7 +10,8 @@ out = ["# Measured results", "",
 "Commands (release build, from the repository root):", "", "```sh"]
 # Result folder -> (policy, extra arguments).
 RUNS = {"cnn": ("cnn", ""), "cnn-paper-scale": ("cnn", " --model models/paper-scale.safetensors"),
-        "expert": ("expert", ""), "gap": ("gap", ""), "straight": ("straight", "")}
+        "expert": ("expert", ""), "vfh": ("vfh", ""), "apf": ("apf", ""), "gap": ("gap", ""),
+        "straight": ("straight", "")}
 for d, (p, extra) in RUNS.items():
     out.append(f"uuv-lab eval --obstacles 30,50,80 --maps 300 --policy {p}{extra} --out results/{d}")
 for d in ["cnn", "cnn-paper-scale", "expert"]:
@@ -22,7 +23,7 @@ out += ["```", "",
 for n in (30, 50, 80):
     s, t, c = P[n]
     out.append(f"| paper (Table 1) | {n} | {s} % | {t} ms | {c} m | | | | | | | |")
-names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "gap": "classical: gap follower", "straight": "classical: straight to target"}
+names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "vfh": "classical: VFH+ (config/policies/vfh.toml)", "apf": "classical: potential field (config/policies/apf.toml)", "gap": "classical: gap follower", "straight": "classical: straight to target"}
 for p in RUNS:
     r = json.load(open(f"results/{p}/results.json"))
     for g in r["groups"]:
@@ -41,6 +42,8 @@ DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
        ("expert-swath-only-long", "expert, swath only, 60 s memory, 24 s horizon (true velocities)", " --expert-config config/expert/swath-only-long.toml"),
        ("expert-tracked", "expert on the tracker's estimates (only what the scans showed)", " --expert-config config/expert/tracked.toml"),
        ("expert-assume-static", "expert, blind to velocities (plans a static world)", " --expert-config config/expert/assume-static.toml"),
+       ("vfh", "classical: VFH+ (config/policies/vfh.toml)", ""),
+       ("apf", "classical: potential field (config/policies/apf.toml)", ""),
        ("gap", "classical: gap follower", ""), ("straight", "classical: straight to target", "")]
 out += ["", "Dynamic statistical experiment (docs/evaluation.md, \"Dynamic maps\"): the same 300 maps per group (evaluation",
 "seeds 0..300), 60 rectangles of which 30 move in random directions at the given speed (8 kn = 4.12 m/s, the",
@@ -78,5 +81,9 @@ for p, name, _ in DYN:
         u = 100.0 * (f["unseen"] + f["late"]) / g["missions"]
         out.append(f'| {name} | {g["group"].split(" at ")[1]} | {g["success_pct"]:.1f} % | {f["analysed"]} | {f["unseen"]} | {f["late"]} | {f["avoidable"]} | {u:.1f} % | {min(100.0, g["success_pct"] + u):.1f} % |')
 out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper's), `cnn/failures.png` (the failed",
-"missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies.", ""]
+"missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies. `compare/static-1.png`,",
+"`compare/static-2.png` and `compare/dynamic.png`: the CNN, VFH+, the potential field, the gap follower and the",
+"expert flown on each designed scenario, every track over the map and every yaw-change curve (the paper's",
+"Figures 5 and 6), from `uuv-lab compare --scenario scenarios/S.toml --policies cnn,vfh,apf,gap,expert --png",
+"results/compare/S.png`. VFH+ and the potential field were tuned on learning maps only (`docs/baselines.md`).", ""]
 open("results/README.md", "w").write("\n".join(out))

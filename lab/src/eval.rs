@@ -367,7 +367,8 @@ pub struct EvalFingerprint {
 }
 
 impl EvalFingerprint {
-    /// The fingerprint of evaluating `cases` with `policy` (`model_bytes`: the CNN's model file)
+    /// The fingerprint of evaluating `cases` with `policy` (`model_bytes`: the CNN's model file
+    /// or a classical planner's `--policy-params` file)
     /// on the vehicle, controller and sonar of `base` and the `expert` configuration.
     pub fn new(
         policy: &str,

@@ -112,3 +112,40 @@ fn a_bad_parameter_file_is_one_error_naming_file_and_field() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("takes no parameter file"), "{err}");
 }
+
+#[test]
+fn shards_run_with_different_parameter_files_do_not_merge() {
+    let dir = out_dir("shards");
+    std::fs::create_dir_all(&dir).unwrap();
+    let tuned = std::fs::read_to_string(repo().join("config/policies/vfh.toml")).unwrap();
+    let other = dir.join("vfh-other.toml");
+    std::fs::write(&other, tuned.replace("mu_previous = 2.0", "mu_previous = 3.0")).unwrap();
+    let mut parts = Vec::new();
+    for (i, params) in [(0, "config/policies/vfh.toml"), (1, other.to_str().unwrap())] {
+        let part = dir.join(format!("part{i}"));
+        let out = run(&[
+            "eval",
+            "--tuning-maps",
+            "--obstacles",
+            "30",
+            "--maps",
+            "2",
+            "--policy",
+            "vfh",
+            "--policy-params",
+            params,
+            "--shard",
+            &format!("{i}/2"),
+            "--out",
+            part.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        parts.push(part.to_str().unwrap().to_string());
+    }
+    let merged = dir.join("merged");
+    let out = run(&["merge", "--inputs", &parts[0], &parts[1], "--out", merged.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    // The parameter file is part of the run's fingerprint (as a CNN's model file is).
+    assert!(err.contains("another run") && err.contains("model_fnv1a64"), "{err}");
+}

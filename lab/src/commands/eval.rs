@@ -211,10 +211,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let keep_all = args.scenarios.is_some();
     if let Some(shard) = shard {
+        // The CNN's model file, or a classical planner's parameter file: shards run with
+        // different parameters must not merge.
         let model_bytes = if args.policy == "cnn" {
             Some(
                 std::fs::read(&args.model)
                     .with_context(|| format!("reading model {}", args.model.display()))?,
+            )
+        } else if let Some(p) = &args.policy_params {
+            Some(
+                std::fs::read(p)
+                    .with_context(|| format!("reading policy parameters {}", p.display()))?,
             )
         } else {
             None

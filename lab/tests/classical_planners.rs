@@ -1,6 +1,7 @@
 //! VFH+ and the potential field end to end through `uuv-lab`: a few missions of each on the
-//! tuning maps and a designed scenario, chosen with `--policy` (and `--policy-params`), and a
-//! bad parameter file failing with one line naming the file and the field.
+//! tuning maps and a designed scenario, chosen with `--policy` (and `--policy-params`); a
+//! bad parameter file failing with one line naming the file and the field; shards with
+//! different parameter files refusing to merge; `compare --scenario` flying several policies.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -148,4 +149,38 @@ fn shards_run_with_different_parameter_files_do_not_merge() {
     assert!(!out.status.success() && !err.contains("panicked"), "{err}");
     // The parameter file is part of the run's fingerprint (as a CNN's model file is).
     assert!(err.contains("another run") && err.contains("model_fnv1a64"), "{err}");
+}
+
+#[test]
+fn compare_flies_every_policy_on_one_scenario() {
+    let png = out_dir("compare").with_extension("png");
+    let out = run(&[
+        "compare",
+        "--scenario",
+        "scenarios/static-1.toml",
+        "--policies",
+        "vfh,apf,gap",
+        "--png",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for p in ["vfh: ", "apf: ", "gap: "] {
+        assert!(stdout.contains(p), "{stdout}");
+    }
+    assert!(std::fs::metadata(&png).unwrap().len() > 0);
+    let out = run(&["compare", "--scenario", "scenarios/static-1.toml", "--policies", "dwa"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    let out = run(&[
+        "compare",
+        "--scenario",
+        "scenarios/static-1.toml",
+        "--policies",
+        "dwa",
+        "--png",
+        png.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("dwa"), "{err}");
 }

@@ -91,11 +91,10 @@ pub enum Perception {
     /// obstacle is known once a beam returned from it, with the shape it has; its velocity
     /// is the estimate of the obstacle tracker (`uuv_tracker`, default configuration) fed
     /// with the same scans, of the track nearest to it when it was last seen, tentative
-    /// tracks included (zero while it has none; on the validation maps an early, noisy
-    /// velocity beat waiting for confirmation: docs/evaluation.md); it stays in the plan
-    /// `memory_decisions` after it
-    /// was last seen, at the position it was last seen at moved on by that velocity. The
-    /// sensing-rule fields are not used.
+    /// tracks included from their second hit (zero while it has none; on the validation maps
+    /// an early, noisy velocity beat waiting for confirmation: docs/expert.md); it stays in
+    /// the plan `memory_decisions` after it was last seen, at the position it was last seen at
+    /// moved on by that velocity. The sensing-rule fields are not used.
     Tracked,
 }
 

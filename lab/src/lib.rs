@@ -5,6 +5,7 @@ pub mod eval;
 pub mod expert;
 pub mod figures;
 pub mod foresight;
+pub mod infer_input;
 pub mod mission;
 pub mod seeds;
 pub mod shard;

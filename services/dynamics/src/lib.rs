@@ -241,6 +241,10 @@ impl VehicleParams {
         if det <= 0.0 {
             return bad("m23", self.m23, "m22*m33 - m23^2 must be > 0 (positive-definite inertia)");
         }
+        if !det.is_finite() {
+            // huge m22 and m33 overflow the determinant: the model would divide by infinity
+            return bad("m22", self.m22, "m22*m33 - m23^2 overflows (inertias too large)");
+        }
         if self.integration_step_s > 0.1 {
             return bad(
                 "integration_step_s",

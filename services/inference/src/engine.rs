@@ -176,7 +176,22 @@ pub enum ConfigError {
     /// No convolution layer.
     #[error("network config field `conv` must list at least one layer")]
     NoConv,
+    /// The sizes give more parameters or activation values than any model of this engine
+    /// can hold (or overflow `usize`): a corrupt or hostile architecture, refused before any
+    /// allocation.
+    #[error("network config field `{field}`: the architecture is too large ({detail})")]
+    TooLarge {
+        /// The field whose size made it too large.
+        field: &'static str,
+        /// Which limit was exceeded.
+        detail: String,
+    },
 }
+
+/// Most f32 parameters a network may have (256 MiB of weights).
+pub const MAX_PARAMS: usize = 1 << 26;
+/// Most f32 values in one sample's activation of any layer (and in its input grid).
+pub const MAX_ACTIVATION: usize = 1 << 24;
 
 /// Shape and parameter offsets of one convolution layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -282,8 +297,27 @@ impl Network {
         if !(config.dropout_keep > 0.0 && config.dropout_keep <= 1.0) {
             return Err(ConfigError::DropoutKeep(config.dropout_keep));
         }
+        // Checked sizes: a corrupt architecture must give an error, not an overflow panic or
+        // an allocation of the whole address space.
+        let too_large =
+            |field: &'static str, detail: String| ConfigError::TooLarge { field, detail };
+        let product = |field: &'static str, factors: &[usize], limit: usize| {
+            factors
+                .iter()
+                .try_fold(1usize, |acc, &f| acc.checked_mul(f))
+                .filter(|&p| p <= limit)
+                .ok_or_else(|| {
+                    too_large(field, format!("{factors:?} multiply to more than {limit}"))
+                })
+        };
+        let add_params = |off: usize, n: usize, field: &'static str| {
+            off.checked_add(n)
+                .filter(|&p| p <= MAX_PARAMS)
+                .ok_or_else(|| too_large(field, format!("more than {MAX_PARAMS} parameters")))
+        };
         let mut off = 0;
         let (mut h, mut w, mut cin) = (config.input_height, config.input_width, INPUT_CHANNELS);
+        product("input_height", &[h, w], MAX_ACTIVATION)?;
         let mut conv = Vec::new();
         for (i, spec) in config.conv.iter().enumerate() {
             zero(spec.out_channels, "conv.out_channels")?;
@@ -293,22 +327,37 @@ impl Network {
                 return Err(ConfigError::PoolTooSmall { layer: i + 1, pool: spec.pool, h, w });
             }
             let cout = spec.out_channels;
+            product("conv.out_channels", &[h, w, cout], MAX_ACTIVATION)?;
             let w_off = off;
-            off += cout * 9 * cin;
+            off = add_params(
+                off,
+                product("conv.out_channels", &[cout, 9, cin], MAX_PARAMS)?,
+                "conv.out_channels",
+            )?;
             let b_off = off;
-            off += cout;
+            off = add_params(off, cout, "conv.out_channels")?;
             conv.push(ConvShape { cin, cout, h, w, ho, wo, pool: spec.pool, w_off, b_off });
             (h, w, cin) = (ho, wo, cout);
         }
         let flatten_len = h * w * cin;
         let mut dense = Vec::new();
-        let mut din = flatten_len + config.side_inputs;
+        let mut din = flatten_len
+            .checked_add(config.side_inputs)
+            .filter(|&d| d <= MAX_ACTIVATION)
+            .ok_or_else(|| {
+                too_large("side_inputs", format!("more than {MAX_ACTIVATION} inputs"))
+            })?;
         for &dout in config.dense_hidden.iter().chain(std::iter::once(&config.outputs)) {
             zero(dout, "dense_hidden")?;
+            product("dense_hidden", &[dout], MAX_ACTIVATION)?;
             let w_off = off;
-            off += dout * din;
+            off = add_params(
+                off,
+                product("dense_hidden", &[dout, din], MAX_PARAMS)?,
+                "dense_hidden",
+            )?;
             let b_off = off;
-            off += dout;
+            off = add_params(off, dout, "dense_hidden")?;
             dense.push(DenseShape { din, dout, w_off, b_off });
             din = dout;
         }

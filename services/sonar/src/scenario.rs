@@ -26,6 +26,12 @@ pub const DEFAULT_TARGET_RADIUS_M: f64 = 10.0;
 pub const DEFAULT_SIDE_RANGE_M: [f64; 2] = [20.0, 30.0];
 /// Default clear zone around start and target for random rectangles, metres.
 pub const DEFAULT_CLEAR_ZONE_M: f64 = 50.0;
+/// Largest `time_limit_s` accepted (one day): the supervisor sizes its per-cycle tables from it.
+pub const MAX_TIME_LIMIT_S: f64 = 86_400.0;
+/// Largest map side accepted, metres (1000 km): figures and grids are sized from the map.
+pub const MAX_MAP_SIDE_M: f64 = 1e6;
+/// Largest coordinate magnitude of an obstacle's corner, metres (ten maps of the largest size).
+pub const MAX_COORDINATE_M: f64 = 1e7;
 /// Largest `random.count` accepted.
 pub const MAX_RANDOM_COUNT: usize = 10_000;
 
@@ -431,7 +437,21 @@ impl Scenario {
         }
         positive("map.width_m", self.map.width_m)?;
         positive("map.height_m", self.map.height_m)?;
+        for (field, v) in [("map.width_m", self.map.width_m), ("map.height_m", self.map.height_m)] {
+            if v > MAX_MAP_SIDE_M {
+                return Err(bad(field, format!("must be at most {MAX_MAP_SIDE_M} m, got {v}")));
+            }
+        }
         positive("time_limit_s", self.time_limit_s)?;
+        if self.time_limit_s > MAX_TIME_LIMIT_S {
+            return Err(bad(
+                "time_limit_s",
+                format!(
+                    "must be at most {MAX_TIME_LIMIT_S} s (one day), got {}",
+                    self.time_limit_s
+                ),
+            ));
+        }
         let (h, w) = (self.map.height_m, self.map.width_m);
 
         let st = &self.start;
@@ -500,6 +520,13 @@ impl Scenario {
             finite(&f("velocity"), vel[0])?;
             finite(&f("velocity"), vel[1])?;
             let verts = ob.vertices();
+            if verts.iter().flatten().any(|c| c.abs() > MAX_COORDINATE_M) {
+                // ray casting multiplies coordinates: beyond this they overflow to NaN ranges
+                return Err(bad(
+                    &format!("obstacles[{i}]"),
+                    format!("reaches beyond +-{MAX_COORDINATE_M} m (size or position too large)"),
+                ));
+            }
             if !geometry::polygon_touches_rect(&verts, h, w) {
                 return Err(bad(&format!("obstacles[{i}]"), "lies wholly outside the map".into()));
             }

@@ -396,6 +396,11 @@ pub fn parse_fault_arg(arg: &str) -> Result<(ProcessRole, Fault), FaultArgError>
     parse_fault(role, spec)
 }
 
+/// Largest value of a seconds field (and of `clock.time_scale`): about 31 years.
+pub const MAX_SECONDS: f64 = 1e9;
+/// Smallest `clock.time_scale` (a decision period then lasts 1e6 wall seconds).
+pub const MIN_TIME_SCALE: f64 = 1e-6;
+
 impl RuntimeConfig {
     /// Loads and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -414,18 +419,32 @@ impl RuntimeConfig {
 
     /// Checks ranges.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        // Every duration becomes a `std::time::Duration` (which panics past ~5.8e11 years),
+        // so a huge value is rejected here rather than panicking the supervisor later.
         let positive = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
+            if v.is_finite() && v > 0.0 && v <= MAX_SECONDS {
                 Ok(())
             } else {
                 Err(ConfigError::Value {
                     path: origin.to_string(),
                     field,
-                    detail: format!("must be a positive number, got {v}"),
+                    detail: format!(
+                        "must be a positive number of at most {MAX_SECONDS:e}, got {v}"
+                    ),
                 })
             }
         };
         positive("clock.time_scale", self.clock.time_scale)?;
+        if self.clock.time_scale < MIN_TIME_SCALE {
+            return Err(ConfigError::Value {
+                path: origin.to_string(),
+                field: "clock.time_scale",
+                detail: format!(
+                    "must be at least {MIN_TIME_SCALE:e}, got {}",
+                    self.clock.time_scale
+                ),
+            });
+        }
         positive("clock.cycle_budget_s", self.clock.cycle_budget_s)?;
         positive("liveness.heartbeat_interval_s", self.liveness.heartbeat_interval_s)?;
         positive("liveness.liveness_timeout_s", self.liveness.liveness_timeout_s)?;

@@ -97,8 +97,12 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(x) = a.time_scale {
         anyhow::ensure!(
-            x.is_finite() && x > 0.0,
-            "--time-scale must be a positive number, got {x}"
+            x.is_finite()
+                && (uuv_supervisor::config::MIN_TIME_SCALE..=uuv_supervisor::config::MAX_SECONDS)
+                    .contains(&x),
+            "--time-scale must be a number in [{:e}, {:e}], got {x}",
+            uuv_supervisor::config::MIN_TIME_SCALE,
+            uuv_supervisor::config::MAX_SECONDS
         );
         cfg.clock.time_scale = x;
         cfg.clock.mode = ClockModeConfig::Realtime;

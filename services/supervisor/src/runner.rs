@@ -296,8 +296,12 @@ fn scenario_time_limit(path: &Path) -> Result<f64, RunError> {
         Some(x) => x
             .as_float()
             .or_else(|| x.as_integer().map(|i| i as f64))
-            .filter(|t| t.is_finite() && *t > 0.0)
-            .ok_or_else(|| file_err(path, "time_limit_s must be a positive number")),
+            // the scenario library's limit (`uuv_sonar::scenario::MAX_TIME_LIMIT_S`): the
+            // per-cycle tables are sized from it
+            .filter(|t| t.is_finite() && *t > 0.0 && *t <= 86_400.0)
+            .ok_or_else(|| {
+                file_err(path, "time_limit_s must be a positive number of at most 86400 s")
+            }),
     }
 }
 

@@ -1,6 +1,6 @@
-//! The per-cycle path allocates nothing: batch-1 forward and `CnnPolicy::decide`, counted
-//! with a counting global allocator (this test binary only, one test so no other thread
-//! allocates meanwhile).
+//! The per-cycle path allocates nothing: batch-1 forward, `CnnPolicy::decide` and the
+//! classical planners' `decide`, counted with a counting global allocator (this test binary
+//! only, one test so no other thread allocates meanwhile).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use shared_types::Pose;
 use uuv_inference::engine::{KernelChoice, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, Observation, Policy};
+use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
@@ -35,7 +35,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 #[test]
-fn batch1_forward_and_cnn_decide_allocate_nothing() {
+fn batch1_forward_cnn_and_classical_decide_allocate_nothing() {
     for config in [NetworkConfig::default(), NetworkConfig::paper_sized()] {
         let model = Model::random(config, 5).unwrap();
         let grid = vec![37.0f32; 800];
@@ -74,5 +74,40 @@ fn batch1_forward_and_cnn_decide_allocate_nothing() {
         let n = ALLOCS.load(Ordering::SeqCst) - before;
         assert_eq!(n, 0, "CnnPolicy::decide allocated {n} times");
         assert_eq!(policy.rejected_inputs(), 5); // k = 0, 7, 14, 21, 28
+    }
+    classical_decide_allocates_nothing();
+}
+
+/// Every classical planner, on walls, NaNs and a stalled pose (the potential field's escape
+/// fires).
+fn classical_decide_allocates_nothing() {
+    let vehicle = uuv_dynamics::VehicleParams::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(uuv_dynamics::DEFAULT_VEHICLE_PATH),
+    )
+    .unwrap();
+    for name in ["straight", "gap", "vfh", "apf"] {
+        let mut policy = classical_by_name(name, &vehicle, 4.1, None).unwrap();
+        let mut ranges = [120.0f32; 80];
+        let before = ALLOCS.load(Ordering::SeqCst);
+        // Walls, NaNs and a stalled pose (the potential field's escape fires) included.
+        for k in 0..80u64 {
+            ranges[(k % 80) as usize] = 10.0 + (k % 13) as f32;
+            ranges[40] = if k % 7 == 0 { f32::NAN } else { 15.0 };
+            let obs = Observation {
+                cycle: k,
+                time_s: k as f64,
+                pose: Pose { x_m: 10.0, y_m: 400.0, psi_rad: 0.01 * k as f64 },
+                speed_mps: 4.0,
+                ranges_m: &ranges,
+                target_x_m: 1100.0,
+                target_y_m: 400.0,
+            };
+            let c = policy.decide(&obs);
+            assert!(c.yaw_delta_rad.is_finite());
+        }
+        let n = ALLOCS.load(Ordering::SeqCst) - before;
+        assert_eq!(n, 0, "{name}: decide allocated {n} times");
     }
 }

@@ -37,6 +37,7 @@ for p in ["cnn", "cnn-paper-scale", "expert"]:
         out.append(f'| {p} | {m["scenario"]} | {m["outcome"]} | {m["path_length_m"]:.1f} m | {m["duration_s"]:.0f} s | {m["min_clearance_m"]:.1f} m | {m["mean_decision_ns"]/1e6:.4f} ms |')
 DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
        ("cnn-paper-scale", "CNN, paper scale (models/paper-scale.safetensors, static-trained)", " --model models/paper-scale.safetensors"),
+       ("cnn-motion", "CNN, motion-aware (models/motion.safetensors: predicted scans, trained on moving worlds)", " --model models/motion.safetensors"),
        ("expert", "expert (knows every velocity; near obstacles at any bearing)", ""),
        ("expert-swath-only", "expert, swath only (velocities of what the swath showed)", " --expert-config config/expert/swath-only.toml"),
        ("expert-swath-only-long", "expert, swath only, 60 s memory, 24 s horizon (true velocities)", " --expert-config config/expert/swath-only-long.toml"),
@@ -86,4 +87,34 @@ out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper
 "expert flown on each designed scenario, every track over the map and every yaw-change curve (the paper's",
 "Figures 5 and 6), from `uuv-lab compare --scenario scenarios/S.toml --policies cnn,vfh,apf,gap,expert --png",
 "results/compare/S.png`. VFH+ and the potential field were tuned on learning maps only (`docs/baselines.md`).", ""]
+SUITES = [("default", "CNN, models/default.safetensors"), ("paper-scale", "CNN, models/paper-scale.safetensors"),
+          ("motion", "CNN, models/motion.safetensors")]
+out += ["Evaluation suites (docs/evaluation.md, \"The evaluation suite\"): every shipped model through `uuv-lab suite`",
+"(Table 1, rotated rectangles, the dynamic speeds, the Table 1 maps through the noisy sonar, the designed scenarios;",
+"300 maps per group):", "", "```sh"]
+suites = {}
+for m, _ in SUITES:
+    out.append(f"uuv-lab suite --policy cnn --model models/{m}.safetensors --out results/suite/{m}")
+    suites[m] = json.load(open(f"results/suite/{m}/suite.json"))
+out.append("```")
+cols = []
+for sec in suites["motion"]["sections"]:
+    for g in sec["groups"]:
+        cols.append((sec["name"], g["group"]))
+def short(sec, g):
+    if sec == "dynamic":
+        return "dyn " + g.split(" at ")[1]
+    if sec == "scenarios":
+        return "scenarios"
+    return f"{sec} {g.split(' ')[0]}"
+out += ["", "| model | " + " | ".join(short(s_, g) for s_, g in cols) + " |", "|---|" + "---:|" * len(cols)]
+for m, name in SUITES:
+    row = []
+    for s_, gname in cols:
+        sec = next(x for x in suites[m]["sections"] if x["name"] == s_)
+        g = next(x for x in sec["groups"] if x["group"] == gname)
+        row.append(f'{g["success_pct"]:.1f} %')
+    out.append(f"| {name} | " + " | ".join(row) + " |")
+out += ["", "Success per group; the scenarios column is the share of `static-1`, `static-2` and `dynamic` reached. Full",
+"tables (decision time, path cost, yaw, clearance, collision analysis) in each `suite.md`.", ""]
 open("results/README.md", "w").write("\n".join(out))

@@ -12,6 +12,11 @@
 #                                       # maps with 60 obstacles of which 30 move at 8 kn; the
 #                                       # model stays in target/train-dynamic/final/
 #                                       # (docs/evaluation.md, "Dynamic maps")
+#   scripts/train-default.sh --motion   # models/motion.*: the motion-aware CNN (predicted scans
+#                                       # at 4/8/12/16 s, model format v2) on 60-obstacle maps
+#                                       # whose 30 moving ones move at 0, 1, 2, 3 or 4.12 m/s
+#                                       # (mixed per map), taught by the tracked expert
+#                                       # (config/expert/tracked.toml; docs/evaluation.md)
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
 # same trainer thread count). Work files go to $WORK (default target/train-default or
@@ -26,11 +31,17 @@ for arg in "$@"; do
   case "$arg" in
     --paper) SCALE=paper ;;
     --dynamic) NAME=dynamic; MAPS=(--obstacles 60 --moving 30) ;;
-    *) echo "usage: $0 [--paper] [--dynamic]" >&2; exit 2 ;;
+    --motion)
+      NAME=motion
+      MAPS=(--obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556
+        --predicted-horizons-s 4,8,12,16 --expert-config config/expert/tracked.toml) ;;
+    *) echo "usage: $0 [--paper] [--dynamic | --motion]" >&2; exit 2 ;;
   esac
 done
 if [[ $SCALE == paper && $NAME == default ]]; then
   NAME=paper-scale
+elif [[ $SCALE == paper ]]; then
+  NAME=$NAME-paper-scale
 fi
 
 if [[ $SCALE == paper ]]; then

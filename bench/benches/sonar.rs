@@ -25,7 +25,14 @@ fn scan(c: &mut Criterion) {
     let mut g = c.benchmark_group("fls_scan");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
     let clean = Sonar::new(SonarConfig::default(), 0);
-    let noisy = Sonar::new(SonarConfig { range_sigma_m: 0.5, dropout_probability: 0.02 }, 0);
+    let noisy = Sonar::new(
+        SonarConfig {
+            range_sigma_m: 0.5,
+            dropout_probability: 0.02,
+            false_return_probability: 0.0,
+        },
+        0,
+    );
     for count in [30usize, 80] {
         let world = World::new(&learning_map(count, SEED));
         for (name, pose) in poses() {

@@ -5,6 +5,11 @@
 //! CNN decision time < 0.3 ms mean on one core. Each iteration resets the tracker and feeds
 //! it the run's 60 scans in order; `tracker/update_per_scan` reports the time of one update
 //! (the iteration's time divided by 60, through criterion's throughput of 60 elements).
+//!
+//! `decide/<model>` is the whole decision of `CnnPolicy` on the same 60 observations (reset,
+//! then 60 `decide` calls, per decision through the same throughput): for
+//! `models/default.safetensors` the paper's input, for `models/motion.safetensors` the
+//! tracker, the predicted scans and the 80 x 14 network: the target's "tracker + CNN".
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -55,5 +60,38 @@ fn update(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, update);
+fn decide(c: &mut Criterion) {
+    use uuv_inference::Model;
+    use uuv_inference::policy::{CnnPolicy, Observation, Policy};
+    let mut g = c.benchmark_group("decide");
+    g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_secs(1));
+    g.throughput(Throughput::Elements(SCANS as u64));
+    let run = scans(3);
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for name in ["default", "motion"] {
+        let path = root.join(format!("models/{name}.safetensors"));
+        let model = Model::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut policy = CnnPolicy::new(model).expect("policy input");
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                policy.reset();
+                for (k, (t, pose, r)) in run.iter().enumerate() {
+                    let obs = Observation {
+                        cycle: k as u64,
+                        time_s: *t,
+                        pose: *pose,
+                        speed_mps: EIGHT_KNOTS_MPS,
+                        ranges_m: r,
+                        target_x_m: 1100.0,
+                        target_y_m: 400.0,
+                    };
+                    black_box(policy.decide(black_box(&obs)));
+                }
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, update, decide);
 criterion_main!(benches);

@@ -25,7 +25,8 @@ use uuv_control::ControllerConfig;
 use uuv_dynamics::{State, VehicleParams};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, Command, Observation, Policy};
-use uuv_inference::policy_input::{GRID_LEN, PolicyHistory, SIDE_LEN, target_relative};
+use uuv_inference::policy_input::{MAX_GRID_LEN, PolicyInput, SIDE_LEN, target_relative};
+use uuv_inference::prediction::InputLayout;
 use uuv_sonar::fls::SonarConfig;
 use uuv_sonar::scenario::learning_map;
 use uuv_sonar::world::World;
@@ -154,6 +155,10 @@ pub struct RoundConfig {
     /// Speed of the moving ones, m/s.
     #[serde(default = "default_moving_speed")]
     pub moving_speed_mps: f64,
+    /// A mix of speeds instead (m/s): the map of seed s moves at `mix[s % len]` (empty: every
+    /// map at `moving_speed_mps`).
+    #[serde(default)]
+    pub moving_speed_mix_mps: Vec<f64>,
     /// Generator seed (selects the block of learning-map seeds, see [`crate::seeds`]).
     pub seed: u64,
     /// Probability that the expert, not the student, drives a decision (student rounds only).
@@ -166,6 +171,11 @@ pub struct RoundConfig {
     pub chunk_episodes: usize,
     /// The expert's tuning.
     pub expert: ExpertConfig,
+    /// The network input the samples hold (the paper's by default; predicted scans for a
+    /// motion-aware model, [`uuv_inference::prediction`]). Every round of a dataset has the
+    /// same, and a student model must read it.
+    #[serde(default)]
+    pub inputs: InputLayout,
 }
 
 fn default_moving_speed() -> f64 {
@@ -179,12 +189,14 @@ impl Default for RoundConfig {
             obstacles: 30,
             moving: 0,
             moving_speed_mps: default_moving_speed(),
+            moving_speed_mix_mps: Vec::new(),
             seed: 0,
             beta: 0.0,
             model: None,
             shard_samples: DEFAULT_SHARD_SAMPLES,
             chunk_episodes: 64,
             expert: ExpertConfig::default(),
+            inputs: InputLayout::standard(),
         }
     }
 }
@@ -253,6 +265,10 @@ pub struct Manifest {
     pub shards: Vec<ShardEntry>,
     /// Rounds in order.
     pub rounds: Vec<RoundEntry>,
+    /// The network input every sample holds (absent in datasets of the paper's input): the
+    /// grid is 80 x `inputs.grid_width()`.
+    #[serde(default, skip_serializing_if = "InputLayout::is_standard")]
+    pub inputs: InputLayout,
 }
 
 impl Manifest {
@@ -269,6 +285,24 @@ impl Manifest {
             samples: 0,
             shards: Vec::new(),
             rounds: Vec::new(),
+            inputs: InputLayout::standard(),
+        }
+    }
+
+    /// Takes the input layout of `cfg` for a new dataset, or checks that it is the one the
+    /// dataset already holds.
+    pub(crate) fn adopt_inputs(&mut self, cfg: &RoundConfig) -> Result<(), DatasetError> {
+        if self.rounds.is_empty() {
+            self.inputs = cfg.inputs.clone();
+            Ok(())
+        } else if self.inputs != cfg.inputs {
+            Err(cerr(
+                "inputs",
+                "differs from the input layout of the dataset's earlier rounds (predicted \
+                 horizons or tracker)",
+            ))
+        } else {
+            Ok(())
         }
     }
 
@@ -306,6 +340,7 @@ impl Manifest {
                 return Err(bad(field, format!("{got}, this build needs {want}")));
             }
         }
+        m.inputs.validate().map_err(|e| bad("inputs", e))?;
         let total: usize = m.shards.iter().map(|s| s.samples).sum();
         if total != m.samples {
             return Err(bad("samples", format!("{} but the shards hold {total}", m.samples)));
@@ -372,8 +407,14 @@ impl Dataset {
         self.label.is_empty()
     }
 
+    /// Grid values per sample (80 x the layout's width; 0 when empty).
+    pub fn grid_len(&self) -> usize {
+        self.grid.len().checked_div(self.len()).unwrap_or(0)
+    }
+
     fn push_from(&mut self, other: &Dataset, i: usize) {
-        self.grid.extend_from_slice(&other.grid[i * GRID_LEN..(i + 1) * GRID_LEN]);
+        let gl = other.grid_len();
+        self.grid.extend_from_slice(&other.grid[i * gl..(i + 1) * gl]);
         self.side.extend_from_slice(&other.side[i * SIDE_LEN..(i + 1) * SIDE_LEN]);
         self.label.extend_from_slice(&other.label[i * LABEL_LEN..(i + 1) * LABEL_LEN]);
         self.map_seed.push(other.map_seed[i]);
@@ -426,7 +467,7 @@ impl Dataset {
         let mut train = Dataset::default();
         let mut test = Dataset::default();
         let train_n = n - total;
-        train.grid.reserve_exact(train_n * GRID_LEN);
+        train.grid.reserve_exact(train_n * self.grid_len());
         train.side.reserve_exact(train_n * SIDE_LEN);
         train.label.reserve_exact(train_n * LABEL_LEN);
         for i in 0..n {
@@ -454,6 +495,7 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 pub fn write_shard(path: &Path, d: &Dataset, round: u32) -> Result<(), DatasetError> {
     use safetensors::{Dtype, tensor::TensorView};
     let n = d.len();
+    let width = d.grid_len() / BEAM_COUNT;
     let grid = f32_bytes(&d.grid);
     let side = f32_bytes(&d.side);
     let label = f32_bytes(&d.label);
@@ -475,7 +517,7 @@ pub fn write_shard(path: &Path, d: &Dataset, round: u32) -> Result<(), DatasetEr
         })
     }
     let tensors = vec![
-        ("grid", view(&p, "grid", Dtype::F32, vec![n, 1, BEAM_COUNT, HISTORY_T], &grid)?),
+        ("grid", view(&p, "grid", Dtype::F32, vec![n, 1, BEAM_COUNT, width], &grid)?),
         ("side", view(&p, "side", Dtype::F32, vec![n, SIDE_LEN], &side)?),
         ("label", view(&p, "label", Dtype::F32, vec![n, LABEL_LEN], &label)?),
         ("map_seed", view(&p, "map_seed", Dtype::U64, vec![n], &seed)?),
@@ -539,7 +581,15 @@ pub fn read_shard(path: &Path, expected: usize) -> Result<Dataset, DatasetError>
         }
         Ok(out)
     };
-    let grid = floats("grid", &[n, 1, BEAM_COUNT, HISTORY_T], GRID_LEN)?;
+    // The grid's width is the dataset's input layout (checked against the manifest by
+    // `load_dataset`): T scans and up to MAX_PREDICTED predicted ones.
+    let width = match st.tensor("grid") {
+        Ok(t) if t.shape().len() == 4 => t.shape()[3],
+        _ => HISTORY_T,
+    };
+    let width =
+        if (HISTORY_T..=MAX_GRID_LEN / BEAM_COUNT).contains(&width) { width } else { HISTORY_T };
+    let grid = floats("grid", &[n, 1, BEAM_COUNT, width], BEAM_COUNT * width)?;
     let side = floats("side", &[n, SIDE_LEN], SIDE_LEN)?;
     let label = floats("label", &[n, LABEL_LEN], LABEL_LEN)?;
     let map_seed = get("map_seed", Dtype::U64, &[n])?
@@ -561,11 +611,22 @@ pub fn read_shard(path: &Path, expected: usize) -> Result<Dataset, DatasetError>
 pub fn load_dataset(dir: &Path) -> Result<Dataset, DatasetError> {
     let m = Manifest::load(dir)?;
     let mut all = Dataset::default();
-    all.grid.reserve_exact(m.samples * GRID_LEN);
+    let gl = m.inputs.grid_len();
+    all.grid.reserve_exact(m.samples * gl);
     all.side.reserve_exact(m.samples * SIDE_LEN);
     all.label.reserve_exact(m.samples * LABEL_LEN);
     for s in &m.shards {
         let mut d = read_shard(&dir.join(&s.file), s.samples)?;
+        if d.grid.len() != s.samples * gl {
+            return Err(DatasetError::Shard {
+                path: dir.join(&s.file).display().to_string(),
+                tensor: "grid".into(),
+                reason: format!(
+                    "{} values per sample, the manifest's input layout has {gl}",
+                    d.grid_len()
+                ),
+            });
+        }
         all.append(&mut d);
     }
     Ok(all)
@@ -631,7 +692,13 @@ fn run_episode(
     model: Option<&Model>,
 ) -> Result<(Dataset, Outcome), DatasetError> {
     let scenario = if cfg.moving > 0 {
-        uuv_sonar::scenario::dynamic_map(cfg.obstacles, cfg.moving, cfg.moving_speed_mps, map_seed)
+        let mix = &cfg.moving_speed_mix_mps;
+        let speed = if mix.is_empty() {
+            cfg.moving_speed_mps
+        } else {
+            mix[(map_seed % mix.len() as u64) as usize]
+        };
+        uuv_sonar::scenario::dynamic_map(cfg.obstacles, cfg.moving, speed, map_seed)
     } else {
         learning_map(cfg.obstacles, map_seed)
     };
@@ -643,21 +710,22 @@ fn run_episode(
         sonar_seed: map_seed,
     };
     let mut out = Dataset::default();
+    let mut input = PolicyInput::new(&cfg.inputs).map_err(|e| cerr("inputs", &e))?;
+    let gl = input.grid_len();
     let cap = (setup.scenario.time_limit_s.max(0.0) as usize + 1).min(100_000);
-    out.grid.reserve(cap * GRID_LEN);
-    let mut history = PolicyHistory::new(0.0);
-    let mut grid = [0.0f32; GRID_LEN];
+    out.grid.reserve(cap * gl);
+    let mut grid = [0.0f32; MAX_GRID_LEN];
     let mut side = [0.0f32; SIDE_LEN];
     let mut labeler = Expert::new(cfg.expert.clone(), &env.vehicle, &env.control);
     let expert_drives = model.is_none();
     let mut record = |ctx: &crate::mission::DecisionContext<'_>| {
         let obs = ctx.obs;
-        if history.scan_count() == 0 {
-            history.reset(obs.speed_mps as f32);
+        if input.scan_count() == 0 {
+            input.reset(obs.speed_mps as f32);
         }
-        history.push_scan(obs.ranges_m);
+        input.push_scan(obs.time_s, obs.pose, obs.ranges_m);
         let (b, d) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
-        history.features(b as f32, d as f32, &mut grid, &mut side);
+        input.features(b as f32, d as f32, &mut grid[..gl], &mut side);
         let label = if expert_drives {
             ctx.command
         } else {
@@ -665,8 +733,8 @@ fn run_episode(
             labeler.set_previous_command(ctx.state.psi, &ctx.command);
             l
         };
-        history.push_output(ctx.command.yaw_delta_rad as f32, ctx.command.speed_mps as f32);
-        out.grid.extend_from_slice(&grid);
+        input.push_output(ctx.command.yaw_delta_rad as f32, ctx.command.speed_mps as f32);
+        out.grid.extend_from_slice(&grid[..gl]);
         out.side.extend_from_slice(&side);
         out.label.extend_from_slice(&[label.yaw_delta_rad as f32, label.speed_mps as f32]);
         out.map_seed.push(map_seed);
@@ -724,6 +792,10 @@ fn validate_round(cfg: &RoundConfig) -> Result<(), DatasetError> {
     if !(cfg.moving_speed_mps.is_finite() && cfg.moving_speed_mps >= 0.0) {
         return Err(cerr("moving_speed_mps", "must be a finite speed >= 0"));
     }
+    if cfg.moving_speed_mix_mps.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+        return Err(cerr("moving_speed_mix_mps", "every speed must be finite and >= 0"));
+    }
+    cfg.inputs.validate().map_err(|e| cerr("inputs", &e))?;
     Ok(())
 }
 
@@ -741,6 +813,14 @@ fn load_student(cfg: &RoundConfig) -> Result<(Option<Model>, Option<String>), Da
                 path: p.display().to_string(),
                 reason: e.to_string(),
             })?;
+            if *m.inputs() != cfg.inputs {
+                return Err(DatasetError::Model {
+                    path: p.display().to_string(),
+                    reason: "the model reads another input layout than the round's `inputs` \
+                             (predicted horizons or tracker)"
+                        .into(),
+                });
+            }
             Ok((Some(m), Some(format!("{:016x}", fnv1a64(&bytes)))))
         }
     }
@@ -762,6 +842,7 @@ pub fn generate_round(
     manifest.generator_version = GENERATOR_VERSION.into();
     manifest.git_describe = git_describe();
     let round = manifest.rounds.len() as u32;
+    manifest.adopt_inputs(cfg)?;
     if round == 0 && cfg.model.is_some() {
         return Err(cerr("model", "round 0 is expert-driven: generate it without a model first"));
     }

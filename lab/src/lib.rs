@@ -9,5 +9,6 @@ pub mod infer_input;
 pub mod mission;
 pub mod seeds;
 pub mod shard;
+pub mod suite;
 pub mod sweep;
 pub mod train;

@@ -37,6 +37,9 @@ enum Command {
     Merge(commands::merge::Args),
     /// Expand a grid of evaluations into array tasks, run them, gather one table and figure.
     Sweep(commands::sweep::Args),
+    /// Run the whole evaluation suite of a policy (Table 1, rotated, dynamic speeds, sonar
+    /// noise, designed scenarios) into one report (JSON, Markdown, PNG)
+    Suite(commands::suite::Args),
     /// Draw the success per group of several evaluations as one figure.
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
@@ -79,6 +82,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => commands::eval::run(a),
         Command::Merge(a) => commands::merge::run(a),
         Command::Sweep(a) => commands::sweep::run(a),
+        Command::Suite(a) => commands::suite::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
         Command::Kernels(a) => commands::kernels::run(a),

@@ -25,6 +25,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use uuv_inference::model::{CommandLimits, Normalization};
+use uuv_inference::prediction::InputLayout;
 use uuv_inference::{Model, NetworkConfig, TrainOptions, Trainer};
 
 /// One row of the loss log (`loss.csv`): written every `test_every` iterations.
@@ -358,6 +359,8 @@ pub struct TrainingData {
     pub origin: String,
     /// A description of the data (e.g. the dataset manifest's rounds) for the provenance.
     pub description: serde_json::Value,
+    /// The network input the grids hold (the trained model records it).
+    pub inputs: InputLayout,
 }
 
 impl TrainingData {
@@ -429,9 +432,11 @@ impl TrainingData {
     /// bearing, distance, T (yaw, speed) pairs, label = (yaw, speed)) that [`mirror_sample`]
     /// understands.
     pub fn mirrorable(&self) -> bool {
+        // Predicted scans are beam columns too: they mirror like the scans.
         let beams = shared_types::BEAM_COUNT;
         self.grid_len.is_multiple_of(beams)
-            && self.side_len == 2 + 2 * (self.grid_len / beams)
+            && self.side_len == 2 + 2 * shared_types::HISTORY_T
+            && self.grid_len / beams >= shared_types::HISTORY_T
             && self.outputs == 2
     }
 }
@@ -490,12 +495,13 @@ pub fn load_dataset_dir(dir: &Path) -> Result<TrainingData, TrainError> {
         grid: d.grid,
         side: d.side,
         y: d.label,
-        grid_len: manifest.beams * manifest.history,
+        grid_len: manifest.inputs.grid_len(),
         side_len: manifest.side_len,
         outputs: manifest.label_len,
         episode: Some(d.map_seed),
         origin: dir.display().to_string(),
         description,
+        inputs: manifest.inputs,
     })
 }
 
@@ -630,6 +636,11 @@ fn run(
     let ckpt_path = out_dir.join(CHECKPOINT_FILE);
     let csv_path = out_dir.join(LOSS_CSV_FILE);
     cfg.validate(&config_path)?;
+    let mut cfg = cfg;
+    // A network of the paper's grid width trained on wider (motion-aware) samples reads them.
+    if cfg.network.input_width == shared_types::HISTORY_T {
+        cfg.network.input_width = data.inputs.grid_width();
+    }
     data.check(&cfg.network)?;
     let n = data.len();
     if n < 2 {
@@ -696,6 +707,7 @@ fn run(
             cfg.side_range_quantile,
         );
         let t = Trainer::new(cfg.network.clone(), norm, options, cfg.seed)
+            .and_then(|t| t.with_inputs(data.inputs.clone()))
             .map_err(|e| TrainError::Model(e.to_string()))?;
         (t, Vec::new())
     };

@@ -74,6 +74,31 @@ pub fn random_model() -> PathBuf {
     path
 }
 
+/// A seeded random motion-aware model (format version 2: predicted scans at 4, 8, 12 and
+/// 16 s), written once per test process.
+pub fn random_motion_model() -> PathBuf {
+    static MOTION: Mutex<Option<PathBuf>> = Mutex::new(None);
+    let mut guard = MOTION.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(p) = guard.as_ref() {
+        return p.clone();
+    }
+    let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("model dir");
+    let path = dir.join("random-motion.safetensors");
+    let layout = uuv_inference::prediction::InputLayout::predicted(&[4.0, 8.0, 12.0, 16.0]);
+    let config = uuv_inference::engine::NetworkConfig {
+        input_width: layout.grid_width(),
+        ..Default::default()
+    };
+    let model = uuv_inference::model::Model::random(config, 7)
+        .expect("random model")
+        .with_inputs(layout)
+        .expect("layout fits");
+    model.save(&path).expect("saving the random motion model");
+    *guard = Some(path.clone());
+    path
+}
+
 /// What a supervisor run printed and how it ended.
 #[derive(Debug)]
 pub struct Finished {

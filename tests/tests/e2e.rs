@@ -101,6 +101,26 @@ fn lockstep_run_equals_in_process_mission() {
 }
 
 #[test]
+fn lockstep_run_equals_in_process_mission_for_the_motion_aware_cnn() {
+    // Predicted scans: inference runs the tracker on the frames' times and poses; the runtime
+    // must feed it exactly what the in-process mission does.
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = uuv_e2e::random_motion_model();
+    let scenario = fixture("short.toml");
+    let expected = in_process_mission(&scenario, &model);
+    assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-lockstep.toml")));
+    let sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--model", &mo, "--config", &cfg, "--lockstep"],
+    );
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert_eq!(done.outcome(), outcome_name(expected.outcome), "{}", done.stdout);
+    assert_same_trace(&done.run_dir, &expected);
+}
+
+#[test]
 fn lockstep_run_equals_in_process_mission_for_vfh_and_apf() {
     let scenario = fixture("short.toml");
     let root = uuv_e2e::workspace_root();

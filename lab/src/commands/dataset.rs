@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use super::common::Setup;
 
 use anyhow::{Context, bail};
+use uuv_inference::prediction::InputLayout;
 use uuv_lab::dataset::{
     DEFAULT_SHARD_SAMPLES, GenerateEnv, RoundConfig, generate_round, generate_round_shard,
 };
@@ -46,9 +47,15 @@ pub struct Args {
     /// e.g. `--obstacles 60 --moving 30` for the dynamic-training study, docs/evaluation.md).
     #[arg(long, default_value_t = 0)]
     pub moving: usize,
-    /// Speed of the moving obstacles, m/s (default 8 kn).
-    #[arg(long, default_value_t = uuv_sonar::scenario::EIGHT_KNOTS_MPS)]
-    pub moving_speed_mps: f64,
+    /// Speed of the moving obstacles, m/s (default 8 kn); a comma list (e.g. `0,1,2,3,4.12`)
+    /// mixes speeds: each map takes the speed `list[map seed % len]`.
+    #[arg(long, value_delimiter = ',', default_value = "4.115555555555556")]
+    pub moving_speed_mps: Vec<f64>,
+    /// Motion-aware input: predicted scans at these horizons (seconds, comma list, e.g.
+    /// `4,8,12,16`) after the T past scans (docs/model-format.md, version 2). Default: the
+    /// paper's input.
+    #[arg(long, value_delimiter = ',')]
+    pub predicted_horizons_s: Vec<f32>,
     /// Samples per shard file.
     #[arg(long, default_value_t = DEFAULT_SHARD_SAMPLES)]
     pub shard_samples: usize,
@@ -81,6 +88,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--rounds must be at least 1");
     }
     let Setup { vehicle, control, expert } = args.setup.load()?;
+    let mix = if args.moving_speed_mps.len() > 1 { args.moving_speed_mps.clone() } else { vec![] };
+    let inputs = InputLayout::predicted(&args.predicted_horizons_s);
+    inputs.validate().map_err(|e| anyhow::anyhow!("--predicted-horizons-s: {e}"))?;
     let env =
         GenerateEnv { vehicle, control, sonar: SonarConfig::default(), progress: !args.quiet };
     if let Some(spec) = &args.shard {
@@ -92,7 +102,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             samples: args.samples,
             obstacles: args.obstacles,
             moving: args.moving,
-            moving_speed_mps: args.moving_speed_mps,
+            moving_speed_mps: args.moving_speed_mps[0],
+            moving_speed_mix_mps: mix.clone(),
+            inputs: inputs.clone(),
             seed: args.seed,
             beta: args.beta,
             model: args.model.clone(),
@@ -127,7 +139,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             samples: args.samples,
             obstacles: args.obstacles,
             moving: args.moving,
-            moving_speed_mps: args.moving_speed_mps,
+            moving_speed_mps: args.moving_speed_mps[0],
+            moving_speed_mix_mps: mix.clone(),
+            inputs: inputs.clone(),
             seed: args.seed,
             beta: args.beta,
             model: if first_of_dataset { None } else { args.model.clone() },

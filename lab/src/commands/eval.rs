@@ -92,15 +92,26 @@ pub struct Args {
     pub shard: Option<String>,
 }
 
-type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
+pub type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
 
 fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
+    policy_factory(&args.policy, &args.model, args.policy_params.as_deref(), setup)
+}
+
+/// A fresh policy per mission: `policy` is `cnn` (the model file `model`), `expert`, or a
+/// classical planner's name (with its parameter file `policy_params`); checked once here.
+pub fn policy_factory(
+    policy: &str,
+    model: &std::path::Path,
+    policy_params: Option<&std::path::Path>,
+    setup: &Setup,
+) -> anyhow::Result<Factory> {
     let cruise = setup.vehicle.cruise_speed_mps;
-    Ok(match args.policy.as_str() {
+    Ok(match policy {
         "cnn" => {
-            let m = Model::load(&args.model)
-                .with_context(|| format!("loading model {}", args.model.display()))?;
-            CnnPolicy::new(m.clone()).with_context(|| format!("model {}", args.model.display()))?;
+            let m =
+                Model::load(model).with_context(|| format!("loading model {}", model.display()))?;
+            CnnPolicy::new(m.clone()).with_context(|| format!("model {}", model.display()))?;
             let m = Arc::new(m);
             Box::new(move || {
                 let p = CnnPolicy::new((*m).clone()).expect("model shape checked above");
@@ -113,11 +124,10 @@ fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
         }
         other => {
             // Built once to check the name and the parameter file, then cloned per mission.
-            let params = args.policy_params.as_deref();
-            classical_by_name(other, &setup.vehicle, cruise, params)
+            classical_by_name(other, &setup.vehicle, cruise, policy_params)
                 .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
             let (name, vehicle, params) =
-                (other.to_string(), setup.vehicle.clone(), args.policy_params.clone());
+                (other.to_string(), setup.vehicle.clone(), policy_params.map(|p| p.to_path_buf()));
             Box::new(move || {
                 let p = classical_by_name(&name, &vehicle, cruise, params.as_deref())
                     .expect("name and parameters checked above");

@@ -12,5 +12,6 @@ pub mod mission;
 pub mod plot;
 pub mod scenario;
 pub mod sonar;
+pub mod suite;
 pub mod sweep;
 pub mod train;

@@ -33,6 +33,9 @@ pub struct Args {
     /// Probability that a return is dropped (reads 120 m); 0 = off.
     #[arg(long, value_name = "P", default_value_t = 0.0, allow_hyphen_values = true)]
     pub dropout: f64,
+    /// Probability that a beam reads a false return nearer than what it sees.
+    #[arg(long, default_value_t = 0.0)]
+    pub false_return: f64,
     /// Noise seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -65,8 +68,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !(args.time.is_finite() && args.time >= 0.0) {
         anyhow::bail!("--time: must be a finite number >= 0, got {}", args.time);
     }
-    let cfg = SonarConfig { range_sigma_m: args.range_sigma, dropout_probability: args.dropout };
-    cfg.validate().context("--range-sigma / --dropout")?;
+    let cfg = SonarConfig {
+        range_sigma_m: args.range_sigma,
+        dropout_probability: args.dropout,
+        false_return_probability: args.false_return,
+    };
+    cfg.validate().context("--range-sigma / --dropout / --false-return")?;
     let scenario = Scenario::load(&args.scenario)?;
     let mut world = World::new(&scenario);
     world.set_time(args.time);

@@ -362,6 +362,7 @@ pub fn merge_rounds(parts: &[PathBuf], out: &Path) -> Result<RoundEntry, Dataset
             ),
         ));
     }
+    manifest.adopt_inputs(cfg)?;
     std::fs::create_dir_all(out).map_err(io_err(out))?;
     manifest.generator_version = super::GENERATOR_VERSION.into();
     manifest.git_describe = git_describe();

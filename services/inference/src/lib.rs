@@ -28,6 +28,7 @@ pub mod engine;
 pub mod model;
 pub mod policy;
 pub mod policy_input;
+pub mod prediction;
 pub mod reference;
 pub mod train;
 

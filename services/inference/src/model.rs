@@ -14,13 +14,17 @@ use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{self, ConfigError, InputScaling, Network, NetworkConfig, Workspace};
+use crate::prediction::InputLayout;
 
 /// Where the shipped model lives, relative to the repository root.
 pub const DEFAULT_MODEL_PATH: &str = "models/default.safetensors";
 /// Value of the `format` metadata key.
 pub const FORMAT_NAME: &str = "uuv-cnn";
-/// The file format version this build reads and writes (`format_version` metadata key).
-pub const FORMAT_VERSION: u32 = 1;
+/// The newest file format version this build reads and writes (`format_version` metadata
+/// key). Version 1: the paper's input. Version 2 adds the `inputs` metadata key (a JSON
+/// [`InputLayout`]: predicted scans after the T past ones); a model with the paper's input is
+/// still written as version 1, and version-1 files load as before.
+pub const FORMAT_VERSION: u32 = 2;
 /// Prefix of tensors that a model load skips (optimiser state of a training checkpoint).
 pub const OPTIMIZER_PREFIX: &str = "optimizer.";
 
@@ -224,7 +228,9 @@ pub enum ModelError {
         key: &'static str,
     },
     /// The file's `format_version` is not one this build reads.
-    #[error("{path}: metadata `format_version` = {found:?}, this build reads version {supported}")]
+    #[error(
+        "{path}: metadata `format_version` = {found:?}, this build reads versions 1 to {supported}"
+    )]
     UnsupportedVersion {
         /// File.
         path: String,
@@ -321,6 +327,29 @@ pub struct Model {
     normalization: Normalization,
     scaling: InputScaling,
     provenance: String,
+    inputs: InputLayout,
+}
+
+/// Checks that `layout` is valid and, for predicted scans, that `network` reads its grid.
+pub(crate) fn check_inputs(network: &Network, layout: &InputLayout) -> Result<(), String> {
+    layout.validate()?;
+    let c = network.config();
+    // The paper's input constrains nothing here: the policy checks its shape.
+    if !layout.is_standard() && c.input_height != shared_types::BEAM_COUNT
+        || c.input_width != layout.grid_width()
+    {
+        return Err(format!(
+            "the layout needs a grid of {}x{} (T = {} scans and {} predicted), the architecture \
+             reads {}x{}",
+            shared_types::BEAM_COUNT,
+            layout.grid_width(),
+            shared_types::HISTORY_T,
+            layout.predicted_horizons_s.len(),
+            c.input_height,
+            c.input_width
+        ));
+    }
+    Ok(())
 }
 
 impl Model {
@@ -353,7 +382,31 @@ impl Model {
             detail,
         })?;
         let scaling = InputScaling::new(&normalization);
-        Ok(Self { network, params, normalization, scaling, provenance: provenance.into() })
+        Ok(Self {
+            network,
+            params,
+            normalization,
+            scaling,
+            provenance: provenance.into(),
+            inputs: InputLayout::standard(),
+        })
+    }
+
+    /// The same model reading the inputs of `layout` (the paper's input by default); the
+    /// architecture's grid must be 80 x `layout.grid_width()`.
+    pub fn with_inputs(mut self, layout: InputLayout) -> Result<Self, ModelError> {
+        check_inputs(&self.network, &layout).map_err(|detail| ModelError::BadMetadata {
+            path: "Model::with_inputs".to_string(),
+            key: "inputs",
+            detail,
+        })?;
+        self.inputs = layout;
+        Ok(self)
+    }
+
+    /// The inputs the model reads.
+    pub fn inputs(&self) -> &InputLayout {
+        &self.inputs
     }
 
     /// A seeded, untrained model (He initialisation, standard normalisation with default
@@ -476,7 +529,15 @@ impl Model {
         }
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), FORMAT_NAME.to_string());
-        meta.insert("format_version".to_string(), FORMAT_VERSION.to_string());
+        if self.inputs.is_standard() {
+            meta.insert("format_version".to_string(), "1".to_string());
+        } else {
+            meta.insert("format_version".to_string(), FORMAT_VERSION.to_string());
+            meta.insert(
+                "inputs".to_string(),
+                serde_json::to_string(&self.inputs).expect("serialisable"),
+            );
+        }
         meta.insert(
             "architecture".to_string(),
             serde_json::to_string(self.network.config()).expect("serialisable"),
@@ -574,13 +635,16 @@ pub(crate) fn parse(bytes: &[u8], origin: &str) -> Result<(Model, Extras), Model
         });
     }
     let version = get("format_version")?;
-    if version.trim().parse::<u32>().ok() != Some(FORMAT_VERSION) {
-        return Err(ModelError::UnsupportedVersion {
-            path: path.clone(),
-            found: version.clone(),
-            supported: FORMAT_VERSION,
-        });
-    }
+    let version = match version.trim().parse::<u32>() {
+        Ok(v @ 1..=FORMAT_VERSION) => v,
+        _ => {
+            return Err(ModelError::UnsupportedVersion {
+                path: path.clone(),
+                found: version.clone(),
+                supported: FORMAT_VERSION,
+            });
+        }
+    };
     let config: NetworkConfig = serde_json::from_str(get("architecture")?).map_err(|e| {
         ModelError::BadMetadata { path: path.clone(), key: "architecture", detail: e.to_string() }
     })?;
@@ -598,6 +662,28 @@ pub(crate) fn parse(bytes: &[u8], origin: &str) -> Result<(Model, Extras), Model
         detail,
     })?;
     let provenance = meta.get("provenance").cloned().unwrap_or_default();
+    let inputs = match (version, meta.get("inputs")) {
+        (1, None) => InputLayout::standard(),
+        (1, Some(_)) => {
+            return Err(ModelError::BadMetadata {
+                path: path.clone(),
+                key: "inputs",
+                detail: "a version-1 file has no `inputs` (the paper's input); version 2 has"
+                    .to_string(),
+            });
+        }
+        (_, None) => return Err(ModelError::MissingMetadata { path: path.clone(), key: "inputs" }),
+        (_, Some(text)) => serde_json::from_str(text).map_err(|e| ModelError::BadMetadata {
+            path: path.clone(),
+            key: "inputs",
+            detail: e.to_string(),
+        })?,
+    };
+    check_inputs(&network, &inputs).map_err(|detail| ModelError::BadMetadata {
+        path: path.clone(),
+        key: "inputs",
+        detail,
+    })?;
 
     let specs = network.tensors();
     let mut extras = Extras::default();
@@ -654,5 +740,5 @@ pub(crate) fn parse(bytes: &[u8], origin: &str) -> Result<(Model, Extras), Model
     }
     extras.meta = meta.clone();
     let scaling = InputScaling::new(&normalization);
-    Ok((Model { network, params, normalization, scaling, provenance }, extras))
+    Ok((Model { network, params, normalization, scaling, provenance, inputs }, extras))
 }

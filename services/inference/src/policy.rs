@@ -14,12 +14,12 @@
 
 use std::path::Path;
 
-use shared_types::{BEAM_COUNT, HISTORY_T, MAX_RANGE_M, PolicyKind, Pose, beam_bearing_rad};
+use shared_types::{BEAM_COUNT, MAX_RANGE_M, PolicyKind, Pose, beam_bearing_rad};
 use uuv_dynamics::VehicleParams;
 
 use crate::engine::Workspace;
 use crate::model::Model;
-use crate::policy_input::{GRID_LEN, PolicyHistory, SIDE_LEN, target_relative};
+use crate::policy_input::{MAX_GRID_LEN, PolicyHistory, PolicyInput, SIDE_LEN, target_relative};
 
 pub mod apf;
 pub mod params;
@@ -135,8 +135,8 @@ fn sanitize(
 pub struct CnnPolicy {
     model: Model,
     ws: Workspace,
-    history: PolicyHistory,
-    grid: [f32; GRID_LEN],
+    input: PolicyInput,
+    grid: [f32; MAX_GRID_LEN],
     side: [f32; SIDE_LEN],
     clean: [f32; BEAM_COUNT],
     last_scan: [f32; BEAM_COUNT],
@@ -144,25 +144,28 @@ pub struct CnnPolicy {
 }
 
 impl CnnPolicy {
-    /// Wraps a model whose input is the standard one (80 x T grid, 2 + 2T side, 2 outputs).
+    /// Wraps a model whose input is the standard one (80 x T grid, 2 + 2T side, 2 outputs),
+    /// or a version-2 model's (80 x (T + K) with K predicted scans, [`crate::prediction`]).
     pub fn new(model: Model) -> Result<Self, PolicyError> {
         let c = model.network().config();
+        let width = model.inputs().grid_width();
         if c.input_height != BEAM_COUNT
-            || c.input_width != HISTORY_T
+            || c.input_width != width
             || c.side_inputs != SIDE_LEN
             || c.outputs != 2
         {
             return Err(PolicyError::ModelShape(format!(
-                "grid {}x{}, side {}, outputs {}; need {BEAM_COUNT}x{HISTORY_T}, {SIDE_LEN}, 2",
+                "grid {}x{}, side {}, outputs {}; need {BEAM_COUNT}x{width}, {SIDE_LEN}, 2",
                 c.input_height, c.input_width, c.side_inputs, c.outputs
             )));
         }
+        let input = PolicyInput::new(model.inputs()).map_err(PolicyError::ModelShape)?;
         let ws = model.workspace();
         Ok(Self {
             model,
             ws,
-            history: PolicyHistory::new(0.0),
-            grid: [0.0; GRID_LEN],
+            input,
+            grid: [0.0; MAX_GRID_LEN],
             side: [0.0; SIDE_LEN],
             clean: [0.0; BEAM_COUNT],
             last_scan: [MAX_RANGE_M; BEAM_COUNT],
@@ -183,13 +186,18 @@ impl CnnPolicy {
 
     /// The current history.
     pub fn history(&self) -> &PolicyHistory {
-        &self.history
+        self.input.history()
+    }
+
+    /// The whole input state (history and, for predicted scans, the tracker).
+    pub fn input(&self) -> &PolicyInput {
+        &self.input
     }
 
     /// Feeds back `command` instead of the policy's own last output (the command executed
     /// when another driver overrode this decision, as in the lab's DAgger rounds).
     pub fn replace_last_output(&mut self, command: &Command) {
-        self.history.replace_last_output(command.yaw_delta_rad as f32, command.speed_mps as f32);
+        self.input.replace_last_output(command.yaw_delta_rad as f32, command.speed_mps as f32);
     }
 }
 
@@ -199,32 +207,33 @@ impl Policy for CnnPolicy {
     }
 
     fn reset(&mut self) {
-        self.history.reset(0.0);
+        self.input.reset(0.0);
         self.last_scan = [MAX_RANGE_M; BEAM_COUNT];
     }
 
     fn decide(&mut self, obs: &Observation<'_>) -> Command {
-        if self.history.scan_count() == 0 {
+        if self.input.scan_count() == 0 {
             let v = if obs.speed_mps.is_finite() { obs.speed_mps as f32 } else { 0.0 };
-            self.history.reset(v);
+            self.input.reset(v);
         }
         self.rejected += sanitize(obs.ranges_m, &self.last_scan, &mut self.clean);
         self.last_scan = self.clean;
-        self.history.push_scan(&self.clean);
+        self.input.push_scan(obs.time_s, obs.pose, &self.clean);
         let (mut bearing, mut dist) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
         if !bearing.is_finite() || !dist.is_finite() {
             self.rejected += 1;
             bearing = 0.0;
             dist = 0.0;
         }
-        self.history.features(bearing as f32, dist as f32, &mut self.grid, &mut self.side);
+        let gl = self.input.grid_len();
+        self.input.features(bearing as f32, dist as f32, &mut self.grid[..gl], &mut self.side);
         let mut out = [0.0f32; 2];
-        self.model.forward(&mut self.ws, &self.grid, &self.side, &mut out);
+        self.model.forward(&mut self.ws, &self.grid[..gl], &self.side, &mut out);
         let (ylo, yhi) = self.model.output_range(0);
         let (slo, shi) = self.model.output_range(1);
         let yaw = if out[0].is_finite() { out[0].clamp(ylo, yhi) } else { 0.0 };
         let speed = if out[1].is_finite() { out[1].clamp(slo, shi) } else { slo.max(0.0) };
-        self.history.push_output(yaw, speed);
+        self.input.push_output(yaw, speed);
         Command { yaw_delta_rad: yaw as f64, speed_mps: speed as f64 }
     }
 

@@ -16,6 +16,7 @@ use crate::engine::{
     self, ConfigError, DropoutCtx, InputScaling, KernelChoice, Network, NetworkConfig, Workspace,
 };
 use crate::model::{self, Model, ModelError, Normalization, OPTIMIZER_PREFIX};
+use crate::prediction::InputLayout;
 
 /// Optimiser and parallelism settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,6 +82,9 @@ pub enum TrainError {
     /// The normalisation does not fit the architecture.
     #[error("normalisation does not fit the architecture: {0}")]
     Normalization(String),
+    /// The input layout is invalid or does not fit the architecture.
+    #[error("input layout: {0}")]
+    Inputs(String),
 }
 
 /// Trains a [`Network`] with Adam. See the module docs.
@@ -98,6 +102,8 @@ pub struct Trainer {
     workers: Vec<Workspace>,
     grads: Vec<Vec<f32>>,
     pool: rayon::ThreadPool,
+    /// The inputs the trained model reads (kept through checkpoints).
+    inputs: InputLayout,
 }
 
 impl Trainer {
@@ -115,14 +121,28 @@ impl Trainer {
 
     /// Continues from a model's weights (fresh Adam state, step 0).
     pub fn from_model(model: &Model, options: TrainOptions, seed: u64) -> Result<Self, TrainError> {
-        Self::assemble(
+        let t = Self::assemble(
             model.network().clone(),
             model.params().to_vec(),
             model.normalization().clone(),
             options,
             seed,
             None,
-        )
+        )?;
+        t.with_inputs(model.inputs().clone())
+    }
+
+    /// The same trainer for a model reading `layout` (the paper's input by default); the
+    /// network's grid must fit it.
+    pub fn with_inputs(mut self, layout: InputLayout) -> Result<Self, TrainError> {
+        model::check_inputs(&self.network, &layout).map_err(TrainError::Inputs)?;
+        self.inputs = layout;
+        Ok(self)
+    }
+
+    /// The inputs the trained model reads.
+    pub fn inputs(&self) -> &InputLayout {
+        &self.inputs
     }
 
     fn assemble(
@@ -164,6 +184,7 @@ impl Trainer {
             step,
             workers,
             pool,
+            inputs: InputLayout::standard(),
         })
     }
 
@@ -398,7 +419,8 @@ impl Trainer {
             self.normalization.clone(),
             provenance,
         )
-        .expect("trainer parameters are sized; finite unless training diverged")
+        .and_then(|m| m.with_inputs(self.inputs.clone()))
+        .expect("trainer parameters are sized and fit the inputs; finite unless training diverged")
     }
 
     /// Writes a checkpoint: the model file plus the Adam moments (`optimizer.adam_m`,
@@ -465,6 +487,7 @@ impl Trainer {
             seed,
             Some((m, v, step)),
         )
+        .and_then(|t| t.with_inputs(model.inputs().clone()))
         .map_err(|e| bad(e.to_string()))
     }
 }

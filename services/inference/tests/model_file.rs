@@ -88,7 +88,9 @@ fn save_load_roundtrip_is_bit_identical_and_names_match_pytorch() {
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap();
     assert_eq!(meta["format"], "uuv-cnn");
-    assert_eq!(meta["format_version"], FORMAT_VERSION.to_string());
+    // The paper's input is still written as version 1 (FORMAT_VERSION is the newest).
+    assert_eq!(meta["format_version"], "1");
+    assert_eq!(FORMAT_VERSION, 2);
     assert!(
         meta.contains_key("architecture")
             && meta.contains_key("normalization")
@@ -202,13 +204,36 @@ fn unknown_version_and_bad_metadata_are_rejected() {
         &base,
         |_| {},
         |m| {
-            m.insert("format_version".into(), "2".into());
+            m.insert("format_version".into(), "3".into());
         },
     );
     let e = load_err(&bytes);
     assert!(
-        matches!(&e, ModelError::UnsupportedVersion { found, supported: 1, .. } if found == "2"),
+        matches!(&e, ModelError::UnsupportedVersion { found, supported: 2, .. } if found == "3"),
         "{e}"
+    );
+    // Version 2 needs its `inputs`; version 1 must not have them.
+    let bytes = rewrite(
+        &base,
+        |_| {},
+        |m| {
+            m.insert("format_version".into(), "2".into());
+        },
+    );
+    assert!(
+        matches!(load_err(&bytes), ModelError::MissingMetadata { key: "inputs", .. }),
+        "version 2 without inputs"
+    );
+    let bytes = rewrite(
+        &base,
+        |_| {},
+        |m| {
+            m.insert("inputs".into(), "{}".into());
+        },
+    );
+    assert!(
+        matches!(load_err(&bytes), ModelError::BadMetadata { key: "inputs", .. }),
+        "version 1 with inputs"
     );
     let bytes = rewrite(
         &base,
@@ -256,12 +281,16 @@ fn every_committed_model_loads_and_matches_its_reference_forward() {
     assert!(files.len() >= 2, "models/ holds default and paper-scale: {files:?}");
     for path in files {
         let model = Model::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        assert_eq!(model.network().config(), &NetworkConfig::default(), "{}", path.display());
+        // The default architecture, over the grid of the model's input layout (80 x 10, or
+        // 80 x 14 for the motion-aware model's predicted scans).
+        let width = model.inputs().grid_width();
+        let expected = NetworkConfig { input_width: width, ..NetworkConfig::default() };
+        assert_eq!(model.network().config(), &expected, "{}", path.display());
         let r = RefModel::from_bytes(&std::fs::read(&path).unwrap()).unwrap();
         let mut ws = model.workspace();
         // An open sea, then a wall ahead at 30 m; the target ahead.
         for range in [120.0f32, 30.0] {
-            let grid = vec![range; 800];
+            let grid = vec![range; 80 * width];
             let mut side = vec![0.0f32; 22];
             side[1] = 600.0; // target distance
             let mut out = [0.0f32; 2];
@@ -279,4 +308,37 @@ fn every_committed_model_loads_and_matches_its_reference_forward() {
             }
         }
     }
+}
+
+#[test]
+fn a_motion_aware_model_is_version_2_and_round_trips_its_input_layout() {
+    use uuv_inference::prediction::InputLayout;
+    let layout = InputLayout::predicted(&[4.0, 8.0, 12.0, 16.0]);
+    let config = NetworkConfig { input_width: layout.grid_width(), ..NetworkConfig::default() };
+    let m = Model::random(config.clone(), 78).unwrap().with_inputs(layout.clone()).unwrap();
+    let bytes = m.to_bytes(&[], &[]);
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = header.metadata().clone().unwrap();
+    assert_eq!(meta["format_version"], "2");
+    let back = Model::from_bytes(&bytes, "v2").unwrap();
+    assert_eq!(back.inputs(), &layout);
+    assert_eq!(back.params(), m.params());
+    // A paper-input model stays version 1, without `inputs`.
+    let v1 = model().to_bytes(&[], &[]);
+    let (_, header) = safetensors::SafeTensors::read_metadata(&v1).unwrap();
+    let meta = header.metadata().clone().unwrap();
+    assert_eq!(meta["format_version"], "1");
+    assert!(!meta.contains_key("inputs"));
+    // The layout must fit the architecture's grid, and its horizons must be valid.
+    let e = Model::random(NetworkConfig::default(), 1).unwrap().with_inputs(layout).unwrap_err();
+    assert!(e.to_string().contains("80x14"), "{e}");
+    let bad = rewrite(
+        &bytes,
+        |_| {},
+        |meta| {
+            meta.insert("inputs".into(), r#"{"predicted_horizons_s":[4.0,8.0,8.0,16.0]}"#.into());
+        },
+    );
+    let e = load_err(&bad);
+    assert!(e.to_string().contains("predicted_horizons_s[2]"), "{e}");
 }

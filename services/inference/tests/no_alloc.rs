@@ -9,6 +9,7 @@ use shared_types::Pose;
 use uuv_inference::engine::{KernelChoice, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
 use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
+use uuv_inference::prediction::InputLayout;
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
@@ -36,9 +37,17 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn batch1_forward_cnn_and_classical_decide_allocate_nothing() {
-    for config in [NetworkConfig::default(), NetworkConfig::paper_sized()] {
-        let model = Model::random(config, 5).unwrap();
-        let grid = vec![37.0f32; 800];
+    // The paper's input (two sizes), and the motion-aware input (predicted scans: the tracker
+    // and the ray casts run in every decision).
+    let motion = InputLayout::predicted(&[4.0, 8.0, 12.0, 16.0]);
+    let wide = NetworkConfig { input_width: motion.grid_width(), ..NetworkConfig::default() };
+    for (config, layout) in [
+        (NetworkConfig::default(), InputLayout::standard()),
+        (NetworkConfig::paper_sized(), InputLayout::standard()),
+        (wide, motion),
+    ] {
+        let model = Model::random(config, 5).unwrap().with_inputs(layout.clone()).unwrap();
+        let grid = vec![37.0f32; layout.grid_len()];
         let side = vec![0.1f32; 22];
         // The fastest kernels of this CPU, and the portable path (im2col + faer).
         for kernels in [KernelChoice::Auto, KernelChoice::Portable] {
@@ -58,6 +67,10 @@ fn batch1_forward_cnn_and_classical_decide_allocate_nothing() {
         let before = ALLOCS.load(Ordering::SeqCst);
         for k in 0..30u64 {
             ranges[(k % 80) as usize] = 20.0 + k as f32;
+            // A block drifting across the bow: clusters, tracks with velocities, predictions.
+            for b in 0..8 {
+                ranges[(30 + k as usize + b) % 80] = 60.0 - k as f32;
+            }
             ranges[3] = if k % 7 == 0 { f32::NAN } else { 50.0 };
             let obs = Observation {
                 cycle: k,

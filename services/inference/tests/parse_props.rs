@@ -233,7 +233,7 @@ fn wrong_shapes_are_errors_naming_the_tensor() {
     // its bytes are still there: the container itself is incomplete
     assert!(msg.contains("fc2.weight") || msg.contains("not fully covered"), "{msg}");
     assert!(matches!(
-        Model::from_bytes(&with_meta("format_version", "2"), "m"),
+        Model::from_bytes(&with_meta("format_version", "3"), "m"),
         Err(ModelError::UnsupportedVersion { .. })
     ));
     assert!(check(SHIPPED).is_none(), "the shipped model loads");

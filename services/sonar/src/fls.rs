@@ -18,6 +18,11 @@
 //! whether it has a return or not. A return is dropped (reads 120 m) with probability
 //! `dropout_probability`, else gets Gaussian noise of `range_sigma_m` and is clamped to
 //! `[0, 120]`; a no-return is never changed, and an inside-obstacle scan stays all zero.
+//! With `false_return_probability` q > 0 every beam then draws two more uniforms (u, v) from
+//! a second generator (seed `seed ^ 0x66616c7365`, stream `cycle`): with probability q it
+//! reads a false return (clutter, a fish, multipath) at `v` times its reading, i.e. uniformly
+//! between the head and the first surface (or 120 m). The first generator's draws do not
+//! depend on q, so adding false returns keeps the other noise exactly.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -49,6 +54,9 @@ pub struct SonarConfig {
     pub range_sigma_m: f64,
     /// Probability that a return is lost (reads 120 m), in `[0, 1]` (0 = off).
     pub dropout_probability: f64,
+    /// Probability that a beam reads a false return nearer than what it sees, in `[0, 1]`
+    /// (0 = off; see the module docs).
+    pub false_return_probability: f64,
 }
 
 impl SonarConfig {
@@ -66,11 +74,19 @@ impl SonarConfig {
                 reason: format!("must be in [0, 1], got {}", self.dropout_probability),
             });
         }
+        if !(0.0..=1.0).contains(&self.false_return_probability) {
+            return Err(SonarError::Invalid {
+                field: "false_return_probability",
+                reason: format!("must be in [0, 1], got {}", self.false_return_probability),
+            });
+        }
         Ok(())
     }
 
     fn noisy(&self) -> bool {
-        self.range_sigma_m > 0.0 || self.dropout_probability > 0.0
+        self.range_sigma_m > 0.0
+            || self.dropout_probability > 0.0
+            || self.false_return_probability > 0.0
     }
 }
 
@@ -95,17 +111,20 @@ impl Sonar {
         } else {
             0.0
         };
-        let p = if cfg.dropout_probability.is_nan() {
-            0.0
-        } else {
-            cfg.dropout_probability.clamp(0.0, 1.0)
-        };
+        let probability = |p: f64| if p.is_nan() { 0.0 } else { p.clamp(0.0, 1.0) };
+        let p = probability(cfg.dropout_probability);
+        let q = probability(cfg.false_return_probability);
         let mut beam_cs = [[0.0; 2]; BEAM_COUNT];
         for (i, cs) in beam_cs.iter_mut().enumerate() {
             let (s, c) = beam_bearing_rad(i).sin_cos();
             *cs = [c, s];
         }
-        Sonar { cfg: SonarConfig { range_sigma_m: sigma, dropout_probability: p }, seed, beam_cs }
+        let cfg = SonarConfig {
+            range_sigma_m: sigma,
+            dropout_probability: p,
+            false_return_probability: q,
+        };
+        Sonar { cfg, seed, beam_cs }
     }
 
     /// The (sanitised) noise settings.
@@ -222,17 +241,27 @@ impl Sonar {
         rng.set_stream(cycle);
         let sigma = self.cfg.range_sigma_m;
         let p = self.cfg.dropout_probability;
+        let q = self.cfg.false_return_probability;
+        // False returns draw from their own stream ("false" in ASCII), so enabling them
+        // leaves the range noise and the dropouts of every beam as they were.
+        let mut clutter = ChaCha8Rng::seed_from_u64(self.seed ^ 0x66_616c_7365);
+        clutter.set_stream(cycle);
         for r in out.iter_mut() {
             let u: f64 = rng.random();
             let z: f64 = rng.sample(StandardNormal);
-            if *r >= MAX_RANGE_M {
-                continue;
+            if *r < MAX_RANGE_M {
+                *r = if u < p {
+                    MAX_RANGE_M
+                } else {
+                    ((*r as f64 + sigma * z) as f32).clamp(0.0, MAX_RANGE_M)
+                };
             }
-            *r = if u < p {
-                MAX_RANGE_M
-            } else {
-                ((*r as f64 + sigma * z) as f32).clamp(0.0, MAX_RANGE_M)
-            };
+            if q > 0.0 {
+                let (uf, v): (f64, f64) = (clutter.random(), clutter.random());
+                if uf < q {
+                    *r = (v * f64::from(*r)) as f32;
+                }
+            }
         }
     }
 }

@@ -28,5 +28,5 @@ pub mod scenario;
 pub mod world;
 
 pub use fls::{Sonar, SonarConfig};
-pub use scenario::{Scenario, ScenarioError, dynamic_map, learning_map};
+pub use scenario::{Scenario, ScenarioError, dynamic_map, learning_map, rotated_map};
 pub use world::{Status, World};

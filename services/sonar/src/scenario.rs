@@ -300,6 +300,18 @@ impl RandomSpec {
 /// limit. The rectangles are drawn by [`RandomSpec::generate`] with `seed` and stored as
 /// explicit obstacles (`random` is `None`), so the map is fully visible to its users.
 pub fn learning_map(obstacle_count: usize, seed: u64) -> Scenario {
+    random_map(obstacle_count, seed, false)
+}
+
+/// [`learning_map`] with every rectangle rotated by an angle uniform in `[0, 90)` degrees
+/// (the evaluation suite's "rotated rectangles"; a distribution no model learns on).
+pub fn rotated_map(obstacle_count: usize, seed: u64) -> Scenario {
+    let mut s = random_map(obstacle_count, seed, true);
+    s.name = format!("rotated-{obstacle_count}-seed{seed}");
+    s
+}
+
+fn random_map(obstacle_count: usize, seed: u64, rotated: bool) -> Scenario {
     let map = MapSpec::default();
     let start = StartSpec { x_m: 100.0, y_m: 400.0, heading_deg: 0.0, speed_mps: EIGHT_KNOTS_MPS };
     let target = TargetSpec { x_m: 1100.0, y_m: 400.0, radius_m: DEFAULT_TARGET_RADIUS_M };
@@ -308,7 +320,7 @@ pub fn learning_map(obstacle_count: usize, seed: u64) -> Scenario {
         seed,
         side_range_m: DEFAULT_SIDE_RANGE_M,
         clear_zone_m: DEFAULT_CLEAR_ZONE_M,
-        rotated: false,
+        rotated,
     };
     let obstacles = spec.generate(&map, [start.x_m, start.y_m], [target.x_m, target.y_m]);
     Scenario {

@@ -44,7 +44,14 @@ fn cycle_path_allocates_nothing() {
     }
     let mut world = World::new(&s);
     let clean = Sonar::new(SonarConfig::default(), 1);
-    let noisy = Sonar::new(SonarConfig { range_sigma_m: 0.5, dropout_probability: 0.05 }, 1);
+    let noisy = Sonar::new(
+        SonarConfig {
+            range_sigma_m: 0.5,
+            dropout_probability: 0.05,
+            false_return_probability: 0.0,
+        },
+        1,
+    );
     let mut out = [0.0f32; BEAM_COUNT];
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     let mut hits = 0usize;

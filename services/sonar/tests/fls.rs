@@ -258,7 +258,8 @@ fn noise_is_deterministic_per_seed_and_cycle_and_keeps_no_returns() {
     let w = noisy_world();
     let pose = Pose { x_m: 500.0, y_m: 400.0, psi_rad: 0.0 };
     let clean = scan_at(&w, 500.0, 400.0, 0.0);
-    let cfg = SonarConfig { range_sigma_m: 2.0, dropout_probability: 0.1 };
+    let cfg =
+        SonarConfig { range_sigma_m: 2.0, dropout_probability: 0.1, false_return_probability: 0.0 };
     let a = Sonar::new(cfg, 42);
     let b = Sonar::new(cfg, 42);
     let scan = |s: &Sonar, cycle: u64| {
@@ -302,7 +303,14 @@ fn noise_is_deterministic_per_seed_and_cycle_and_keeps_no_returns() {
 #[test]
 fn noise_clamps_to_the_range_and_leaves_inside_zeros() {
     let w = noisy_world();
-    let huge = Sonar::new(SonarConfig { range_sigma_m: 500.0, dropout_probability: 0.0 }, 1);
+    let huge = Sonar::new(
+        SonarConfig {
+            range_sigma_m: 500.0,
+            dropout_probability: 0.0,
+            false_return_probability: 0.0,
+        },
+        1,
+    );
     let mut out = [0.0f32; BEAM_COUNT];
     let mut saw_zero = false;
     for cycle in 0..20 {
@@ -313,16 +321,26 @@ fn noise_clamps_to_the_range_and_leaves_inside_zeros() {
     assert!(saw_zero, "large negative noise clamps to 0");
     huge.scan(&w, Pose { x_m: 560.0, y_m: 400.0, psi_rad: 0.0 }, 5, &mut out);
     assert!(out.iter().all(|&x| x == 0.0));
-    let all_drop = Sonar::new(SonarConfig { range_sigma_m: 0.0, dropout_probability: 1.0 }, 1);
+    let all_drop = Sonar::new(
+        SonarConfig { range_sigma_m: 0.0, dropout_probability: 1.0, false_return_probability: 0.0 },
+        1,
+    );
     all_drop.scan(&w, Pose { x_m: 500.0, y_m: 400.0, psi_rad: 0.0 }, 0, &mut out);
     assert!(out.iter().all(|&x| x == 120.0));
 }
 
 #[test]
 fn config_validation_names_the_field() {
-    let e = SonarConfig { range_sigma_m: f64::NAN, dropout_probability: 0.0 }.validate();
+    let e = SonarConfig {
+        range_sigma_m: f64::NAN,
+        dropout_probability: 0.0,
+        false_return_probability: 0.0,
+    }
+    .validate();
     assert!(e.unwrap_err().to_string().contains("range_sigma_m"));
-    let e = SonarConfig { range_sigma_m: 1.0, dropout_probability: 1.5 }.validate();
+    let e =
+        SonarConfig { range_sigma_m: 1.0, dropout_probability: 1.5, false_return_probability: 0.0 }
+            .validate();
     assert!(e.unwrap_err().to_string().contains("dropout_probability"));
     assert!(SonarConfig::default().validate().is_ok());
 }
@@ -415,4 +433,33 @@ proptest! {
             prop_assert!(b[i] <= a[i], "beam {}: {} > {}", i, b[i], a[i]);
         }
     }
+}
+
+#[test]
+fn false_returns_come_at_their_rate_nearer_than_the_truth_and_leave_the_other_noise() {
+    let w = noisy_world();
+    let pose = Pose { x_m: 500.0, y_m: 400.0, psi_rad: 0.0 };
+    let clean = scan_at(&w, 500.0, 400.0, 0.0);
+    let base = SonarConfig { range_sigma_m: 0.5, dropout_probability: 0.05, ..Default::default() };
+    let with = SonarConfig { false_return_probability: 0.02, ..base };
+    let (a, b) = (Sonar::new(base, 9), Sonar::new(with, 9));
+    let (mut changed, mut beams) = (0, 0);
+    for cycle in 0..500 {
+        let (mut ra, mut rb) = ([0.0f32; BEAM_COUNT], [0.0f32; BEAM_COUNT]);
+        a.scan(&w, pose, cycle, &mut ra);
+        b.scan(&w, pose, cycle, &mut rb);
+        for i in 0..BEAM_COUNT {
+            beams += 1;
+            if rb[i] != ra[i] {
+                // A false return: nearer than what the beam read without it.
+                changed += 1;
+                assert!(rb[i] < ra[i] && rb[i] >= 0.0, "beam {i}: {} vs {}", rb[i], ra[i]);
+            }
+            assert!(rb[i] <= clean[i].max(ra[i]));
+        }
+    }
+    let rate = changed as f64 / beams as f64;
+    assert!((rate - 0.02).abs() < 0.004, "false-return rate {rate}");
+    let e = SonarConfig { false_return_probability: 1.5, ..base }.validate().unwrap_err();
+    assert!(e.to_string().contains("false_return_probability"), "{e}");
 }

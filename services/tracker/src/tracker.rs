@@ -269,6 +269,18 @@ impl Tracker {
         &self.seg
     }
 
+    /// The velocity `[vx, vy]` (m/s, world frame) of the track that cluster `cluster` of the
+    /// last accepted scan (an index into [`Segmentation::clusters`]) was associated with, once
+    /// that track has at least `min_hits` hits; `None` for a cluster no such track took (it
+    /// started a track, was dropped, or its track is too young to have a velocity).
+    pub fn cluster_velocity(&self, cluster: usize, min_hits: u32) -> Option<[f64; 2]> {
+        (0..MAX_TRACKS).find_map(|j| {
+            let t = &self.tracks[j];
+            (t.active && self.assigned[j] == Some(cluster) && t.hits >= min_hits)
+                .then(|| [t.filter.state[2], t.filter.state[3]])
+        })
+    }
+
     /// Counts of the last accepted scan's processing.
     pub fn report(&self) -> ScanReport {
         self.report

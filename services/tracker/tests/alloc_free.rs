@@ -36,7 +36,14 @@ static GLOBAL: Counting = Counting;
 fn update_allocates_nothing() {
     let map = dynamic_map(80, 40, uuv_sonar::scenario::EIGHT_KNOTS_MPS, 3);
     let mut world = World::new(&map);
-    let sonar = Sonar::new(SonarConfig { range_sigma_m: 0.3, dropout_probability: 0.05 }, 1);
+    let sonar = Sonar::new(
+        SonarConfig {
+            range_sigma_m: 0.3,
+            dropout_probability: 0.05,
+            false_return_probability: 0.0,
+        },
+        1,
+    );
     let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
     let mut ranges = [0.0f32; BEAM_COUNT];
     let mut allocations = 0;

@@ -266,7 +266,7 @@ pub fn write_suite(r: &SuiteReport, dir: &Path) -> Result<(), EvalError> {
         .collect();
     let png = dir.join("suite.png");
     let caption = format!(
-        "suite: {}{}",
+        "T: Table 1, R: rotated, D: dynamic (m/s), N: noisy sonar - {}{}",
         r.policy,
         r.model.as_ref().map(|m| format!(" ({})", m.display())).unwrap_or_default()
     );
@@ -274,15 +274,28 @@ pub fn write_suite(r: &SuiteReport, dir: &Path) -> Result<(), EvalError> {
         .map_err(|e| EvalError::Figure { path: png, reason: e.to_string() })
 }
 
-/// A bar label: `table1 30`, `rotated 50`, `dyn 2.00`, `noise 80`.
+/// A bar label: `T30` (Table 1, 30 obstacles), `R50` (rotated), `D2` (dynamic at 2 m/s),
+/// `N80` (noisy sonar).
 fn short_label(section: &str, group: &str) -> String {
     let head = group.split(' ').next().unwrap_or(group);
     match section {
-        "dynamic" => format!("dyn {}", group.rsplit(" at ").next().unwrap_or(group)),
-        "table1" => format!("T1 {head}"),
-        "rotated" => format!("rot {head}"),
+        "dynamic" => {
+            let speed = group.rsplit(" at ").next().unwrap_or(group);
+            let v = speed.trim_end_matches(" m/s").trim_end_matches('0').trim_end_matches('.');
+            format!("D{v}")
+        }
+        "table1" => format!("T{head}"),
+        "rotated" => format!("R{head}"),
+        "noise" => format!("N{head}"),
         other => format!("{other} {head}"),
     }
+}
+
+/// Reads a `suite.json` written by [`write_suite`].
+pub fn load_suite(path: &Path) -> Result<SuiteReport, EvalError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| EvalError::Read { path: path.to_path_buf(), source })?;
+    serde_json::from_str(&text).map_err(|e| EvalError::Arg(format!("{}: {e}", path.display())))
 }
 
 #[cfg(test)]
@@ -308,7 +321,10 @@ mod tests {
 
     #[test]
     fn labels_are_short() {
-        assert_eq!(short_label("dynamic", "60 obstacles, 30 moving at 2.00 m/s"), "dyn 2.00 m/s");
-        assert_eq!(short_label("table1", "30 obstacles"), "T1 30");
+        assert_eq!(short_label("dynamic", "60 obstacles, 30 moving at 2.00 m/s"), "D2");
+        assert_eq!(short_label("dynamic", "60 obstacles, 30 moving at 4.12 m/s"), "D4.12");
+        assert_eq!(short_label("dynamic", "60 obstacles, 30 moving at 0.00 m/s"), "D0");
+        assert_eq!(short_label("table1", "30 obstacles"), "T30");
+        assert_eq!(short_label("noise", "80 obstacles"), "N80");
     }
 }

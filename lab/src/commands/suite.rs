@@ -18,7 +18,7 @@ use uuv_sonar::fls::SonarConfig;
 pub struct Args {
     /// `cnn` (with --model), `expert`, or a classical planner (`vfh`, `apf`, `gap`,
     /// `straight`).
-    #[arg(long)]
+    #[arg(long, required_unless_present = "replot", default_value = "")]
     pub policy: String,
     /// Model file of the CNN.
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
@@ -56,10 +56,19 @@ pub struct Args {
     /// Mission threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run nothing: rewrite `suite.md` and `suite.png` from the `suite.json` in `--out`.
+    #[arg(long)]
+    pub replot: bool,
 }
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.replot {
+        let report = suite::load_suite(&args.out.join("suite.json"))?;
+        suite::write_suite(&report, &args.out)?;
+        println!("rewrote {}/suite.{{md,png}}", args.out.display());
+        return Ok(());
+    }
     let setup = args.setup.load()?;
     let make = super::eval::policy_factory(
         &args.policy,

@@ -455,6 +455,108 @@ pub fn training_curves_png(
     Ok(())
 }
 
+/// The learning curves of a DRL run (`uuv-lab train-drl`): (a) the return of every training
+/// episode with its 50-episode moving mean, (b) the success rate in percent: the training
+/// episodes' (epsilon-greedy, last 50) and the greedy validation's. Points are `(episode, value)`.
+pub fn drl_curves_png(
+    path: &Path,
+    returns: &[(f64, f64)],
+    training_success_pct: &[(f64, f64)],
+    validation_success_pct: &[(f64, f64)],
+    caption: &str,
+) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let (left, right) = root.split_horizontally(600);
+    let max_ep = returns.iter().map(|p| p.0).fold(1.0, f64::max);
+    let finite: Vec<(f64, f64)> = returns.iter().copied().filter(|p| p.1.is_finite()).collect();
+    let lo = finite.iter().map(|p| p.1).fold(0.0, f64::min);
+    let hi = finite.iter().map(|p| p.1).fold(1.0, f64::max);
+    let pad = 0.05 * (hi - lo);
+    let mean: Vec<(f64, f64)> = (0..finite.len())
+        .map(|i| {
+            let w = &finite[i.saturating_sub(49)..=i];
+            (finite[i].0, w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64)
+        })
+        .collect();
+    let mut chart = ChartBuilder::on(&left)
+        .caption(format!("(a) episode return - {caption}"), (FONT, 16))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..max_ep, (lo - pad)..(hi + pad))
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("return")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(draw_err)?;
+    let light = RGBColor(170, 190, 230);
+    chart
+        .draw_series(finite.iter().map(|&p| Circle::new(p, 1, light.filled())))
+        .map_err(draw_err)?;
+    chart
+        .draw_series(LineSeries::new(mean, RGBColor(30, 90, 200).stroke_width(2)))
+        .map_err(draw_err)?
+        .label("mean of the last 50")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], RGBColor(30, 90, 200)));
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 12))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&right)
+        .caption(format!("(b) success rate - {caption}"), (FONT, 16))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..max_ep, 0.0..100.0)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("success, %")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(draw_err)?;
+    let (train_c, val_c) = (RGBColor(30, 90, 200), RGBColor(200, 40, 40));
+    chart
+        .draw_series(LineSeries::new(training_success_pct.iter().copied(), train_c.stroke_width(2)))
+        .map_err(draw_err)?
+        .label("training episodes (epsilon-greedy, last 50)")
+        .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], train_c));
+    chart
+        .draw_series(LineSeries::new(validation_success_pct.iter().copied(), val_c.stroke_width(2)))
+        .map_err(draw_err)?
+        .label("greedy, validation learning maps")
+        .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], val_c));
+    chart
+        .draw_series(validation_success_pct.iter().map(|&p| Circle::new(p, 3, val_c.filled())))
+        .map_err(draw_err)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 12))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_err)?;
+    present(&root, path)?;
+    Ok(())
+}
+
 /// One group of an evaluation as the bar figure shows it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalBar {

@@ -1,6 +1,7 @@
 //! The offline lab: in-process missions, the expert, datasets, training, evaluation, figures,
 //! sharding and merging of partial results, and the inspection commands of `uuv-lab`.
 pub mod dataset;
+pub mod drl;
 pub mod eval;
 pub mod expert;
 pub mod figures;

@@ -31,6 +31,8 @@ enum Command {
     Dataset(commands::dataset::Args),
     /// Train the CNN on a dataset.
     Train(commands::train::Args),
+    /// Train the double-DQN baseline on seeded learning maps (issue 13).
+    TrainDrl(commands::drl::Args),
     /// Evaluate a policy on random maps or a folder of scenarios (the paper's Table 1).
     Eval(commands::eval::Args),
     /// Join the partial results of a sharded `eval` or `dataset` run (`--shard I/N`).
@@ -76,6 +78,7 @@ fn main() -> std::process::ExitCode {
         Command::Mission(a) => commands::mission::run(a),
         Command::Dataset(a) => commands::dataset::run(a),
         Command::Train(a) => commands::train::run(a),
+        Command::TrainDrl(a) => commands::drl::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::Merge(a) => commands::merge::run(a),
         Command::Sweep(a) => commands::sweep::run(a),

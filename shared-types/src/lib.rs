@@ -163,6 +163,8 @@ pub enum PolicyKind {
     Expert = 3,
     /// The controller's own fail-safe, applied when no guidance arrived in time.
     FailSafe = 4,
+    /// The double deep Q-network baseline (issue 13; `uuv_inference::policy::DqnPolicy`).
+    Drl = 5,
 }
 
 impl PolicyKind {
@@ -173,6 +175,7 @@ impl PolicyKind {
             2 => Some(Self::Classical),
             3 => Some(Self::Expert),
             4 => Some(Self::FailSafe),
+            5 => Some(Self::Drl),
             _ => None,
         }
     }
@@ -411,8 +414,13 @@ mod tests {
 
     #[test]
     fn codes_round_trip() {
-        for k in [PolicyKind::Cnn, PolicyKind::Classical, PolicyKind::Expert, PolicyKind::FailSafe]
-        {
+        for k in [
+            PolicyKind::Cnn,
+            PolicyKind::Classical,
+            PolicyKind::Expert,
+            PolicyKind::FailSafe,
+            PolicyKind::Drl,
+        ] {
             assert_eq!(PolicyKind::from_code(k as u32), Some(k));
         }
         assert_eq!(PolicyKind::from_code(0), None);

@@ -57,6 +57,24 @@ pub fn ensure_binaries() {
 
 static MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
 
+static Q_MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
+
+/// A seeded random Q-network (the DQN baseline's architecture) written once per test binary.
+pub fn random_q_model() -> PathBuf {
+    let mut guard = Q_MODEL.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(p) = guard.as_ref() {
+        return p.clone();
+    }
+    let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("model dir");
+    let path = dir.join("random-q.safetensors");
+    let config = uuv_inference::policy::dqn::q_network_config();
+    let model = uuv_inference::policy::dqn::random_q_model(config, 11).expect("random Q-network");
+    model.save(&path).expect("saving the random Q-network");
+    *guard = Some(path.clone());
+    path
+}
+
 /// A seeded random CNN written once per test binary (any valid model serves the runtime).
 pub fn random_model() -> PathBuf {
     let mut guard = MODEL.lock().unwrap_or_else(|e| e.into_inner());
@@ -375,12 +393,32 @@ pub fn in_process_classical(
     name: &str,
     params: Option<&Path>,
 ) -> uuv_lab::mission::MissionResult {
+    in_process_sensor_policy(scenario, &|vehicle| {
+        uuv_inference::policy::classical_by_name(name, vehicle, vehicle.cruise_speed_mps, params)
+            .expect("classical policy")
+    })
+}
+
+/// The in-process mission of a scenario with the DQN of `model` at the default vehicle's
+/// cruise speed, as `uuv-inference --policy drl` sets it up.
+pub fn in_process_drl(scenario: &Path, model: &Path) -> uuv_lab::mission::MissionResult {
+    let model = uuv_inference::model::Model::load(model).expect("model");
+    in_process_sensor_policy(scenario, &|vehicle| {
+        let p = uuv_inference::policy::DqnPolicy::new(model.clone(), vehicle.cruise_speed_mps);
+        Box::new(p.expect("Q-network"))
+    })
+}
+
+/// The in-process mission of a scenario with the sensor-only policy `make` builds for the
+/// default vehicle.
+fn in_process_sensor_policy(
+    scenario: &Path,
+    make: &dyn Fn(&uuv_dynamics::VehicleParams) -> Box<dyn uuv_inference::policy::Policy>,
+) -> uuv_lab::mission::MissionResult {
     let root = workspace_root();
     let vehicle = uuv_dynamics::VehicleParams::load(&root.join("config/vehicles/npsauv.toml"))
         .expect("vehicle");
-    let policy =
-        uuv_inference::policy::classical_by_name(name, &vehicle, vehicle.cruise_speed_mps, params)
-            .expect("classical policy");
+    let policy = make(&vehicle);
     let setup = uuv_lab::mission::MissionSetup {
         scenario: uuv_sonar::Scenario::load(scenario).expect("scenario"),
         vehicle,

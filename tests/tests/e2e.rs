@@ -12,8 +12,8 @@ use std::time::Duration;
 use shared_types::ipc::CHILD_ROLES;
 
 use uuv_e2e::{
-    Supervisor, assert_same_trace, collect_logs, fixture, in_process_classical, in_process_mission,
-    outcome_name, random_model, run_files, wait_until_gone,
+    Supervisor, assert_same_trace, collect_logs, fixture, in_process_classical, in_process_drl,
+    in_process_mission, outcome_name, random_model, random_q_model, run_files, wait_until_gone,
 };
 
 fn s(p: &std::path::Path) -> String {
@@ -101,7 +101,7 @@ fn lockstep_run_equals_in_process_mission() {
 }
 
 #[test]
-fn lockstep_run_equals_in_process_mission_for_vfh_and_apf() {
+fn lockstep_run_equals_in_process_mission_for_vfh_apf_and_drl() {
     let scenario = fixture("short.toml");
     let root = uuv_e2e::workspace_root();
     for policy in ["vfh", "apf"] {
@@ -129,6 +129,20 @@ fn lockstep_run_equals_in_process_mission_for_vfh_and_apf() {
         assert_eq!(done.outcome(), outcome_name(expected.outcome), "{policy}: {}", done.stdout);
         assert_same_trace(&done.run_dir, &expected);
     }
+    // The DQN baseline (a seeded random Q-network: any valid one serves the equality).
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = random_q_model();
+    let expected = in_process_drl(&scenario, &model);
+    assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
+    let (sc, mo, cfg) = (s(&scenario), s(&model), s(&fixture("runtime-lockstep.toml")));
+    let sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--policy", "drl", "--model", &mo, "--config", &cfg, "--lockstep"],
+    );
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert_eq!(done.outcome(), outcome_name(expected.outcome), "drl: {}", done.stdout);
+    assert_same_trace(&done.run_dir, &expected);
 }
 
 #[test]

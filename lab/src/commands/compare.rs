@@ -38,13 +38,16 @@ pub struct Args {
     /// `dynamic:N:M:SEED`) instead of comparing evaluations.
     #[arg(long, conflicts_with = "results")]
     pub scenario: Option<String>,
-    /// Policies for `--scenario`, comma-separated (`cnn`, `expert`, `straight`, `gap`, `vfh`,
-    /// `apf`; the classical planners with their built-in parameters); at most 5.
+    /// Policies for `--scenario`, comma-separated (`cnn`, `drl`, `expert`, `straight`, `gap`,
+    /// `vfh`, `apf`; the classical planners with their built-in parameters); at most 5.
     #[arg(long, value_delimiter = ',', default_value = "cnn,vfh,apf,gap")]
     pub policies: Vec<String>,
     /// Model file for `cnn` in `--policies`.
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
+    /// Model file for `drl` in `--policies`.
+    #[arg(long, default_value = uuv_inference::policy::dqn::DRL_MODEL_PATH)]
+    pub drl_model: PathBuf,
     /// Vehicle, controller and expert configuration (for `--scenario`).
     #[command(flatten)]
     pub setup: super::common::SetupArgs,
@@ -95,9 +98,10 @@ fn fly(args: &Args, spec: &str) -> anyhow::Result<()> {
         .policies
         .iter()
         .map(|name| {
+            let model = if name == "drl" { &args.drl_model } else { &args.model };
             let p = super::mission::make_policy(
                 name,
-                &args.model,
+                model,
                 &expert,
                 &vehicle,
                 &control,

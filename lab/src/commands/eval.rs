@@ -6,7 +6,7 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 use uuv_inference::engine::process_kernels;
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, classical_by_name};
+use uuv_inference::policy::{CnnPolicy, DqnPolicy, classical_by_name};
 use uuv_lab::eval::{self, ReportMeta};
 use uuv_lab::shard::Shard;
 
@@ -60,14 +60,15 @@ pub struct Args {
     /// Evaluate every `*.toml` scenario of this folder instead of random maps.
     #[arg(long)]
     pub scenarios: Option<PathBuf>,
-    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`, `vfh`, `apf`).
+    /// Policy: `cnn`, `drl` (the double-DQN baseline, at the vehicle's cruise speed),
+    /// `expert`, or a classical policy (`straight`, `gap`, `vfh`, `apf`).
     #[arg(long)]
     pub policy: String,
     /// Parameter file of a classical planner (`vfh`, `apf`; e.g. config/policies/vfh.toml);
     /// default: its built-in parameters.
     #[arg(long)]
     pub policy_params: Option<PathBuf>,
-    /// Model file for `--policy cnn`.
+    /// Model file for `--policy cnn` or `drl` (e.g. models/drl.safetensors).
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
     /// Output folder (created if missing); default `target/eval/<policy>`.
@@ -107,6 +108,17 @@ fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
                 Box::new(SensorOnly(p)) as Box<dyn MissionPolicy>
             })
         }
+        "drl" => {
+            let m = Model::load(&args.model)
+                .with_context(|| format!("loading model {}", args.model.display()))?;
+            DqnPolicy::new(m.clone(), cruise)
+                .with_context(|| format!("model {} for --policy drl", args.model.display()))?;
+            let m = Arc::new(m);
+            Box::new(move || {
+                let p = DqnPolicy::new((*m).clone(), cruise).expect("model checked above");
+                Box::new(SensorOnly(p)) as Box<dyn MissionPolicy>
+            })
+        }
         "expert" => {
             let (v, c, e) = (setup.vehicle.clone(), setup.control.clone(), setup.expert.clone());
             Box::new(move || Box::new(Expert::new(e.clone(), &v, &c)) as Box<dyn MissionPolicy>)
@@ -115,7 +127,7 @@ fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
             // Built once to check the name and the parameter file, then cloned per mission.
             let params = args.policy_params.as_deref();
             classical_by_name(other, &setup.vehicle, cruise, params)
-                .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
+                .with_context(|| format!("--policy `{other}` (or `cnn`, `drl`, `expert`)"))?;
             let (name, vehicle, params) =
                 (other.to_string(), setup.vehicle.clone(), args.policy_params.clone());
             Box::new(move || {
@@ -173,7 +185,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let meta = ReportMeta {
         policy: args.policy.clone(),
-        model: (args.policy == "cnn").then(|| args.model.clone()),
+        model: matches!(args.policy.as_str(), "cnn" | "drl").then(|| args.model.clone()),
         source: match &args.scenarios {
             Some(d) => format!("scenario folder {}", d.display()),
             None => format!(
@@ -213,7 +225,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(shard) = shard {
         // The CNN's model file, or a classical planner's parameter file: shards run with
         // different parameters must not merge.
-        let model_bytes = if args.policy == "cnn" {
+        let model_bytes = if matches!(args.policy.as_str(), "cnn" | "drl") {
             Some(
                 std::fs::read(&args.model)
                     .with_context(|| format!("reading model {}", args.model.display()))?,
@@ -226,7 +238,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             None
         };
-        let kernels = (args.policy == "cnn")
+        let kernels = matches!(args.policy.as_str(), "cnn" | "drl")
             .then(|| process_kernels().map(|k| k.family.to_string()).unwrap_or_default());
         let fingerprint = eval::EvalFingerprint::new(
             &args.policy,

@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use uuv_control::ControllerConfig;
 use uuv_dynamics::VehicleParams;
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, classical_by_name};
+use uuv_inference::policy::{CnnPolicy, DqnPolicy, classical_by_name};
 use uuv_lab::expert::{Expert, ExpertConfig};
 use uuv_lab::mission::{
     DynPolicy, MissionPolicy, MissionSetup, SensorOnly, run_mission, write_mission_png,
@@ -32,7 +32,8 @@ pub struct Args {
     /// or `dynamic:N:M:SEED` for that map with M of them moving at 8 kn.
     #[arg(long)]
     pub scenario: String,
-    /// Policy: `cnn`, `expert`, or a classical policy (`straight`, `gap`, `vfh`, `apf`).
+    /// Policy: `cnn`, `drl` (the double-DQN baseline, at cruise speed), `expert`, or a
+    /// classical policy (`straight`, `gap`, `vfh`, `apf`).
     #[arg(long)]
     pub policy: String,
     /// Parameter file of a classical planner (`vfh`, `apf`; e.g. config/policies/vfh.toml);
@@ -42,7 +43,7 @@ pub struct Args {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Model file for `--policy cnn`.
+    /// Model file for `--policy cnn` or `drl`.
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
     /// Vehicle, controller and expert configuration.
@@ -115,9 +116,16 @@ pub fn make_policy(
             let p = CnnPolicy::new(m).with_context(|| format!("model {}", model.display()))?;
             Box::new(SensorOnly(p))
         }
+        "drl" => {
+            let m =
+                Model::load(model).with_context(|| format!("loading model {}", model.display()))?;
+            let p = DqnPolicy::new(m, cruise_speed_mps)
+                .with_context(|| format!("model {} for --policy drl", model.display()))?;
+            Box::new(SensorOnly(p))
+        }
         other => {
             let p = classical_by_name(other, vehicle, cruise_speed_mps, policy_params)
-                .with_context(|| format!("--policy `{other}` (or `cnn`, `expert`)"))?;
+                .with_context(|| format!("--policy `{other}` (or `cnn`, `drl`, `expert`)"))?;
             Box::new(SensorOnly(DynPolicy(p)))
         }
     })

@@ -3,6 +3,7 @@
 pub mod common;
 pub mod compare;
 pub mod dataset;
+pub mod drl;
 pub mod dynamics;
 pub mod eval;
 pub mod infer;

@@ -15,7 +15,7 @@ use shared_types::ipc::{IpcError, Outbox};
 use shared_types::node::{Context, Input, ServiceLoop, Step, Stop, Wakeup};
 use shared_types::{ClockTick, Guidance, ProcessRole, SonarFrame, VehicleState};
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
+use uuv_inference::policy::{CnnPolicy, DqnPolicy, Observation, Policy, classical_by_name};
 
 /// Policy inference service of the UUV runtime (started by uuv-supervisor).
 #[derive(Debug, Parser)]
@@ -24,10 +24,11 @@ struct Args {
     /// Scenario file (target position).
     #[arg(long)]
     scenario: std::path::PathBuf,
-    /// Model file (policy cnn).
+    /// Model file (policies cnn and drl).
     #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
     model: std::path::PathBuf,
-    /// Policy: cnn, or a classical policy (straight, gap, vfh, apf).
+    /// Policy: cnn, drl (the double-DQN baseline; speed = the vehicle's cruise speed), or a
+    /// classical policy (straight, gap, vfh, apf).
     #[arg(long, default_value = "cnn")]
     policy: String,
     /// Parameter file of a classical planner (vfh, apf; e.g. config/policies/vfh.toml);
@@ -47,17 +48,26 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let scenario = uuv_sonar::Scenario::load(&a.scenario)
         .with_context(|| format!("loading scenario {}", a.scenario.display()))?;
     // Loading may be slow: the supervisor counts liveness only after "ready".
-    let mut policy: Box<dyn Policy> = if a.policy == "cnn" {
+    let vehicle = || {
+        uuv_dynamics::VehicleParams::load(&a.vehicle)
+            .with_context(|| format!("loading vehicle {}", a.vehicle.display()))
+    };
+    let mut policy: Box<dyn Policy> = if a.policy == "cnn" || a.policy == "drl" {
         // UUV_CNN_KERNELS (or this CPU's fastest family); a bad value stops the start here.
         let family = uuv_inference::engine::process_kernels().context("CNN kernel family")?;
         let model = Model::load(&a.model)
             .with_context(|| format!("loading model {}", a.model.display()))?;
-        let cnn = CnnPolicy::new(model).with_context(|| format!("model {}", a.model.display()))?;
-        tracing::info!(%family, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
-        Box::new(cnn)
+        let in_model = || format!("model {} for --policy {}", a.model.display(), a.policy);
+        if a.policy == "cnn" {
+            let cnn = CnnPolicy::new(model).with_context(in_model)?;
+            tracing::info!(%family, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
+            Box::new(cnn)
+        } else {
+            let cruise = vehicle()?.cruise_speed_mps;
+            Box::new(DqnPolicy::new(model, cruise).with_context(in_model)?)
+        }
     } else {
-        let vehicle = uuv_dynamics::VehicleParams::load(&a.vehicle)
-            .with_context(|| format!("loading vehicle {}", a.vehicle.display()))?;
+        let vehicle = vehicle()?;
         classical_by_name(&a.policy, &vehicle, vehicle.cruise_speed_mps, a.policy_params.as_deref())
             .with_context(|| format!("--policy {}", a.policy))?
     };

@@ -22,10 +22,12 @@ use crate::model::Model;
 use crate::policy_input::{GRID_LEN, PolicyHistory, SIDE_LEN, target_relative};
 
 pub mod apf;
+pub mod dqn;
 pub mod params;
 pub mod vfh;
 
 pub use apf::{ApfConfig, PotentialField};
+pub use dqn::DqnPolicy;
 pub use params::ParamsError;
 pub use vfh::{VfhConfig, VfhPlus};
 
@@ -135,12 +137,92 @@ fn sanitize(
 pub struct CnnPolicy {
     model: Model,
     ws: Workspace,
+    input: NetworkInput,
+}
+
+/// The network input of the learnt policies (the CNN, the DQN), assembled per decision from
+/// the observation and the policy's own past commands: sanitised scans (NaN = the same
+/// beam's previous value, see the module docs) in a [`PolicyHistory`], then the grid and
+/// side vectors. Fixed arrays: allocation-free.
+#[derive(Clone, Debug)]
+pub struct NetworkInput {
     history: PolicyHistory,
     grid: [f32; GRID_LEN],
     side: [f32; SIDE_LEN],
     clean: [f32; BEAM_COUNT],
     last_scan: [f32; BEAM_COUNT],
     rejected: u64,
+}
+
+impl Default for NetworkInput {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl NetworkInput {
+    /// A fresh input (no scans yet).
+    pub fn new() -> Self {
+        Self {
+            history: PolicyHistory::new(0.0),
+            grid: [0.0; GRID_LEN],
+            side: [0.0; SIDE_LEN],
+            clean: [0.0; BEAM_COUNT],
+            last_scan: [MAX_RANGE_M; BEAM_COUNT],
+            rejected: 0,
+        }
+    }
+
+    /// Forgets the mission (the rejected-input count stays).
+    pub fn reset(&mut self) {
+        self.history.reset(0.0);
+        self.last_scan = [MAX_RANGE_M; BEAM_COUNT];
+    }
+
+    /// Pushes this observation's scan and writes the grid and side vectors (read them with
+    /// [`NetworkInput::grid`] and [`NetworkInput::side`]). The first observation of a
+    /// mission sets the output feedback to (0, its speed).
+    pub fn observe(&mut self, obs: &Observation<'_>) {
+        if self.history.scan_count() == 0 {
+            let v = if obs.speed_mps.is_finite() { obs.speed_mps as f32 } else { 0.0 };
+            self.history.reset(v);
+        }
+        self.rejected += sanitize(obs.ranges_m, &self.last_scan, &mut self.clean);
+        self.last_scan = self.clean;
+        self.history.push_scan(&self.clean);
+        let (mut bearing, mut dist) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
+        if !bearing.is_finite() || !dist.is_finite() {
+            self.rejected += 1;
+            bearing = 0.0;
+            dist = 0.0;
+        }
+        self.history.features(bearing as f32, dist as f32, &mut self.grid, &mut self.side);
+    }
+
+    /// The grid of the last [`NetworkInput::observe`] (`[beam][scan]`, oldest scan first).
+    pub fn grid(&self) -> &[f32; GRID_LEN] {
+        &self.grid
+    }
+
+    /// The side vector of the last [`NetworkInput::observe`].
+    pub fn side(&self) -> &[f32; SIDE_LEN] {
+        &self.side
+    }
+
+    /// Feeds back the command decided for the last observation.
+    pub fn push_output(&mut self, yaw_delta_rad: f32, speed_mps: f32) {
+        self.history.push_output(yaw_delta_rad, speed_mps);
+    }
+
+    /// The history.
+    pub fn history(&self) -> &PolicyHistory {
+        &self.history
+    }
+
+    /// Input values substituted since construction.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
 }
 
 impl CnnPolicy {
@@ -158,16 +240,7 @@ impl CnnPolicy {
             )));
         }
         let ws = model.workspace();
-        Ok(Self {
-            model,
-            ws,
-            history: PolicyHistory::new(0.0),
-            grid: [0.0; GRID_LEN],
-            side: [0.0; SIDE_LEN],
-            clean: [0.0; BEAM_COUNT],
-            last_scan: [MAX_RANGE_M; BEAM_COUNT],
-            rejected: 0,
-        })
+        Ok(Self { model, ws, input: NetworkInput::new() })
     }
 
     /// The model.
@@ -183,13 +256,15 @@ impl CnnPolicy {
 
     /// The current history.
     pub fn history(&self) -> &PolicyHistory {
-        &self.history
+        self.input.history()
     }
 
     /// Feeds back `command` instead of the policy's own last output (the command executed
     /// when another driver overrode this decision, as in the lab's DAgger rounds).
     pub fn replace_last_output(&mut self, command: &Command) {
-        self.history.replace_last_output(command.yaw_delta_rad as f32, command.speed_mps as f32);
+        self.input
+            .history
+            .replace_last_output(command.yaw_delta_rad as f32, command.speed_mps as f32);
     }
 }
 
@@ -199,37 +274,23 @@ impl Policy for CnnPolicy {
     }
 
     fn reset(&mut self) {
-        self.history.reset(0.0);
-        self.last_scan = [MAX_RANGE_M; BEAM_COUNT];
+        self.input.reset();
     }
 
     fn decide(&mut self, obs: &Observation<'_>) -> Command {
-        if self.history.scan_count() == 0 {
-            let v = if obs.speed_mps.is_finite() { obs.speed_mps as f32 } else { 0.0 };
-            self.history.reset(v);
-        }
-        self.rejected += sanitize(obs.ranges_m, &self.last_scan, &mut self.clean);
-        self.last_scan = self.clean;
-        self.history.push_scan(&self.clean);
-        let (mut bearing, mut dist) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
-        if !bearing.is_finite() || !dist.is_finite() {
-            self.rejected += 1;
-            bearing = 0.0;
-            dist = 0.0;
-        }
-        self.history.features(bearing as f32, dist as f32, &mut self.grid, &mut self.side);
+        self.input.observe(obs);
         let mut out = [0.0f32; 2];
-        self.model.forward(&mut self.ws, &self.grid, &self.side, &mut out);
+        self.model.forward(&mut self.ws, self.input.grid(), self.input.side(), &mut out);
         let (ylo, yhi) = self.model.output_range(0);
         let (slo, shi) = self.model.output_range(1);
         let yaw = if out[0].is_finite() { out[0].clamp(ylo, yhi) } else { 0.0 };
         let speed = if out[1].is_finite() { out[1].clamp(slo, shi) } else { slo.max(0.0) };
-        self.history.push_output(yaw, speed);
+        self.input.push_output(yaw, speed);
         Command { yaw_delta_rad: yaw as f64, speed_mps: speed as f64 }
     }
 
     fn rejected_inputs(&self) -> u64 {
-        self.rejected
+        self.input.rejected()
     }
 }
 

@@ -1,5 +1,6 @@
-//! Training: MSE loss in normalised output space, bias-corrected Adam, mini-batches split
-//! across a fixed pool of threads, checkpoints.
+//! Training: MSE loss in normalised output space (or, for a Q-network, the Huber loss of the
+//! one output per sample that was acted on: [`Trainer::train_step_selected`]),
+//! bias-corrected Adam, mini-batches split across a fixed pool of threads, checkpoints.
 //!
 //! Each thread takes a contiguous part of the batch, runs forward + backward in chunks of
 //! [`TrainOptions::chunk`] samples with its own workspace and gradient buffer; the buffers
@@ -81,6 +82,27 @@ pub enum TrainError {
     /// The normalisation does not fit the architecture.
     #[error("normalisation does not fit the architecture: {0}")]
     Normalization(String),
+    /// A selected output index is not an output of the network.
+    #[error("sample {sample} selects output {index}, the network has {outputs}")]
+    OutputIndex {
+        /// Sample in the batch.
+        sample: usize,
+        /// Output selected.
+        index: usize,
+        /// Outputs of the network.
+        outputs: usize,
+    },
+}
+
+/// What the loss compares the network's (normalised) outputs with.
+#[derive(Clone, Copy, Debug)]
+enum Targets<'a> {
+    /// Every output of every sample (`[batch, outputs]`): mean squared error.
+    All(&'a [f32]),
+    /// One output per sample, `index[s]`, against `y[s]`; every other output gets no
+    /// gradient. Huber loss with threshold `delta` (quadratic within `delta`, linear beyond;
+    /// `f32::INFINITY` = half the squared error), averaged over the samples.
+    Selected { index: &'a [usize], y: &'a [f32], delta: f32 },
 }
 
 /// Trains a [`Network`] with Adam. See the module docs.
@@ -229,7 +251,42 @@ impl Trainer {
         batch: usize,
     ) -> Result<f32, TrainError> {
         self.check(grid, side, Some(y), batch)?;
-        let loss = self.run(grid, side, y, batch, true);
+        self.step_on(grid, side, Targets::All(y), batch)
+    }
+
+    /// One optimiser step that fits only output `index[s]` of sample `s` to `y[s]` (raw
+    /// units; the other outputs get no gradient): the TD update of a Q-network on the
+    /// action taken. Huber loss with threshold `huber_delta` in normalised output space
+    /// (`f32::INFINITY`: half the squared error), averaged over the batch; returns it
+    /// (before the update).
+    pub fn train_step_selected(
+        &mut self,
+        grid: &[f32],
+        side: &[f32],
+        index: &[usize],
+        y: &[f32],
+        huber_delta: f32,
+    ) -> Result<f32, TrainError> {
+        let batch = index.len();
+        self.check(grid, side, None, batch)?;
+        if y.len() != batch {
+            return Err(TrainError::BatchSize { field: "y", batch, expected: batch, found: y.len() });
+        }
+        let outputs = self.network.outputs();
+        if let Some((sample, &index)) = index.iter().enumerate().find(|(_, i)| **i >= outputs) {
+            return Err(TrainError::OutputIndex { sample, index, outputs });
+        }
+        self.step_on(grid, side, Targets::Selected { index, y, delta: huber_delta }, batch)
+    }
+
+    fn step_on(
+        &mut self,
+        grid: &[f32],
+        side: &[f32],
+        targets: Targets<'_>,
+        batch: usize,
+    ) -> Result<f32, TrainError> {
+        let loss = self.run(grid, side, targets, batch, true);
         if !loss.is_finite() {
             return Err(TrainError::NonFiniteLoss { step: self.step });
         }
@@ -290,7 +347,7 @@ impl Trainer {
         n: usize,
     ) -> Result<f32, TrainError> {
         self.check(grid, side, Some(y), n)?;
-        Ok(self.run(grid, side, y, n, false))
+        Ok(self.run(grid, side, Targets::All(y), n, false))
     }
 
     /// De-normalised predictions of the current weights (`outputs` per sample) into `out`.
@@ -334,14 +391,24 @@ impl Trainer {
     }
 
     /// Forward (+ backward into `self.grads` when `train`) over the batch on the pool; returns
-    /// the MSE.
-    fn run(&mut self, grid: &[f32], side: &[f32], y: &[f32], batch: usize, train: bool) -> f32 {
+    /// the loss (MSE, or the mean Huber loss of the selected outputs).
+    fn run(
+        &mut self,
+        grid: &[f32],
+        side: &[f32],
+        targets: Targets<'_>,
+        batch: usize,
+        train: bool,
+    ) -> f32 {
         let (net, params, scaling, norm) =
             (&self.network, &self.params, &self.scaling, &self.normalization);
         let (gl, sl, no) = (net.grid_len(), net.side_len(), net.outputs());
         let t = self.workers.len();
         let (seed, step) = (self.seed, self.step);
-        let inv = 2.0 / (batch * no) as f32;
+        let (inv, denom) = match targets {
+            Targets::All(_) => (2.0 / (batch * no) as f32, (batch * no) as f64),
+            Targets::Selected { .. } => (1.0 / batch as f32, batch as f64),
+        };
         let mut partial = vec![0.0f64; t];
         self.pool.scope(|scope| {
             for (((ws, grad), r), part) in self
@@ -372,11 +439,30 @@ impl Trainer {
                             ws,
                             dropout,
                         );
-                        for k in 0..c * no {
-                            let target = norm.normalize_output(k % no, y[s0 * no + k]);
-                            let e = out[k] - target;
-                            sq += (e as f64) * (e as f64);
-                            d_out[k] = inv * e;
+                        match targets {
+                            Targets::All(y) => {
+                                for k in 0..c * no {
+                                    let target = norm.normalize_output(k % no, y[s0 * no + k]);
+                                    let e = out[k] - target;
+                                    sq += (e as f64) * (e as f64);
+                                    d_out[k] = inv * e;
+                                }
+                            }
+                            Targets::Selected { index, y, delta } => {
+                                d_out[..c * no].fill(0.0);
+                                for s in 0..c {
+                                    let a = index[s0 + s];
+                                    let target = norm.normalize_output(a, y[s0 + s]);
+                                    let e = out[s * no + a] - target;
+                                    let (loss, grad) = if e.abs() <= delta {
+                                        (0.5 * e * e, e)
+                                    } else {
+                                        (delta * (e.abs() - 0.5 * delta), delta * e.signum())
+                                    };
+                                    sq += loss as f64;
+                                    d_out[s * no + a] = inv * grad;
+                                }
+                            }
                         }
                         if train {
                             engine::backward(net, params, &d_out[..c * no], c, ws, true, grad);
@@ -387,7 +473,7 @@ impl Trainer {
                 });
             }
         });
-        (partial.iter().sum::<f64>() / (batch * no) as f64) as f32
+        (partial.iter().sum::<f64>() / denom) as f32
     }
 
     /// The current weights as a [`Model`] with this trainer's normalisation.

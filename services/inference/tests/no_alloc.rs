@@ -1,6 +1,6 @@
-//! The per-cycle path allocates nothing: batch-1 forward, `CnnPolicy::decide` and the
-//! classical planners' `decide`, counted with a counting global allocator (this test binary
-//! only, one test so no other thread allocates meanwhile).
+//! The per-cycle path allocates nothing: batch-1 forward, `CnnPolicy::decide`,
+//! `DqnPolicy::decide` and the classical planners' `decide`, counted with a counting global
+//! allocator (this test binary only, one test so no other thread allocates meanwhile).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -8,7 +8,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use shared_types::Pose;
 use uuv_inference::engine::{KernelChoice, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, Observation, Policy, classical_by_name};
+use uuv_inference::policy::{
+    CnnPolicy, DqnPolicy, Observation, Policy, classical_by_name, dqn,
+};
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
@@ -76,6 +78,7 @@ fn batch1_forward_cnn_and_classical_decide_allocate_nothing() {
         assert_eq!(policy.rejected_inputs(), 5); // k = 0, 7, 14, 21, 28
     }
     classical_decide_allocates_nothing();
+    dqn_decide_allocates_nothing();
 }
 
 /// Every classical planner, on walls, NaNs and a stalled pose (the potential field's escape
@@ -110,4 +113,31 @@ fn classical_decide_allocates_nothing() {
         let n = ALLOCS.load(Ordering::SeqCst) - before;
         assert_eq!(n, 0, "{name}: decide allocated {n} times");
     }
+}
+
+/// The DQN baseline's greedy decision (forward + argmax + feedback), on NaNs too.
+fn dqn_decide_allocates_nothing() {
+    let model = dqn::random_q_model(dqn::q_network_config(), 3).unwrap();
+    let mut policy = DqnPolicy::new(model, 4.1).unwrap();
+    let mut ranges = [120.0f32; 80];
+    let before = ALLOCS.load(Ordering::SeqCst);
+    for k in 0..30u64 {
+        ranges[(k % 80) as usize] = 20.0 + k as f32;
+        ranges[5] = if k % 10 == 0 { f32::NAN } else { 40.0 };
+        let obs = Observation {
+            cycle: k,
+            time_s: k as f64,
+            pose: Pose { x_m: 10.0, y_m: 400.0 + k as f64, psi_rad: -0.2 },
+            speed_mps: 4.0,
+            ranges_m: &ranges,
+            target_x_m: 1100.0,
+            target_y_m: 400.0,
+        };
+        let c = policy.decide(&obs);
+        assert!(c.yaw_delta_rad.abs() <= std::f64::consts::FRAC_PI_4 + 1e-12);
+        assert_eq!(c.speed_mps, 4.1);
+    }
+    let n = ALLOCS.load(Ordering::SeqCst) - before;
+    assert_eq!(n, 0, "DqnPolicy::decide allocated {n} times");
+    assert_eq!(policy.rejected_inputs(), 3); // k = 0, 10, 20
 }

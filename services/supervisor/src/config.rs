@@ -11,7 +11,7 @@
 //! | `mission.model` | `models/default.safetensors` | CNN model |
 //! | `mission.vehicle` | `config/vehicles/npsauv.toml` | vehicle parameters |
 //! | `mission.control` | `config/control.toml` | controller gains |
-//! | `mission.policy` | `cnn` | `uuv-inference --policy` value (`cnn`, `straight`, `gap`, `vfh`, `apf`) |
+//! | `mission.policy` | `cnn` | `uuv-inference --policy` value (`cnn`, `drl`, `straight`, `gap`, `vfh`, `apf`) |
 //! | `mission.policy_params` | none | parameter file of `vfh` / `apf` (`uuv-inference --policy-params`, e.g. `config/policies/vfh.toml`); none: built-in |
 //! | `mission.sonar_seed` | `1` | seed of the sonar noise |
 //! | `mission.runs_dir` | `runs` | parent of the per-run folders |
@@ -146,7 +146,7 @@ pub struct MissionFiles {
     pub vehicle: PathBuf,
     /// Controller configuration.
     pub control: PathBuf,
-    /// Policy of `uuv-inference` (`cnn` or a classical policy name).
+    /// Policy of `uuv-inference` (`cnn`, `drl` or a classical policy name).
     pub policy: String,
     /// Parameter file of a classical planner (`vfh`, `apf`); `None`: its built-in parameters.
     pub policy_params: Option<PathBuf>,

@@ -35,7 +35,7 @@ struct RunArgs {
     /// Model file (default: mission.model of the config).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Policy of uuv-inference: cnn or a classical policy (straight, gap, vfh, apf).
+    /// Policy of uuv-inference: cnn, drl or a classical policy (straight, gap, vfh, apf).
     #[arg(long)]
     policy: Option<String>,
     /// Parameter file of a classical planner (vfh, apf; default: mission.policy_params of the
@@ -124,10 +124,11 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         "scenario {} not found",
         cfg.mission.scenario.display()
     );
-    if cfg.mission.policy == "cnn" {
+    if cfg.mission.policy == "cnn" || cfg.mission.policy == "drl" {
         anyhow::ensure!(
             cfg.mission.model.exists(),
-            "model {} not found (train one with uuv-lab train, or pass --model / --policy)",
+            "model {} not found (train one with uuv-lab train or train-drl, or pass --model / \
+             --policy)",
             cfg.mission.model.display()
         );
     }

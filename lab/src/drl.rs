@@ -1393,7 +1393,8 @@ mod tests {
         let e = DrlConfig { moving: 31, ..DrlConfig::default() }.validate("x");
         assert!(e.unwrap_err().to_string().contains("moving"));
         let e = DrlConfig { dense_hidden: vec![0], ..DrlConfig::default() }.validate("x");
-        assert!(e.unwrap_err().to_string().contains("dense_hidden"), "{e:?}");
+        let e = e.unwrap_err().to_string();
+        assert!(e.contains("dense_hidden"), "{e}");
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("drl.toml");
         std::fs::write(&p, "episodes = 3\ngamma_typo = 0.9\n").unwrap();

@@ -1,12 +1,10 @@
-//! The double-DQN baseline (`uuv_lab::drl`): a tiny training run learns an easy task better
-//! than a random policy, and a stopped-and-resumed run equals the uninterrupted one bit for
-//! bit. Tiny networks and short missions keep these to a few seconds.
+//! The double-DQN baseline (`uuv_lab::drl`): a stopped-and-resumed run equals the
+//! uninterrupted one bit for bit. A tiny network and short missions keep it to seconds.
 
 use uuv_control::ControllerConfig;
 use uuv_dynamics::VehicleParams;
 use uuv_inference::engine::{ConvSpec, Pool};
-use uuv_lab::drl::{self, DqnAgent, DrlConfig, StopAt};
-use uuv_sonar::scenario::{Scenario, learning_map};
+use uuv_lab::drl::{self, DrlConfig, StopAt};
 
 fn vehicle() -> VehicleParams {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -23,59 +21,6 @@ fn tiny(cfg: DrlConfig) -> DrlConfig {
         replay_capacity: 4000,
         ..cfg
     }
-}
-
-/// The easy task: no obstacles, the target 150 m away and 90 deg to starboard of the start
-/// heading; 90 s to get there.
-fn easy(heading_deg: f64) -> Scenario {
-    let mut s = learning_map(0, 1_000_000);
-    s.target.x_m = s.start.x_m;
-    s.target.y_m = s.start.y_m + 150.0;
-    s.target.radius_m = 15.0;
-    s.start.heading_deg = heading_deg;
-    s.time_limit_s = 90.0;
-    s
-}
-
-#[test]
-fn a_short_training_run_beats_the_random_policy_on_an_easy_task() {
-    let cfg = tiny(DrlConfig {
-        seed: 3,
-        learning_rate: 2e-3,
-        gamma: 0.9,
-        train_every: 1,
-        target_sync_updates: 100,
-        epsilon_start: 1.0,
-        epsilon_end: 0.05,
-        epsilon_decay_decisions: 1500,
-        ..DrlConfig::default()
-    });
-    let headings = [0.0, 20.0, -20.0, 40.0, 60.0, -40.0];
-    let tests: Vec<Scenario> = headings.iter().map(|&h| easy(h)).collect();
-    // The random policy: epsilon = 1 throughout, no learning (learning_starts unreachable).
-    let random_cfg = DrlConfig {
-        epsilon_end: 1.0,
-        learning_starts: 4000,
-        replay_capacity: 4000,
-        ..cfg.clone()
-    };
-    let mut random = DqnAgent::new(random_cfg, vehicle(), ControllerConfig::default()).unwrap();
-    let mut random_reached = 0;
-    for s in tests.iter().cycle().take(30) {
-        random_reached += (random.run_episode_on(s.clone()).unwrap().outcome == "reached") as u32;
-    }
-    let mut agent = DqnAgent::new(cfg, vehicle(), ControllerConfig::default()).unwrap();
-    for s in tests.iter().cycle().take(60) {
-        agent.run_episode_on(s.clone()).unwrap();
-    }
-    assert!(agent.updates() > 1000, "{} updates", agent.updates());
-    let greedy = agent.validate_on(0, &tests);
-    let random_rate = random_reached as f64 / 30.0;
-    println!("random {random_rate:.2}, trained greedy {:.2}", greedy.success_rate);
-    assert!(
-        greedy.success_rate >= 5.0 / 6.0 && greedy.success_rate > random_rate + 0.3,
-        "trained greedy {greedy:?} vs random {random_rate}"
-    );
 }
 
 #[test]

@@ -834,8 +834,10 @@ impl DqnAgent {
         let status = world.status(obs.pose.x_m, obs.pose.y_m, self.vehicle.hull_radius_m);
         self.input.observe(obs);
         if let Some(p) = self.pending.take() {
-            let reward =
-                self.cfg.reward.step(p.target_distance_m - status.target_distance_m, status.clearance_m);
+            let reward = self
+                .cfg
+                .reward
+                .step(p.target_distance_m - status.target_distance_m, status.clearance_m);
             self.episode_return += reward;
             let (g, s) = (self.input.grid(), self.input.side());
             self.replay.push(&p.grid, &p.side, p.action, reward as f32, g, s, false);
@@ -903,7 +905,14 @@ impl DqnAgent {
             &mut self.target_ws,
             &mut bt.q_target,
         );
-        double_dqn_targets(&bt.q_online, &bt.q_target, &bt.reward, &bt.terminal, self.cfg.gamma, &mut bt.y);
+        double_dqn_targets(
+            &bt.q_online,
+            &bt.q_target,
+            &bt.reward,
+            &bt.terminal,
+            self.cfg.gamma,
+            &mut bt.y,
+        );
         let loss = self.trainer.train_step_selected(
             &bt.grid,
             &bt.side,
@@ -1082,7 +1091,8 @@ pub fn train(
     progress: &indicatif::ProgressBar,
 ) -> Result<DrlSummary, DrlError> {
     cfg.validate("configuration")?;
-    std::fs::create_dir_all(out).map_err(|source| DrlError::Io { path: out.to_path_buf(), source })?;
+    std::fs::create_dir_all(out)
+        .map_err(|source| DrlError::Io { path: out.to_path_buf(), source })?;
     let agent = DqnAgent::new(cfg.clone(), vehicle.clone(), control.clone())?;
     let state = CheckpointState {
         episodes_done: 0,
@@ -1175,7 +1185,10 @@ fn run(
         ep,
         agent.cfg.obstacles,
         if agent.cfg.moving > 0 {
-            format!(", odd episodes with {} moving at {} m/s", agent.cfg.moving, agent.cfg.moving_speed_mps)
+            format!(
+                ", odd episodes with {} moving at {} m/s",
+                agent.cfg.moving, agent.cfg.moving_speed_mps
+            )
         } else {
             String::new()
         },

@@ -48,7 +48,10 @@ fn resumed_training_equals_the_uninterrupted_run() {
     let part = drl::train(&cfg, &v, &c, b.path(), stop, &bar).unwrap();
     assert_eq!(part.episodes, 2);
     let resumed = drl::resume(&v, &c, b.path(), None, StopAt::default(), &bar).unwrap();
-    assert_eq!((resumed.episodes, resumed.decisions, resumed.updates), (4, whole.decisions, whole.updates));
+    assert_eq!(
+        (resumed.episodes, resumed.decisions, resumed.updates),
+        (4, whole.decisions, whole.updates)
+    );
     assert!(whole.updates > 20, "the run must learn across the checkpoint: {whole:?}");
     let load = |d: &std::path::Path| {
         uuv_inference::model::Model::load(&d.join("model.safetensors")).unwrap().params().to_vec()

@@ -100,13 +100,7 @@ fn fly(args: &Args, spec: &str) -> anyhow::Result<()> {
         .map(|name| {
             let model = if name == "drl" { &args.drl_model } else { &args.model };
             let p = super::mission::make_policy(
-                name,
-                model,
-                &expert,
-                &vehicle,
-                &control,
-                cruise,
-                None,
+                name, model, &expert, &vehicle, &control, cruise, None,
             )?;
             Ok((name.clone(), p))
         })

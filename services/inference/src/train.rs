@@ -270,7 +270,12 @@ impl Trainer {
         let batch = index.len();
         self.check(grid, side, None, batch)?;
         if y.len() != batch {
-            return Err(TrainError::BatchSize { field: "y", batch, expected: batch, found: y.len() });
+            return Err(TrainError::BatchSize {
+                field: "y",
+                batch,
+                expected: batch,
+                found: y.len(),
+            });
         }
         let outputs = self.network.outputs();
         if let Some((sample, &index)) = index.iter().enumerate().find(|(_, i)| **i >= outputs) {

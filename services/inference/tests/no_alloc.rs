@@ -8,9 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use shared_types::Pose;
 use uuv_inference::engine::{KernelChoice, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
-use uuv_inference::policy::{
-    CnnPolicy, DqnPolicy, Observation, Policy, classical_by_name, dqn,
-};
+use uuv_inference::policy::{CnnPolicy, DqnPolicy, Observation, Policy, classical_by_name, dqn};
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);

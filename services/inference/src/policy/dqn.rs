@@ -69,7 +69,10 @@ pub fn q_normalization(config: &NetworkConfig) -> Normalization {
 
 /// A seeded, untrained Q-network of architecture `config` (its outputs and activation are
 /// forced to the Q-network's), for tests and the runtime before a trained model exists.
-pub fn random_q_model(config: NetworkConfig, seed: u64) -> Result<Model, crate::engine::ConfigError> {
+pub fn random_q_model(
+    config: NetworkConfig,
+    seed: u64,
+) -> Result<Model, crate::engine::ConfigError> {
     let config = NetworkConfig {
         outputs: DQN_ACTIONS,
         output_activation: OutputActivation::Linear,
@@ -129,13 +132,7 @@ impl DqnPolicy {
             )));
         }
         let ws = model.workspace();
-        Ok(Self {
-            model,
-            ws,
-            input: NetworkInput::new(),
-            cruise_speed_mps,
-            q: [0.0; DQN_ACTIONS],
-        })
+        Ok(Self { model, ws, input: NetworkInput::new(), cruise_speed_mps, q: [0.0; DQN_ACTIONS] })
     }
 
     /// The model.

@@ -283,7 +283,7 @@ impl DrlConfig {
                 return bad(field, format!("= {v}: must be in [0, 1]"));
             }
         }
-        if !(self.huber_delta > 0.0) {
+        if self.huber_delta.is_nan() || self.huber_delta <= 0.0 {
             return bad("huber_delta", "must be > 0".into());
         }
         if self.validate_every > 0 && self.validate_maps == 0 {
@@ -865,7 +865,7 @@ impl DqnAgent {
         self.decisions += 1;
         if self.error.is_none()
             && self.replay.len() >= self.cfg.learning_starts
-            && self.decisions % self.cfg.train_every == 0
+            && self.decisions.is_multiple_of(self.cfg.train_every)
         {
             match self.update() {
                 Ok(loss) => {
@@ -921,7 +921,7 @@ impl DqnAgent {
             self.cfg.huber_delta,
         )?;
         self.updates += 1;
-        if self.updates % self.cfg.target_sync_updates == 0 {
+        if self.updates.is_multiple_of(self.cfg.target_sync_updates) {
             self.target.copy_from_slice(self.trainer.params());
         }
         Ok(loss)
@@ -1145,7 +1145,7 @@ fn run(
         state.log.push(row);
         ep += 1;
         let c = &agent.cfg;
-        if c.validate_every > 0 && ep % c.validate_every == 0 {
+        if c.validate_every > 0 && ep.is_multiple_of(c.validate_every) {
             let v = agent.validate(ep);
             tracing::info!(
                 episode = ep,
@@ -1166,7 +1166,7 @@ fn run(
         ));
         let stopping = stop.episodes.is_some_and(|s| ep >= s)
             || stop.wall_s.is_some_and(|s| clock.elapsed().as_secs_f64() >= s);
-        if ep % agent.cfg.checkpoint_every == 0 || ep == total || stopping {
+        if ep.is_multiple_of(agent.cfg.checkpoint_every) || ep == total || stopping {
             state.episodes_done = ep;
             state.decisions = agent.decisions;
             state.updates = agent.updates;

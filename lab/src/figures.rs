@@ -411,10 +411,7 @@ pub fn training_curves_png(
     rows: &[(u64, f64, f64)],
     caption: &str,
 ) -> Result<(), FigureError> {
-    check_output(path)?;
-    register_font()?;
-    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
-    root.fill(&WHITE).map_err(draw_err)?;
+    let root = two_panels(path)?;
     let (left, right) = root.split_horizontally(600);
     let max_it = rows.iter().map(|r| r.0).max().unwrap_or(1).max(1) as f64;
     type Get = fn(&(u64, f64, f64)) -> f64;
@@ -465,10 +462,7 @@ pub fn drl_curves_png(
     validation_success_pct: &[(f64, f64)],
     caption: &str,
 ) -> Result<(), FigureError> {
-    check_output(path)?;
-    register_font()?;
-    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
-    root.fill(&WHITE).map_err(draw_err)?;
+    let root = two_panels(path)?;
     let (left, right) = root.split_horizontally(600);
     let max_ep = returns.iter().map(|p| p.0).fold(1.0, f64::max);
     let finite: Vec<(f64, f64)> = returns.iter().copied().filter(|p| p.1.is_finite()).collect();
@@ -481,23 +475,8 @@ pub fn drl_curves_png(
             (finite[i].0, w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64)
         })
         .collect();
-    let mut chart = ChartBuilder::on(&left)
-        .caption(format!("(a) episode return - {caption}"), (FONT, 16))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..max_ep, (lo - pad)..(hi + pad))
-        .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("episode")
-        .y_desc("return")
-        .x_label_formatter(&|v| format!("{v:.0}"))
-        .label_style((FONT, 12))
-        .axis_desc_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()
-        .map_err(draw_err)?;
+    let title = format!("(a) episode return - {caption}");
+    let mut chart = episode_chart(&left, &title, max_ep, (lo - pad)..(hi + pad), "return")?;
     let light = RGBColor(170, 190, 230);
     chart
         .draw_series(finite.iter().map(|&p| Circle::new(p, 1, light.filled())))
@@ -507,30 +486,9 @@ pub fn drl_curves_png(
         .map_err(draw_err)?
         .label("mean of the last 50")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], RGBColor(30, 90, 200)));
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 12))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(draw_err)?;
-    let mut chart = ChartBuilder::on(&right)
-        .caption(format!("(b) success rate - {caption}"), (FONT, 16))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..max_ep, 0.0..100.0)
-        .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("episode")
-        .y_desc("success, %")
-        .x_label_formatter(&|v| format!("{v:.0}"))
-        .label_style((FONT, 12))
-        .axis_desc_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()
-        .map_err(draw_err)?;
+    legend(&mut chart, SeriesLabelPosition::LowerRight, 12)?;
+    let title = format!("(b) success rate - {caption}");
+    let mut chart = episode_chart(&right, &title, max_ep, 0.0..100.0, "success, %")?;
     let (train_c, val_c) = (RGBColor(30, 90, 200), RGBColor(200, 40, 40));
     chart
         .draw_series(LineSeries::new(training_success_pct.iter().copied(), train_c.stroke_width(2)))
@@ -545,16 +503,46 @@ pub fn drl_curves_png(
     chart
         .draw_series(validation_success_pct.iter().map(|&p| Circle::new(p, 3, val_c.filled())))
         .map_err(draw_err)?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 12))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(draw_err)?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
     present(&root, path)?;
     Ok(())
+}
+
+/// The white 1200 x 460 canvas of a two-panel figure, font registered.
+fn two_panels(path: &Path) -> Result<DrawingArea<BitMapBackend<'_>, Shift>, FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    Ok(root)
+}
+
+/// A panel of [`drl_curves_png`]: episodes on x (0..`max_ep`), `y` with its label.
+fn episode_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    max_ep: f64,
+    y: std::ops::Range<f64>,
+    y_desc: &str,
+) -> Result<MapChart<'a, DB>, FigureError> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, 16))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..max_ep, y)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc(y_desc)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(chart)
 }
 
 /// One group of an evaluation as the bar figure shows it.
@@ -575,10 +563,7 @@ pub struct EvalBar {
 /// Bars of success and of path cost per group (measured: filled; the paper: outlined, when
 /// known), side by side.
 pub fn eval_bars_png(path: &Path, bars: &[EvalBar], caption: &str) -> Result<(), FigureError> {
-    check_output(path)?;
-    register_font()?;
-    let root = BitMapBackend::new(path, (1200, 460)).into_drawing_area();
-    root.fill(&WHITE).map_err(draw_err)?;
+    let root = two_panels(path)?;
     let (left, right) = root.split_horizontally(600);
     let n = bars.len().max(1);
     let measured = RGBColor(30, 90, 200);

@@ -57,37 +57,38 @@ pub fn ensure_binaries() {
 
 static MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
 
+/// A seeded random CNN written once per test binary (any valid model serves the runtime).
+pub fn random_model() -> PathBuf {
+    cached_model(&MODEL, "random.safetensors", &|| {
+        uuv_inference::model::Model::random(uuv_inference::engine::NetworkConfig::default(), 7)
+            .expect("random model")
+    })
+}
+
 static Q_MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
 
 /// A seeded random Q-network (the DQN baseline's architecture) written once per test binary.
 pub fn random_q_model() -> PathBuf {
-    let mut guard = Q_MODEL.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(p) = guard.as_ref() {
-        return p.clone();
-    }
-    let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("model dir");
-    let path = dir.join("random-q.safetensors");
-    let config = uuv_inference::policy::dqn::q_network_config();
-    let model = uuv_inference::policy::dqn::random_q_model(config, 11).expect("random Q-network");
-    model.save(&path).expect("saving the random Q-network");
-    *guard = Some(path.clone());
-    path
+    cached_model(&Q_MODEL, "random-q.safetensors", &|| {
+        let config = uuv_inference::policy::dqn::q_network_config();
+        uuv_inference::policy::dqn::random_q_model(config, 11).expect("random Q-network")
+    })
 }
 
-/// A seeded random CNN written once per test binary (any valid model serves the runtime).
-pub fn random_model() -> PathBuf {
-    let mut guard = MODEL.lock().unwrap_or_else(|e| e.into_inner());
+/// The model `make` builds, written once per test binary as `file` (its path kept in `slot`).
+fn cached_model(
+    slot: &Mutex<Option<PathBuf>>,
+    file: &str,
+    make: &dyn Fn() -> uuv_inference::model::Model,
+) -> PathBuf {
+    let mut guard = slot.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(p) = guard.as_ref() {
         return p.clone();
     }
     let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("model dir");
-    let path = dir.join("random.safetensors");
-    let model =
-        uuv_inference::model::Model::random(uuv_inference::engine::NetworkConfig::default(), 7)
-            .expect("random model");
-    model.save(&path).expect("saving the random model");
+    let path = dir.join(file);
+    make().save(&path).expect("saving the random model");
     *guard = Some(path.clone());
     path
 }

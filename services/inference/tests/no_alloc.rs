@@ -59,16 +59,7 @@ fn batch1_forward_cnn_and_classical_decide_allocate_nothing() {
         for k in 0..30u64 {
             ranges[(k % 80) as usize] = 20.0 + k as f32;
             ranges[3] = if k % 7 == 0 { f32::NAN } else { 50.0 };
-            let obs = Observation {
-                cycle: k,
-                time_s: k as f64,
-                pose: Pose { x_m: 10.0, y_m: 400.0 + k as f64, psi_rad: 0.1 },
-                speed_mps: 4.0,
-                ranges_m: &ranges,
-                target_x_m: 1100.0,
-                target_y_m: 400.0,
-            };
-            let c = policy.decide(&obs);
+            let c = policy.decide(&observation(k, &ranges, 400.0 + k as f64, 0.1));
             assert!(c.yaw_delta_rad.is_finite());
         }
         let n = ALLOCS.load(Ordering::SeqCst) - before;
@@ -122,20 +113,24 @@ fn dqn_decide_allocates_nothing() {
     for k in 0..30u64 {
         ranges[(k % 80) as usize] = 20.0 + k as f32;
         ranges[5] = if k % 10 == 0 { f32::NAN } else { 40.0 };
-        let obs = Observation {
-            cycle: k,
-            time_s: k as f64,
-            pose: Pose { x_m: 10.0, y_m: 400.0 + k as f64, psi_rad: -0.2 },
-            speed_mps: 4.0,
-            ranges_m: &ranges,
-            target_x_m: 1100.0,
-            target_y_m: 400.0,
-        };
-        let c = policy.decide(&obs);
+        let c = policy.decide(&observation(k, &ranges, 400.0 + k as f64, -0.2));
         assert!(c.yaw_delta_rad.abs() <= std::f64::consts::FRAC_PI_4 + 1e-12);
         assert_eq!(c.speed_mps, 4.1);
     }
     let n = ALLOCS.load(Ordering::SeqCst) - before;
     assert_eq!(n, 0, "DqnPolicy::decide allocated {n} times");
     assert_eq!(policy.rejected_inputs(), 3); // k = 0, 10, 20
+}
+
+/// Decision `k` at 4 m/s from (10, `y_m`) heading `psi_rad`, target at (1100, 400).
+fn observation(k: u64, ranges: &[f32; 80], y_m: f64, psi_rad: f64) -> Observation<'_> {
+    Observation {
+        cycle: k,
+        time_s: k as f64,
+        pose: Pose { x_m: 10.0, y_m, psi_rad },
+        speed_mps: 4.0,
+        ranges_m: ranges,
+        target_x_m: 1100.0,
+        target_y_m: 400.0,
+    }
 }

@@ -11,7 +11,8 @@ out = ["# Measured results", "",
 # Result folder -> (policy, extra arguments).
 RUNS = {"cnn": ("cnn", ""), "cnn-paper-scale": ("cnn", " --model models/paper-scale.safetensors"),
         "expert": ("expert", ""), "vfh": ("vfh", ""), "apf": ("apf", ""), "gap": ("gap", ""),
-        "straight": ("straight", ""), "drl": ("drl", " --model models/drl.safetensors")}
+        "straight": ("straight", ""), "drl": ("drl", " --model models/drl.safetensors"),
+        "drl-moving": ("drl", " --model models/drl-moving.safetensors")}
 for d, (p, extra) in RUNS.items():
     out.append(f"uuv-lab eval --obstacles 30,50,80 --maps 300 --policy {p}{extra} --out results/{d}")
 for d in ["cnn", "cnn-paper-scale", "expert"]:
@@ -23,7 +24,7 @@ out += ["```", "",
 for n in (30, 50, 80):
     s, t, c = P[n]
     out.append(f"| paper (Table 1) | {n} | {s} % | {t} ms | {c} m | | | | | | | |")
-names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "vfh": "classical: VFH+ (config/policies/vfh.toml)", "apf": "classical: potential field (config/policies/apf.toml)", "gap": "classical: gap follower", "straight": "classical: straight to target", "drl": "DRL: double DQN (models/drl.safetensors)"}
+names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "vfh": "classical: VFH+ (config/policies/vfh.toml)", "apf": "classical: potential field (config/policies/apf.toml)", "gap": "classical: gap follower", "straight": "classical: straight to target", "drl": "DRL: double DQN (models/drl.safetensors)", "drl-moving": "DRL: double DQN, moving mix (models/drl-moving.safetensors)"}
 for p in RUNS:
     r = json.load(open(f"results/{p}/results.json"))
     for g in r["groups"]:
@@ -45,7 +46,8 @@ DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
        ("vfh", "classical: VFH+ (config/policies/vfh.toml)", ""),
        ("apf", "classical: potential field (config/policies/apf.toml)", ""),
        ("gap", "classical: gap follower", ""), ("straight", "classical: straight to target", ""),
-       ("drl", "DRL: double DQN (models/drl.safetensors, static-trained)", " --model models/drl.safetensors")]
+       ("drl", "DRL: double DQN (models/drl.safetensors, static-trained)", " --model models/drl.safetensors"),
+       ("drl-moving", "DRL: double DQN (models/drl-moving.safetensors, trained on a mix with moving obstacles)", " --model models/drl-moving.safetensors")]
 out += ["", "Dynamic statistical experiment (docs/evaluation.md, \"Dynamic maps\"): the same 300 maps per group (evaluation",
 "seeds 0..300), 60 rectangles of which 30 move in random directions at the given speed (8 kn = 4.12 m/s, the",
 "paper's), reflected at the map edges:", "", "```sh"]

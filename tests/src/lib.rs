@@ -59,44 +59,56 @@ static MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
 
 /// A seeded random CNN written once per test binary (any valid model serves the runtime).
 pub fn random_model() -> PathBuf {
-    let mut guard = MODEL.lock().unwrap_or_else(|e| e.into_inner());
+    cached_model(&MODEL, "random.safetensors", &|| {
+        uuv_inference::model::Model::random(uuv_inference::engine::NetworkConfig::default(), 7)
+            .expect("random model")
+    })
+}
+
+static Q_MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
+
+/// A seeded random Q-network (the DQN baseline's architecture) written once per test binary.
+pub fn random_q_model() -> PathBuf {
+    cached_model(&Q_MODEL, "random-q.safetensors", &|| {
+        let config = uuv_inference::policy::dqn::q_network_config();
+        uuv_inference::policy::dqn::random_q_model(config, 11).expect("random Q-network")
+    })
+}
+
+/// The model `make` builds, written once per test binary as `file` (its path kept in `slot`).
+fn cached_model(
+    slot: &Mutex<Option<PathBuf>>,
+    file: &str,
+    make: &dyn Fn() -> uuv_inference::model::Model,
+) -> PathBuf {
+    let mut guard = slot.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(p) = guard.as_ref() {
         return p.clone();
     }
     let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("model dir");
-    let path = dir.join("random.safetensors");
-    let model =
-        uuv_inference::model::Model::random(uuv_inference::engine::NetworkConfig::default(), 7)
-            .expect("random model");
-    model.save(&path).expect("saving the random model");
+    let path = dir.join(file);
+    make().save(&path).expect("saving the random model");
     *guard = Some(path.clone());
     path
 }
 
-/// A seeded random motion-aware model (format version 2: predicted scans at 4, 8, 12 and
-/// 16 s), written once per test process.
+static MOTION_MODEL: Mutex<Option<PathBuf>> = Mutex::new(None);
+
+/// A seeded random motion-aware CNN (format version 2: predicted scans at 4, 8, 12 and 16 s)
+/// written once per test binary.
 pub fn random_motion_model() -> PathBuf {
-    static MOTION: Mutex<Option<PathBuf>> = Mutex::new(None);
-    let mut guard = MOTION.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(p) = guard.as_ref() {
-        return p.clone();
-    }
-    let dir = std::env::temp_dir().join(format!("uuv-e2e-model-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("model dir");
-    let path = dir.join("random-motion.safetensors");
-    let layout = uuv_inference::prediction::InputLayout::predicted(&[4.0, 8.0, 12.0, 16.0]);
-    let config = uuv_inference::engine::NetworkConfig {
-        input_width: layout.grid_width(),
-        ..Default::default()
-    };
-    let model = uuv_inference::model::Model::random(config, 7)
-        .expect("random model")
-        .with_inputs(layout)
-        .expect("layout fits");
-    model.save(&path).expect("saving the random motion model");
-    *guard = Some(path.clone());
-    path
+    cached_model(&MOTION_MODEL, "random-motion.safetensors", &|| {
+        let layout = uuv_inference::prediction::InputLayout::predicted(&[4.0, 8.0, 12.0, 16.0]);
+        let config = uuv_inference::engine::NetworkConfig {
+            input_width: layout.grid_width(),
+            ..Default::default()
+        };
+        uuv_inference::model::Model::random(config, 7)
+            .expect("random model")
+            .with_inputs(layout)
+            .expect("layout fits")
+    })
 }
 
 /// What a supervisor run printed and how it ended.
@@ -400,12 +412,32 @@ pub fn in_process_classical(
     name: &str,
     params: Option<&Path>,
 ) -> uuv_lab::mission::MissionResult {
+    in_process_sensor_policy(scenario, &|vehicle| {
+        uuv_inference::policy::classical_by_name(name, vehicle, vehicle.cruise_speed_mps, params)
+            .expect("classical policy")
+    })
+}
+
+/// The in-process mission of a scenario with the DQN of `model` at the default vehicle's
+/// cruise speed, as `uuv-inference --policy drl` sets it up.
+pub fn in_process_drl(scenario: &Path, model: &Path) -> uuv_lab::mission::MissionResult {
+    let model = uuv_inference::model::Model::load(model).expect("model");
+    in_process_sensor_policy(scenario, &|vehicle| {
+        let p = uuv_inference::policy::DqnPolicy::new(model.clone(), vehicle.cruise_speed_mps);
+        Box::new(p.expect("Q-network"))
+    })
+}
+
+/// The in-process mission of a scenario with the sensor-only policy `make` builds for the
+/// default vehicle.
+fn in_process_sensor_policy(
+    scenario: &Path,
+    make: &dyn Fn(&uuv_dynamics::VehicleParams) -> Box<dyn uuv_inference::policy::Policy>,
+) -> uuv_lab::mission::MissionResult {
     let root = workspace_root();
     let vehicle = uuv_dynamics::VehicleParams::load(&root.join("config/vehicles/npsauv.toml"))
         .expect("vehicle");
-    let policy =
-        uuv_inference::policy::classical_by_name(name, &vehicle, vehicle.cruise_speed_mps, params)
-            .expect("classical policy");
+    let policy = make(&vehicle);
     let setup = uuv_lab::mission::MissionSetup {
         scenario: uuv_sonar::Scenario::load(scenario).expect("scenario"),
         vehicle,

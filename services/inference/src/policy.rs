@@ -20,12 +20,15 @@ use uuv_dynamics::VehicleParams;
 use crate::engine::Workspace;
 use crate::model::Model;
 use crate::policy_input::{MAX_GRID_LEN, PolicyHistory, PolicyInput, SIDE_LEN, target_relative};
+use crate::prediction::InputLayout;
 
 pub mod apf;
+pub mod dqn;
 pub mod params;
 pub mod vfh;
 
 pub use apf::{ApfConfig, PotentialField};
+pub use dqn::DqnPolicy;
 pub use params::ParamsError;
 pub use vfh::{VfhConfig, VfhPlus};
 
@@ -135,12 +138,110 @@ fn sanitize(
 pub struct CnnPolicy {
     model: Model,
     ws: Workspace,
+    input: NetworkInput,
+}
+
+/// The network input of the learnt policies (the CNN, the DQN), assembled per decision from
+/// the observation and the policy's own past commands: sanitised scans (NaN = the same
+/// beam's previous value, see the module docs) in a [`PolicyInput`] (the history and, for a
+/// motion-aware layout, the predicted scans), then the grid and side vectors. Fixed arrays:
+/// allocation-free.
+#[derive(Clone, Debug)]
+pub struct NetworkInput {
     input: PolicyInput,
     grid: [f32; MAX_GRID_LEN],
     side: [f32; SIDE_LEN],
     clean: [f32; BEAM_COUNT],
     last_scan: [f32; BEAM_COUNT],
     rejected: u64,
+}
+
+impl Default for NetworkInput {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl NetworkInput {
+    /// A fresh input of the paper's layout (no scans yet).
+    pub fn new() -> Self {
+        Self::with_layout(&InputLayout::standard()).expect("the paper's layout is valid")
+    }
+
+    /// A fresh input of `layout` (validated).
+    pub fn with_layout(layout: &InputLayout) -> Result<Self, String> {
+        Ok(Self {
+            input: PolicyInput::new(layout)?,
+            grid: [0.0; MAX_GRID_LEN],
+            side: [0.0; SIDE_LEN],
+            clean: [0.0; BEAM_COUNT],
+            last_scan: [MAX_RANGE_M; BEAM_COUNT],
+            rejected: 0,
+        })
+    }
+
+    /// Forgets the mission (the rejected-input count stays).
+    pub fn reset(&mut self) {
+        self.input.reset(0.0);
+        self.last_scan = [MAX_RANGE_M; BEAM_COUNT];
+    }
+
+    /// Pushes this observation's scan and writes the grid and side vectors (read them with
+    /// [`NetworkInput::grid`] and [`NetworkInput::side`]). The first observation of a
+    /// mission sets the output feedback to (0, its speed).
+    pub fn observe(&mut self, obs: &Observation<'_>) {
+        if self.input.scan_count() == 0 {
+            let v = if obs.speed_mps.is_finite() { obs.speed_mps as f32 } else { 0.0 };
+            self.input.reset(v);
+        }
+        self.rejected += sanitize(obs.ranges_m, &self.last_scan, &mut self.clean);
+        self.last_scan = self.clean;
+        self.input.push_scan(obs.time_s, obs.pose, &self.clean);
+        let (mut bearing, mut dist) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
+        if !bearing.is_finite() || !dist.is_finite() {
+            self.rejected += 1;
+            bearing = 0.0;
+            dist = 0.0;
+        }
+        let gl = self.input.grid_len();
+        self.input.features(bearing as f32, dist as f32, &mut self.grid[..gl], &mut self.side);
+    }
+
+    /// The grid of the last [`NetworkInput::observe`] (`[beam][column]`: the scans oldest
+    /// first, then any predicted scans).
+    pub fn grid(&self) -> &[f32] {
+        &self.grid[..self.input.grid_len()]
+    }
+
+    /// The side vector of the last [`NetworkInput::observe`].
+    pub fn side(&self) -> &[f32; SIDE_LEN] {
+        &self.side
+    }
+
+    /// Feeds back the command decided for the last observation.
+    pub fn push_output(&mut self, yaw_delta_rad: f32, speed_mps: f32) {
+        self.input.push_output(yaw_delta_rad, speed_mps);
+    }
+
+    /// Replaces the newest fed-back command (see [`PolicyHistory::replace_last_output`]).
+    pub fn replace_last_output(&mut self, yaw_delta_rad: f32, speed_mps: f32) {
+        self.input.replace_last_output(yaw_delta_rad, speed_mps);
+    }
+
+    /// The history.
+    pub fn history(&self) -> &PolicyHistory {
+        self.input.history()
+    }
+
+    /// The whole input state (history and, for predicted scans, the tracker).
+    pub fn policy_input(&self) -> &PolicyInput {
+        &self.input
+    }
+
+    /// Input values substituted since construction.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
 }
 
 impl CnnPolicy {
@@ -159,18 +260,9 @@ impl CnnPolicy {
                 c.input_height, c.input_width, c.side_inputs, c.outputs
             )));
         }
-        let input = PolicyInput::new(model.inputs()).map_err(PolicyError::ModelShape)?;
+        let input = NetworkInput::with_layout(model.inputs()).map_err(PolicyError::ModelShape)?;
         let ws = model.workspace();
-        Ok(Self {
-            model,
-            ws,
-            input,
-            grid: [0.0; MAX_GRID_LEN],
-            side: [0.0; SIDE_LEN],
-            clean: [0.0; BEAM_COUNT],
-            last_scan: [MAX_RANGE_M; BEAM_COUNT],
-            rejected: 0,
-        })
+        Ok(Self { model, ws, input })
     }
 
     /// The model.
@@ -191,7 +283,7 @@ impl CnnPolicy {
 
     /// The whole input state (history and, for predicted scans, the tracker).
     pub fn input(&self) -> &PolicyInput {
-        &self.input
+        self.input.policy_input()
     }
 
     /// Feeds back `command` instead of the policy's own last output (the command executed
@@ -207,28 +299,13 @@ impl Policy for CnnPolicy {
     }
 
     fn reset(&mut self) {
-        self.input.reset(0.0);
-        self.last_scan = [MAX_RANGE_M; BEAM_COUNT];
+        self.input.reset();
     }
 
     fn decide(&mut self, obs: &Observation<'_>) -> Command {
-        if self.input.scan_count() == 0 {
-            let v = if obs.speed_mps.is_finite() { obs.speed_mps as f32 } else { 0.0 };
-            self.input.reset(v);
-        }
-        self.rejected += sanitize(obs.ranges_m, &self.last_scan, &mut self.clean);
-        self.last_scan = self.clean;
-        self.input.push_scan(obs.time_s, obs.pose, &self.clean);
-        let (mut bearing, mut dist) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
-        if !bearing.is_finite() || !dist.is_finite() {
-            self.rejected += 1;
-            bearing = 0.0;
-            dist = 0.0;
-        }
-        let gl = self.input.grid_len();
-        self.input.features(bearing as f32, dist as f32, &mut self.grid[..gl], &mut self.side);
+        self.input.observe(obs);
         let mut out = [0.0f32; 2];
-        self.model.forward(&mut self.ws, &self.grid[..gl], &self.side, &mut out);
+        self.model.forward(&mut self.ws, self.input.grid(), self.input.side(), &mut out);
         let (ylo, yhi) = self.model.output_range(0);
         let (slo, shi) = self.model.output_range(1);
         let yaw = if out[0].is_finite() { out[0].clamp(ylo, yhi) } else { 0.0 };
@@ -238,7 +315,7 @@ impl Policy for CnnPolicy {
     }
 
     fn rejected_inputs(&self) -> u64 {
-        self.rejected
+        self.input.rejected()
     }
 }
 

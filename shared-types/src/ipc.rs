@@ -186,6 +186,53 @@ impl RunIpc {
         Self::new(run_id, &Path::new(DEFAULT_ROOT_BASE).join(run_id))
     }
 
+    /// A run with identifier `run_id` under the root base `base` (`<base>/<id>`).
+    pub fn with_root_base(run_id: &str, base: &Path) -> Result<Self, IpcError> {
+        Self::new(run_id, &base.join(run_id))
+    }
+
+    /// Removes what crashed earlier runs left under the root base `base`: every run folder
+    /// other than `own` whose supervisor (the pid its id ends with, `<stamp>-<pid>`) is gone
+    /// and none of whose iceoryx2 nodes is alive loses its dead nodes' resources, its
+    /// `/dev/shm` files and its root. A run of another shape (external services) or with a
+    /// live process is left alone. Returns (run id, files removed) per run cleaned.
+    pub fn remove_stale_runs(base: &Path, own: &str) -> Vec<(String, usize)> {
+        let mut cleaned = Vec::new();
+        let Ok(entries) = std::fs::read_dir(base) else { return cleaned };
+        for e in entries.flatten() {
+            let id = e.file_name().to_string_lossy().into_owned();
+            let pid = id.rsplit_once('-').and_then(|(_, p)| p.parse::<u32>().ok());
+            let Some(pid) = pid else { continue };
+            if id == own || !e.path().is_dir() || pid_alive(pid) {
+                continue;
+            }
+            let Ok(run) = Self::new(&id, &e.path()) else { continue };
+            if run.any_node_alive() {
+                continue;
+            }
+            // Counted before iceoryx2 removes the dead nodes' resources itself.
+            let n = run.leftovers().len();
+            let _ = run.cleanup_dead_nodes();
+            run.remove_leftovers();
+            tracing::warn!(run = %id, files = n, "removed the iceoryx2 files of a crashed earlier run");
+            cleaned.push((id, n));
+        }
+        cleaned
+    }
+
+    /// Whether any iceoryx2 node of the run is alive (an error counts as alive: hands off).
+    fn any_node_alive(&self) -> bool {
+        let mut alive = false;
+        let r = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(_) = state {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        alive || r.is_err()
+    }
+
     /// The run a service belongs to, from `UUV_RUN_ID` and `UUV_IPC_ROOT` (set by the
     /// supervisor or the systemd unit; the root defaults to `/tmp/uuv-iox2/<id>`).
     pub fn from_env() -> Result<Self, IpcError> {
@@ -315,6 +362,18 @@ impl RunIpc {
             let _ = std::fs::remove_dir_all(&self.root);
         }
         removed
+    }
+}
+
+/// Whether process `pid` exists and is not a zombie.
+fn pid_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // the state is the first field after the parenthesised command name
+        Ok(stat) => !matches!(
+            stat.rsplit(')').next().and_then(|r| r.split_whitespace().next()),
+            Some("Z") | Some("X")
+        ),
+        Err(_) => false,
     }
 }
 
@@ -920,6 +979,68 @@ pub enum FaultKind {
     StaleFrame,
     /// `repeat-frame` (sonar): the cycle's frame is published twice (same sequence number).
     RepeatFrame,
+    /// `drop` / `duplicate` / `delay` with `topic=T`: the first message of cycle `at_cycle`
+    /// on the receiving service's input `T` is lost, delivered twice, or held back until the
+    /// service has seen a tick of a later cycle (delayed by one cycle).
+    Message {
+        /// What happens to the message.
+        fault: MessageFault,
+        /// The input topic (one the receiving role reads).
+        topic: Topic,
+    },
+    /// `disk-full,after_bytes=N` (recorder): the recording's file system is full after N
+    /// bytes (the write past them fails with ENOSPC). `at_cycle` is not used (0 if omitted).
+    DiskFull {
+        /// Bytes the recording may take.
+        after_bytes: u64,
+    },
+}
+
+/// What a message fault does to the message ([`FaultKind::Message`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MessageFault {
+    /// `drop`: the message never arrives.
+    Drop,
+    /// `duplicate`: it arrives twice.
+    Duplicate,
+    /// `delay`: it arrives one cycle late (after the next cycle's tick).
+    Delay,
+}
+
+impl MessageFault {
+    /// The kind's name in a spec.
+    pub fn name(self) -> &'static str {
+        match self {
+            MessageFault::Drop => "drop",
+            MessageFault::Duplicate => "duplicate",
+            MessageFault::Delay => "delay",
+        }
+    }
+}
+
+/// The data topics a message fault may name (`topic=`), with their names in a spec.
+pub const MESSAGE_FAULT_TOPICS: [(&str, Topic); 4] = [
+    ("vehicle-state", Topic::VehicleState),
+    ("sonar-frame", Topic::SonarFrame),
+    ("guidance", Topic::Guidance),
+    ("actuation", Topic::Actuation),
+];
+
+/// The `topic=` name of a topic a message fault may name.
+pub fn message_topic_name(t: Topic) -> &'static str {
+    MESSAGE_FAULT_TOPICS.iter().find(|(_, x)| *x == t).map_or("?", |(n, _)| n)
+}
+
+/// Whether a service of `role` reads `topic` (a message fault can only hit an input).
+pub fn reads_topic(role: ProcessRole, topic: Topic) -> bool {
+    matches!(
+        (role, topic),
+        (ProcessRole::Sonar, Topic::VehicleState)
+            | (ProcessRole::Dynamics, Topic::Actuation)
+            | (ProcessRole::Tracker, Topic::SonarFrame)
+            | (ProcessRole::Inference, Topic::VehicleState | Topic::SonarFrame)
+            | (ProcessRole::Control, Topic::VehicleState | Topic::Guidance)
+    )
 }
 
 /// What a corrupt sonar frame holds on every beam (`values=` of [`FaultKind::Corrupt`]).
@@ -987,8 +1108,10 @@ impl Fault {
     /// Parses `KIND,at_cycle=N[,KEY=VALUE]...`: KIND one of `exit`, `panic`, `abort`, `hang`,
     /// `stall` (`stall_s=S`, S > 0), `slow` (`delay_ms=D`, `cycles=N`, both > 0),
     /// `corrupt` (`values=nan|inf|-inf|negative|over-range|zero`), `stale-frame`,
-    /// `repeat-frame`. The older `hang-at-cycle=N`, `exit-at-cycle=N` and `kill-at-cycle=N`
-    /// (= abort) are accepted too. The error names the spec and what is wrong in it.
+    /// `repeat-frame`, `drop` / `duplicate` / `delay` (`topic=vehicle-state|sonar-frame|
+    /// guidance|actuation`), `disk-full` (`after_bytes=N`, N > 0; `at_cycle` optional). The
+    /// older `hang-at-cycle=N`, `exit-at-cycle=N` and `kill-at-cycle=N` (= abort) are accepted
+    /// too. The error names the spec and what is wrong in it.
     pub fn parse(text: &str) -> Result<Self, IpcError> {
         let bad = |why: String| IpcError::InvalidFault { spec: text.to_string(), why };
         let t = text.trim();
@@ -1006,6 +1129,7 @@ impl Fault {
         let kind = parts.next().unwrap_or_default();
         let (mut at_cycle, mut stall_s, mut delay_ms, mut cycles, mut values) =
             (None, None, None, None, None);
+        let (mut topic, mut after_bytes) = (None, None);
         for p in parts {
             let (k, v) = p.split_once('=').ok_or_else(|| bad(format!("{p:?} is not KEY=VALUE")))?;
             let (k, v) = (k.trim(), v.trim());
@@ -1016,10 +1140,16 @@ impl Fault {
                 "delay_ms" => delay_ms = Some(v.parse::<u32>().map_err(|_| num(k))?),
                 "cycles" => cycles = Some(v.parse::<u32>().map_err(|_| num(k))?),
                 "values" => values = Some(v),
+                "topic" => topic = Some(v),
+                "after_bytes" => after_bytes = Some(v.parse::<u64>().map_err(|_| num(k))?),
                 _ => return Err(bad(format!("unknown key {k:?}"))),
             }
         }
-        let at_cycle = at_cycle.ok_or_else(|| bad("at_cycle=N is missing".into()))?;
+        let at_cycle = match (at_cycle, kind) {
+            (Some(n), _) => n,
+            (None, "disk-full") => 0,
+            (None, _) => return Err(bad("at_cycle=N is missing".into())),
+        };
         let need = |present: bool, key: &str| {
             if present { Ok(()) } else { Err(bad(format!("{key} is missing for {kind}"))) }
         };
@@ -1029,6 +1159,8 @@ impl Fault {
                 ("delay_ms", delay_ms.is_some()),
                 ("cycles", cycles.is_some()),
                 ("values", values.is_some()),
+                ("topic", topic.is_some()),
+                ("after_bytes", after_bytes.is_some()),
             ] {
                 if set && !allowed.contains(&key) {
                     return Err(bad(format!("{key} does not apply to {kind}")));
@@ -1077,10 +1209,34 @@ impl Fault {
                     ))
                 })?)
             }
+            "drop" | "duplicate" | "delay" => {
+                only(&["topic"])?;
+                let v = topic.ok_or_else(|| bad(format!("topic=... is missing for {kind}")))?;
+                let topic = MESSAGE_FAULT_TOPICS.iter().find(|(n, _)| *n == v).map(|(_, t)| *t);
+                let topic = topic.ok_or_else(|| {
+                    bad(format!(
+                        "topic {v:?}: expected vehicle-state, sonar-frame, guidance or actuation"
+                    ))
+                })?;
+                let fault = match kind {
+                    "drop" => MessageFault::Drop,
+                    "duplicate" => MessageFault::Duplicate,
+                    _ => MessageFault::Delay,
+                };
+                FaultKind::Message { fault, topic }
+            }
+            "disk-full" => {
+                only(&["after_bytes"])?;
+                match after_bytes {
+                    Some(n) if n > 0 => FaultKind::DiskFull { after_bytes: n },
+                    Some(_) => return Err(bad("after_bytes must be positive".into())),
+                    None => return Err(bad("after_bytes=N is missing for disk-full".into())),
+                }
+            }
             other => {
                 return Err(bad(format!(
                     "unknown kind {other:?} (exit, panic, abort, hang, stall, slow, corrupt, \
-                     stale-frame, repeat-frame)"
+                     stale-frame, repeat-frame, drop, duplicate, delay, disk-full)"
                 )));
             }
         };
@@ -1109,6 +1265,12 @@ impl core::fmt::Display for Fault {
             FaultKind::Corrupt(c) => write!(f, "corrupt,at_cycle={n},values={}", c.name()),
             FaultKind::StaleFrame => write!(f, "stale-frame,at_cycle={n}"),
             FaultKind::RepeatFrame => write!(f, "repeat-frame,at_cycle={n}"),
+            FaultKind::Message { fault, topic } => {
+                write!(f, "{},at_cycle={n},topic={}", fault.name(), message_topic_name(topic))
+            }
+            FaultKind::DiskFull { after_bytes } => {
+                write!(f, "disk-full,at_cycle={n},after_bytes={after_bytes}")
+            }
         }
     }
 }
@@ -1187,6 +1349,22 @@ impl FaultPlan {
                 _ => {}
             }
         }
+    }
+
+    /// The message faults of input `topic`: (what, the cycle of the message it hits).
+    pub fn message_faults(&self, topic: Topic) -> impl Iterator<Item = (MessageFault, u64)> + '_ {
+        self.faults.iter().filter_map(move |(f, _)| match f.kind {
+            FaultKind::Message { fault, topic: t } if t == topic => Some((fault, f.at_cycle)),
+            _ => None,
+        })
+    }
+
+    /// The topics of every message fault planned.
+    pub fn message_topics(&self) -> impl Iterator<Item = Topic> + '_ {
+        self.faults.iter().filter_map(|(f, _)| match f.kind {
+            FaultKind::Message { topic, .. } => Some(topic),
+            _ => None,
+        })
     }
 
     /// The frame fault of cycle `cycle`, once per cycle (a replayed cycle's frame is clean).
@@ -1393,10 +1571,19 @@ mod tests {
             "corrupt,at_cycle=7,values=zero",
             "stale-frame,at_cycle=8",
             "repeat-frame,at_cycle=9",
+            "drop,at_cycle=10,topic=guidance",
+            "duplicate,at_cycle=11,topic=actuation",
+            "delay,at_cycle=12,topic=sonar-frame",
+            "drop,at_cycle=13,topic=vehicle-state",
+            "disk-full,at_cycle=0,after_bytes=4096",
         ] {
             let parsed = Fault::parse(spec).unwrap_or_else(|e| panic!("{spec}: {e}"));
             assert_eq!(parsed.to_string(), spec);
         }
+        assert_eq!(
+            Fault::parse("disk-full,after_bytes=9").ok(),
+            f(FaultKind::DiskFull { after_bytes: 9 }, 0)
+        );
         // Errors name the spec and the defect.
         for (spec, why) in [
             ("panic", "at_cycle"),
@@ -1410,6 +1597,11 @@ mod tests {
             ("explode,at_cycle=1", "unknown kind"),
             ("exit,at_cycle=1,color=red", "unknown key"),
             ("exit,at_cycle=-1", "at_cycle"),
+            ("drop,at_cycle=1", "topic"),
+            ("delay,at_cycle=1,topic=clock", "clock"),
+            ("duplicate,at_cycle=1,topic=guidance,values=nan", "does not apply"),
+            ("disk-full", "after_bytes"),
+            ("disk-full,after_bytes=0", "positive"),
         ] {
             let e = Fault::parse(spec).expect_err(spec).to_string();
             assert!(e.contains(spec) && e.contains(why), "{spec}: {e}");

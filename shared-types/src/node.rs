@@ -66,7 +66,9 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ZeroCopySend};
 
-use crate::ipc::{self, Inbox, IpcError, Outbox, SUBSCRIBER_BUFFER, ServiceCore, Topic, Wake};
+use crate::ipc::{
+    self, Inbox, IpcError, MessageFault, Outbox, SUBSCRIBER_BUFFER, ServiceCore, Topic, Wake,
+};
 use crate::{
     Actuation, ClockTick, Guidance, HealthReport, HealthState, ObstacleTracks, ProcessRole,
     SonarFrame, VehicleState, WorldStatus,
@@ -96,7 +98,8 @@ impl NodeArgs {
                     "Fault to inject (repeatable; given by uuv-supervisor): \
                      KIND,at_cycle=N[,KEY=VALUE]... with KIND exit, panic, abort, hang, \
                      stall (stall_s), slow (delay_ms, cycles), corrupt (values), \
-                     stale-frame or repeat-frame; see docs/faults.md",
+                     stale-frame, repeat-frame, drop, duplicate or delay (topic); see \
+                     docs/faults.md",
                 ),
         )
     }
@@ -137,6 +140,8 @@ pub trait Message: core::fmt::Debug + Copy + Default + ZeroCopySend + 'static {
     const TOPIC: Topic;
     /// The sample as the step sees it.
     fn as_input(&self) -> Input<'_>;
+    /// The decision cycle the message belongs to (what a message fault matches).
+    fn cycle(&self) -> u64;
 }
 
 /// One sample of an input, as [`Step::on_input`] receives it: one variant per data topic.
@@ -163,6 +168,9 @@ macro_rules! message {
             const TOPIC: Topic = Topic::$ty;
             fn as_input(&self) -> Input<'_> {
                 Input::$ty(self)
+            }
+            fn cycle(&self) -> u64 {
+                self.cycle
             }
         }
     )*};
@@ -294,7 +302,20 @@ impl ServiceLoop {
         let services = self.core.open::<T>(T::TOPIC)?;
         let inbox = services.inbox(SUBSCRIBER_BUFFER, wakeup != Wakeup::Never)?;
         let buf = (0..SUBSCRIBER_BUFFER).map(|_| Cell::new(T::default())).collect();
-        self.inputs.push(Box::new(InputPort { inbox, wakeup, buf, len: Cell::new(0) }));
+        let faults = self
+            .core
+            .faults
+            .message_faults(T::TOPIC)
+            .map(|(fault, cycle)| PortFault { fault, cycle, fired: Cell::new(false) })
+            .collect();
+        self.inputs.push(Box::new(InputPort {
+            inbox,
+            wakeup,
+            buf,
+            len: Cell::new(0),
+            faults,
+            held: Cell::new(None),
+        }));
         Ok(())
     }
 
@@ -306,6 +327,16 @@ impl ServiceLoop {
     /// Reports `Ready` and runs `step` until a stop tick, a signal or a lost supervisor.
     pub fn run(self, mut step: impl Step) -> Result<Stop, IpcError> {
         let Self { mut core, inputs } = self;
+        // A message fault must hit an input of this service (the supervisor checks the role
+        // too): an error before `Ready`, so a start-up error with this line.
+        if let Some(t) =
+            core.faults.message_topics().find(|t| !inputs.iter().any(|p| p.topic() == *t))
+        {
+            return Err(IpcError::InvalidFault {
+                spec: ipc::message_topic_name(t).to_string(),
+                why: format!("{} does not read this topic", ipc::role_name(core.role)),
+            });
+        }
         let clock_services = core.open::<ClockTick>(Topic::Clock)?;
         let clock = clock_services.inbox(SUBSCRIBER_BUFFER, true)?;
 
@@ -332,6 +363,8 @@ impl ServiceLoop {
         tracing::info!("ready");
 
         let mut ticks = [ClockTick::default(); SUBSCRIBER_BUFFER];
+        // The latest cycle a tick started (a delayed message is released after a later one).
+        let mut last_tick: Option<u64> = None;
         let stop = loop {
             let timeout = step
                 .wake_by()
@@ -370,9 +403,10 @@ impl ServiceLoop {
             for t in &ticks[..nt] {
                 cx.core.fault_at(t.cycle);
                 step.on_tick(&mut cx, t)?;
+                last_tick = last_tick.max(Some(t.cycle));
             }
             for port in &inputs {
-                port.dispatch(&mut |input| step.on_input(&mut cx, input))?;
+                port.dispatch(last_tick, &mut |input| step.on_input(&mut cx, input))?;
             }
             if input_silent {
                 tracing::debug!("an input is silent past its service deadline");
@@ -404,15 +438,27 @@ fn listener_of<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
 
 /// A declared input behind one type: the loop holds them in declaration order.
 trait Port: core::fmt::Debug {
+    fn topic(&self) -> Topic;
     fn wakeup(&self) -> Wakeup;
     fn listener(&self) -> Option<&Listener<IpcService>>;
-    /// Replaces the buffer's contents with the inbox's pending samples.
+    /// Replaces the buffer's contents with the inbox's pending samples (after the port's
+    /// message faults: a dropped one left out, a duplicated one twice, a delayed one held).
     fn drain(&self) -> Result<(), IpcError>;
-    /// Calls `f` on every buffered sample, oldest first.
+    /// Calls `f` on a held (delayed) sample once a tick after its cycle started (`last_tick`),
+    /// then on every buffered sample, oldest first.
     fn dispatch(
         &self,
+        last_tick: Option<u64>,
         f: &mut dyn FnMut(Input<'_>) -> Result<(), IpcError>,
     ) -> Result<(), IpcError>;
+}
+
+/// A message fault of one input: fires on the first sample of its cycle, once.
+#[derive(Debug)]
+struct PortFault {
+    fault: MessageFault,
+    cycle: u64,
+    fired: Cell<bool>,
 }
 
 /// An inbox and its fixed buffer. The buffer is made of cells because the WaitSet borrows
@@ -423,9 +469,38 @@ struct InputPort<T: Message> {
     wakeup: Wakeup,
     buf: Box<[Cell<T>]>,
     len: Cell<usize>,
+    /// Injected message faults (empty unless configured).
+    faults: Box<[PortFault]>,
+    /// A delayed sample, until a later cycle's tick.
+    held: Cell<Option<T>>,
+}
+
+impl<T: Message> InputPort<T> {
+    /// How many copies of `v` go into the buffer (1 unless a message fault fires on it).
+    fn copies(&self, v: &T) -> usize {
+        let Some(pf) = self.faults.iter().find(|pf| !pf.fired.get() && pf.cycle == v.cycle())
+        else {
+            return 1;
+        };
+        pf.fired.set(true);
+        let (topic, cycle) = (ipc::message_topic_name(T::TOPIC), pf.cycle);
+        tracing::warn!(topic, cycle, fault = pf.fault.name(), "fault injection: message");
+        match pf.fault {
+            MessageFault::Drop => 0,
+            MessageFault::Duplicate => 2,
+            MessageFault::Delay => {
+                self.held.set(Some(*v));
+                0
+            }
+        }
+    }
 }
 
 impl<T: Message> Port for InputPort<T> {
+    fn topic(&self) -> Topic {
+        T::TOPIC
+    }
+
     fn wakeup(&self) -> Wakeup {
         self.wakeup
     }
@@ -437,9 +512,12 @@ impl<T: Message> Port for InputPort<T> {
     fn drain(&self) -> Result<(), IpcError> {
         let mut n = 0;
         self.inbox.take(|v| {
-            if let Some(slot) = self.buf.get(n) {
-                slot.set(*v);
-                n += 1;
+            let copies = if self.faults.is_empty() { 1 } else { self.copies(v) };
+            for _ in 0..copies {
+                if let Some(slot) = self.buf.get(n) {
+                    slot.set(*v);
+                    n += 1;
+                }
             }
         })?;
         self.len.set(n);
@@ -448,8 +526,16 @@ impl<T: Message> Port for InputPort<T> {
 
     fn dispatch(
         &self,
+        last_tick: Option<u64>,
         f: &mut dyn FnMut(Input<'_>) -> Result<(), IpcError>,
     ) -> Result<(), IpcError> {
+        if let Some(h) = self.held.get()
+            && last_tick.is_some_and(|k| k > h.cycle())
+        {
+            self.held.set(None);
+            tracing::warn!(cycle = h.cycle(), "fault injection: delayed message delivered");
+            f(h.as_input())?;
+        }
         for slot in self.buf.iter().take(self.len.get()) {
             f(slot.get().as_input())?;
         }

@@ -434,3 +434,177 @@ pub fn outcome_name(o: uuv_lab::mission::Outcome) -> &'static str {
         uuv_lab::mission::Outcome::Timeout => "Timeout",
     }
 }
+
+/// One message of a recording: its topic and its JSON.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    /// Topic (`uuv/guidance`, ...).
+    pub topic: String,
+    /// The message.
+    pub value: serde_json::Value,
+}
+
+/// Every message of an MCAP recording, read with the `mcap` reader library; any error (a
+/// truncated or malformed file) fails the test.
+pub fn read_recording(path: &Path) -> Vec<Recorded> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let stream = mcap::MessageStream::new(&bytes)
+        .unwrap_or_else(|e| panic!("{}: not an MCAP file: {e}", path.display()));
+    stream
+        .map(|m| {
+            let m = m.unwrap_or_else(|e| panic!("{}: invalid MCAP: {e}", path.display()));
+            let value = serde_json::from_slice(&m.data)
+                .unwrap_or_else(|e| panic!("{}: message not JSON: {e}", path.display()));
+            Recorded { topic: m.channel.topic.clone(), value }
+        })
+        .collect()
+}
+
+/// Checks that a run accounts for every cycle: the trace has one row for every cycle from 0
+/// to its last, the recording (a valid MCAP) holds a guidance of each of them, and each
+/// fail-safe cycle has a fail-safe guidance in the recording and a fault event of that cycle
+/// in `summary.json` (its cause). Returns the recording.
+pub fn assert_every_cycle_accounted(
+    run_dir: &Path,
+    rows: &[uuv_supervisor::trace::TraceRow],
+    summary: &serde_json::Value,
+) -> Vec<Recorded> {
+    let rec = read_recording(&run_dir.join("recording.mcap"));
+    assert_eq!(
+        rec.len() as u64,
+        summary["recorded"].as_u64().unwrap_or(0),
+        "messages in the file vs the summary's count"
+    );
+    let cycles: Vec<u64> = rows.iter().map(|r| r.cycle).collect();
+    let expected: Vec<u64> = (0..rows.len() as u64).collect();
+    assert_eq!(cycles, expected, "the trace skips or repeats a cycle");
+    let guidance = |k: u64, fail_safe: Option<bool>| {
+        rec.iter().any(|m| {
+            m.topic == "uuv/guidance"
+                && m.value["cycle"] == k
+                && fail_safe.is_none_or(|f| m.value["fail_safe"] == f)
+        })
+    };
+    let events = summary["faults"].as_array().cloned().unwrap_or_default();
+    for r in rows {
+        assert!(guidance(r.cycle, None), "cycle {} has no guidance in the recording", r.cycle);
+        if r.fail_safe {
+            assert!(guidance(r.cycle, Some(true)), "cycle {}: no fail-safe record", r.cycle);
+            assert!(
+                events.iter().any(|e| e["cycle"] == r.cycle),
+                "fail-safe cycle {} has no cause in summary.json: {events:?}",
+                r.cycle
+            );
+        }
+    }
+    rec
+}
+
+/// The messages of a recording up to its first error (a recording whose writer was killed has
+/// no footer): what the `mcap` reader reads, and the error it stopped at, if any.
+pub fn read_recording_prefix(path: &Path) -> (Vec<Recorded>, Option<String>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut out = Vec::new();
+    let stream = match mcap::MessageStream::new(&bytes) {
+        Ok(s) => s,
+        Err(e) => return (out, Some(e.to_string())),
+    };
+    for m in stream {
+        match m {
+            Ok(m) => {
+                let value = serde_json::from_slice(&m.data)
+                    .unwrap_or_else(|e| panic!("{}: message not JSON: {e}", path.display()));
+                out.push(Recorded { topic: m.channel.topic.clone(), value });
+            }
+            Err(e) => return (out, Some(e.to_string())),
+        }
+    }
+    (out, None)
+}
+
+/// Every child pid the supervisor announced (`started <role> pid=<n>`), restarts included.
+pub fn all_child_pids(stdout: &str) -> Vec<u32> {
+    stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("started ")?.split_once(" pid=")?.1.split(' ').next())
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// The summary's fault events of one role.
+pub fn events<'a>(summary: &'a serde_json::Value, role: &str) -> Vec<&'a serde_json::Value> {
+    summary["faults"].as_array().expect("faults").iter().filter(|e| e["role"] == role).collect()
+}
+
+/// The inputs a role rejected, from the summary.
+pub fn rejected(summary: &serde_json::Value, role: &str) -> u64 {
+    summary["rejected_inputs"]
+        .as_array()
+        .and_then(|a| a.iter().find(|e| e[0] == role))
+        .and_then(|e| e[1].as_u64())
+        .unwrap_or_else(|| panic!("no rejected_inputs for {role}: {summary}"))
+}
+
+/// A copy of the fixture `runtime-faults.toml` in `dir` with each (from, to) replaced (the
+/// fixture must hold every `from`) and `extra` appended.
+pub fn runtime_with(dir: &Path, replace: &[(&str, &str)], extra: &str) -> PathBuf {
+    let mut text = std::fs::read_to_string(fixture("runtime-faults.toml")).expect("fixture");
+    for (from, to) in replace {
+        assert!(text.contains(from), "fixture changed: no {from:?}");
+        text = text.replace(from, to);
+    }
+    let p = dir.join("runtime.toml");
+    std::fs::write(&p, format!("{text}\n{extra}")).expect("runtime.toml");
+    p
+}
+
+/// The cycles of a trace that got control's fail-safe.
+pub fn fail_safe_cycles(rows: &[uuv_supervisor::trace::TraceRow]) -> Vec<u64> {
+    rows.iter().filter(|r| r.fail_safe).map(|r| r.cycle).collect()
+}
+
+/// Runs a lockstep mission of `scenario` with `faults` (`--fault` values) and the given
+/// policy in the run folder `dir`; checks what every fault test needs: a clean exit, a
+/// finished mission, no process and no file left, and a recording (read with the `mcap`
+/// reader) that accounts for every cycle, or, when the recording ended early (a recorder
+/// fault), is valid up to there. `injected`: the faults the summary must list (`faults` plus
+/// the runtime file's `[[faults.inject]]` entries). Returns the run and its trace.
+pub fn run_scenario_with_faults(
+    dir: &Path,
+    scenario: &Path,
+    policy: &str,
+    runtime: &Path,
+    faults: &[&str],
+    injected: usize,
+) -> (Finished, Vec<uuv_supervisor::trace::TraceRow>) {
+    let s = |p: &Path| p.display().to_string();
+    let (sc, mo, cfg) = (s(scenario), s(&random_model()), s(runtime));
+    let mut args: Vec<&str> =
+        vec!["--scenario", &sc, "--model", &mo, "--config", &cfg, "--policy", policy, "--lockstep"];
+    for f in faults {
+        args.extend(["--fault", f]);
+    }
+    let mut sup = Supervisor::start(dir, &args);
+    let (prefix, root) = sup.ipc_files();
+    let done = sup.finish(Duration::from_secs(180));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    let outcome = done.outcome();
+    assert!(
+        ["Reached", "Collision", "OutOfMap", "Timeout"].iter().any(|o| outcome == *o),
+        "mission not finished: {outcome}\n{}",
+        done.stdout
+    );
+    wait_until_gone(&all_child_pids(&done.stdout), Duration::from_secs(10), &done.stdout);
+    assert_eq!(run_files(&prefix, &root), Vec::<PathBuf>::new());
+    let summary = done.summary();
+    let listed = summary["injected"].as_array().map_or(0, Vec::len);
+    assert_eq!(listed, injected, "{summary}");
+    let rows = uuv_supervisor::trace::read_trace(&dir.join("trace.csv")).expect("trace.csv");
+    if summary["recording_failure"].is_null() {
+        assert_every_cycle_accounted(dir, &rows, &summary);
+    } else {
+        let n = read_recording(&dir.join("recording.mcap")).len() as u64;
+        assert_eq!(Some(n), summary["recorded"].as_u64(), "{summary}");
+    }
+    (done, rows)
+}

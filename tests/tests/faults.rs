@@ -13,43 +13,24 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use serde_json::Value;
 use uuv_e2e::{
-    Finished, Supervisor, collect_logs, fixture, random_model, run_files, wait_until_gone,
+    Finished, Supervisor, all_child_pids, collect_logs, events, fail_safe_cycles, fixture,
+    random_model, read_recording_prefix, rejected, run_files, run_scenario_with_faults,
+    runtime_with, wait_until_gone,
 };
-use uuv_supervisor::trace::{TraceRow, read_trace};
+use uuv_supervisor::trace::TraceRow;
 
 fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// Every child pid the supervisor announced (`started <role> pid=<n>`), restarts included.
-fn all_child_pids(stdout: &str) -> Vec<u32> {
-    stdout
-        .lines()
-        .filter_map(|l| l.strip_prefix("started ")?.split_once(" pid=")?.1.split(' ').next())
-        .filter_map(|p| p.parse().ok())
-        .collect()
+/// The fault tests' runtime with a 1 s guidance budget: the tests that assert their
+/// fail-safe cycles exactly use it, so a loaded machine cannot turn a slow decision into one.
+fn generous_runtime(dir: &Path) -> PathBuf {
+    runtime_with(dir, &[("cycle_budget_s = 0.25", "cycle_budget_s = 1.0")], "")
 }
 
-/// The summary's fault events of one role.
-fn events<'a>(summary: &'a Value, role: &str) -> Vec<&'a Value> {
-    summary["faults"].as_array().expect("faults").iter().filter(|e| e["role"] == role).collect()
-}
-
-fn rejected(summary: &Value, role: &str) -> u64 {
-    summary["rejected_inputs"]
-        .as_array()
-        .and_then(|a| a.iter().find(|e| e[0] == role))
-        .and_then(|e| e[1].as_u64())
-        .unwrap_or_else(|| panic!("no rejected_inputs for {role}: {summary}"))
-}
-
-/// Runs a lockstep mission with `faults` and the given policy; checks what every fault test
-/// needs: a clean exit, a finished mission, no process and no file left. Returns the run and
-/// its trace.
-/// `injected`: the faults the summary must list (`faults` plus the runtime file's
-/// `[[faults.inject]]` entries).
+/// A lockstep run of the fault fixture mission (`faults.toml`) with `faults`.
 fn run_with_faults(
     dir: &Path,
     policy: &str,
@@ -57,39 +38,15 @@ fn run_with_faults(
     faults: &[&str],
     injected: usize,
 ) -> (Finished, Vec<TraceRow>) {
-    let (sc, mo, cfg) = (s(&fixture("faults.toml")), s(&random_model()), s(runtime));
-    let mut args: Vec<&str> =
-        vec!["--scenario", &sc, "--model", &mo, "--config", &cfg, "--policy", policy, "--lockstep"];
-    for f in faults {
-        args.extend(["--fault", f]);
-    }
-    let mut sup = Supervisor::start(dir, &args);
-    let (prefix, root) = sup.ipc_files();
-    let done = sup.finish(Duration::from_secs(120));
-    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
-    let outcome = done.outcome();
-    assert!(
-        ["Reached", "Collision", "OutOfMap", "Timeout"].iter().any(|o| outcome == *o),
-        "mission not finished: {outcome}\n{}",
-        done.stdout
-    );
-    wait_until_gone(&all_child_pids(&done.stdout), Duration::from_secs(10), &done.stdout);
-    assert_eq!(run_files(&prefix, &root), Vec::<PathBuf>::new());
-    let summary = done.summary();
-    let listed = summary["injected"].as_array().map_or(0, Vec::len);
-    assert_eq!(listed, injected, "{summary}");
-    let rows = read_trace(&dir.join("trace.csv")).expect("trace.csv");
-    (done, rows)
+    run_scenario_with_faults(dir, &fixture("faults.toml"), policy, runtime, faults, injected)
 }
 
 #[test]
 fn crashes_by_exit_panic_and_abort_are_restarted_and_the_mission_completes() {
     let dir = tempfile::tempdir().expect("tmp");
     // Two faults from the command line, one from the runtime TOML: both ways reach the child.
-    let runtime = dir.path().join("runtime.toml");
-    let base = std::fs::read_to_string(fixture("runtime-faults.toml")).expect("fixture");
     let toml = "[[faults.inject]]\nrole = \"tracker\"\nkind = \"abort\"\nat_cycle = 6\n";
-    std::fs::write(&runtime, format!("{base}\n{toml}")).expect("runtime.toml");
+    let runtime = runtime_with(dir.path(), &[], toml);
     let (done, rows) = run_with_faults(
         dir.path(),
         "straight",
@@ -139,7 +96,7 @@ fn stall_and_slow_inference_give_fail_safe_commands_then_guidance_resumes() {
     assert_eq!(done.restarts("inference"), 0, "{}", done.stdout);
     // Detection within the cycle's budget: control's fail-safe for the stalled cycle and the
     // two slow ones, each counted as a deadline miss and listed with its reaction.
-    let fail_safe: Vec<u64> = rows.iter().filter(|r| r.fail_safe).map(|r| r.cycle).collect();
+    let fail_safe = fail_safe_cycles(&rows);
     for k in [2, 9, 10] {
         assert!(fail_safe.contains(&k), "cycle {k} had guidance: fail-safe {fail_safe:?}");
     }
@@ -170,13 +127,9 @@ fn corrupt_stale_and_zero_sonar_frames_are_rejected_counted_and_kept_from_the_ne
     faults.push("sonar:corrupt,at_cycle=7,values=zero".into());
     faults.push("sonar:stale-frame,at_cycle=8".into());
     let faults: Vec<&str> = faults.iter().map(String::as_str).collect();
-    // The fail-safe cycles are asserted exactly, so a loaded machine must not turn a slow
-    // decision into one: a 1 s budget here (the two refused frames wait it out).
-    let runtime = dir.path().join("runtime.toml");
-    let base = std::fs::read_to_string(fixture("runtime-faults.toml")).expect("fixture");
-    assert!(base.contains("cycle_budget_s = 0.25"), "fixture changed");
-    let generous = base.replace("cycle_budget_s = 0.25", "cycle_budget_s = 1.0");
-    std::fs::write(&runtime, generous).expect("runtime.toml");
+    // The fail-safe cycles are asserted exactly: a 1 s budget (the two refused frames wait
+    // it out).
+    let runtime = generous_runtime(dir.path());
     let (done, rows) = run_with_faults(dir.path(), "cnn", &runtime, &faults, faults.len());
     let summary = done.summary();
     assert!(rows.iter().any(|r| r.cycle > 8), "mission too short for the faults: {}", done.stdout);
@@ -190,7 +143,7 @@ fn corrupt_stale_and_zero_sonar_frames_are_rejected_counted_and_kept_from_the_ne
     assert_eq!(rejected(&summary, "tracker"), per_value + 1, "{summary}");
     // The sanitised frames still got the network's answer in time; the two refused ones got
     // none, so control's budget gave the fail-safe there, and only there.
-    let fail_safe: Vec<u64> = rows.iter().filter(|r| r.fail_safe).map(|r| r.cycle).collect();
+    let fail_safe = fail_safe_cycles(&rows);
     assert_eq!(fail_safe, [7, 8], "{}", done.stdout);
     assert_eq!(summary["deadline_misses"], 2);
     for r in rows.iter().filter(|r| (2..=6).contains(&r.cycle)) {
@@ -250,4 +203,211 @@ fn outside_sigkill_and_sigstop_are_detected_and_the_children_restarted() {
     assert!(["Reached", "Timeout"].iter().any(|o| outcome == *o), "{outcome}\n{}", done.stdout);
     wait_until_gone(&all_child_pids(&done.stdout), Duration::from_secs(10), &done.stdout);
     assert_eq!(run_files(&prefix, &root), Vec::<PathBuf>::new());
+}
+
+#[test]
+fn dropped_duplicated_and_delayed_messages_are_detected_and_the_mission_completes() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let faults = [
+        // guidance at control: lost, twice, one cycle late
+        "control:drop,at_cycle=3,topic=guidance",
+        "control:duplicate,at_cycle=5,topic=guidance",
+        "control:delay,at_cycle=7,topic=guidance",
+        // the sonar frame at inference: lost, one cycle late
+        "inference:drop,at_cycle=9,topic=sonar-frame",
+        "inference:delay,at_cycle=11,topic=sonar-frame",
+        // the first actuation of a cycle at dynamics: twice, lost
+        "dynamics:duplicate,at_cycle=13,topic=actuation",
+        "dynamics:drop,at_cycle=15,topic=actuation",
+        // the decision state at the sonar: lost (no scan in that cycle)
+        "sonar:drop,at_cycle=18,topic=vehicle-state",
+    ];
+    let runtime = generous_runtime(dir.path());
+    let (done, rows) = run_with_faults(dir.path(), "straight", &runtime, &faults, faults.len());
+    let summary = done.summary();
+    assert!(rows.iter().any(|r| r.cycle > 18), "mission too short for the faults: {}", done.stdout);
+    // A lost or late guidance, a lost or late frame and a lost decision state: control's
+    // budget gives the fail-safe in exactly those cycles, each counted and listed with its
+    // cause. A duplicate changes nothing.
+    assert_eq!(fail_safe_cycles(&rows), [3, 7, 9, 11, 18], "{}", done.stdout);
+    assert_eq!(summary["deadline_misses"], 5, "{summary}");
+    // The late copies are rejected and counted by their receivers: the guidance of cycle 7
+    // by control, the frame of cycle 11 by inference (stale); the second actuation (13, 0)
+    // by dynamics (out of order).
+    for role in ["control", "inference", "dynamics"] {
+        assert_eq!(rejected(&summary, role), 1, "{role}: {summary}");
+    }
+    for role in ["sonar", "tracker"] {
+        assert_eq!(rejected(&summary, role), 0, "{role}: {summary}");
+    }
+    // A lost actuation stalls the lockstep cycle: the supervisor's watchdog replays it once.
+    assert_eq!(summary["cycle_replays"], 1, "{summary}");
+    assert!(
+        events(&summary, "supervisor")
+            .iter()
+            .any(|e| e["cycle"] == 15 && e["reaction"] == "cycle replayed"),
+        "{summary}"
+    );
+    for role in ["sonar", "dynamics", "tracker", "inference", "control"] {
+        assert_eq!(done.restarts(role), 0, "{role}");
+    }
+    assert_eq!(done.outcome(), "Reached", "{}", done.stdout);
+}
+
+/// A recorder fault ends the recording early: the file is a valid MCAP up to there (every
+/// message in it read back), the loss counted, the fault listed, and the mission goes on.
+fn recording_ends_cleanly(fault: &str, why: &str) {
+    let dir = tempfile::tempdir().expect("tmp");
+    let (done, rows) =
+        run_with_faults(dir.path(), "straight", &fixture("runtime-faults.toml"), &[fault], 1);
+    let summary = done.summary();
+    let failure = summary["recording_failure"].as_str().unwrap_or_default();
+    assert!(failure.contains(why), "{summary}");
+    assert!(summary["recording_lost"].as_u64().unwrap_or(0) > 0, "{summary}");
+    let bytes = std::fs::metadata(dir.path().join("recording.mcap")).expect("file").len();
+    assert_eq!(Some(bytes), summary["recording_bytes"].as_u64(), "{summary}");
+    assert!(
+        events(&summary, "recorder").iter().any(|e| e["reaction"]
+            .as_str()
+            .is_some_and(|r| r.starts_with("recording ended cleanly"))),
+        "{summary}"
+    );
+    // The mission did not notice: no miss, no restart, the target reached, every decision
+    // in the trace.
+    assert_eq!(summary["deadline_misses"], 0, "{summary}");
+    assert!(rows.iter().all(|r| !r.fail_safe));
+    assert_eq!(done.outcome(), "Reached", "{}", done.stdout);
+    assert!(done.stdout.contains("recording ended:"), "{}", done.stdout);
+}
+
+#[test]
+fn a_full_disk_ends_the_recording_cleanly_while_the_mission_goes_on() {
+    recording_ends_cleanly("recorder:disk-full,after_bytes=60000", "No space left on device");
+}
+
+#[test]
+fn a_recorder_crash_leaves_a_valid_recording_and_the_mission_goes_on() {
+    recording_ends_cleanly("recorder:panic,at_cycle=10", "recorder thread panicked");
+}
+
+#[test]
+fn stale_files_of_a_crashed_run_are_removed_at_the_next_start() {
+    let dir = tempfile::tempdir().expect("tmp");
+    // An isolated root base for both runs, so only the first run's leftovers can be there.
+    let base = dir.path().join("iox2");
+    let runtime = runtime_with(dir.path(), &[], &format!("[ipc]\nroot_base = {:?}\n", s(&base)));
+    let (mo, cfg) = (s(&random_model()), s(&runtime));
+    // Run 1, real time x5: the supervisor and every child killed with SIGKILL mid-mission.
+    let run1 = dir.path().join("run1");
+    let long = s(&fixture("long.toml"));
+    let mut sup = Supervisor::start(
+        &run1,
+        &[
+            "--scenario",
+            &long,
+            "--model",
+            &mo,
+            "--config",
+            &cfg,
+            "--policy",
+            "straight",
+            "--time-scale",
+            "5",
+        ],
+    );
+    let (prefix1, root1) = sup.ipc_files();
+    sup.wait_for_line("clock starts", Duration::from_secs(60));
+    sup.wait_for_cycle(10, Duration::from_secs(60));
+    let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
+    sup.signal(libc::SIGKILL);
+    for p in &pids {
+        // SAFETY: kill(2) on children of the supervisor this test started.
+        unsafe { libc::kill(*p as i32, libc::SIGKILL) };
+    }
+    let killed = sup.finish(Duration::from_secs(30));
+    assert!(!killed.status.success());
+    wait_until_gone(&pids, Duration::from_secs(10), &killed.stdout);
+    let left = run_files(&prefix1, &root1);
+    assert!(!left.is_empty(), "the crashed run left nothing to clean");
+    // The killed supervisor's recording has no footer, but every message up to its last
+    // whole batch reads back with the mcap reader.
+    let (msgs, _) = read_recording_prefix(&run1.join("recording.mcap"));
+    assert!(!msgs.is_empty(), "nothing readable in the crashed run's recording");
+    let id1 = prefix1.trim_start_matches("uuv").trim_end_matches('_').to_string();
+    // Run 2: finds them, removes them (logged, counted), and leaves nothing itself.
+    let run2 = dir.path().join("run2");
+    let (done, rows) = run_with_faults(&run2, "straight", &runtime, &[], 0);
+    let summary = done.summary();
+    assert_eq!(summary["stale_files_removed"].as_u64(), Some(left.len() as u64), "{summary}");
+    assert_eq!(summary["stale_runs_removed"], serde_json::json!([id1]), "{summary}");
+    let line = format!("removed {} stale iceoryx2 files of crashed run {id1}", left.len());
+    assert!(done.stdout.contains(&line), "{}", done.stdout);
+    assert_eq!(run_files(&prefix1, &root1), Vec::<PathBuf>::new());
+    assert_eq!(
+        run_files("uuv-no-such-prefix", &base),
+        Vec::<PathBuf>::new(),
+        "files under the base"
+    );
+    assert_eq!(done.outcome(), "Reached");
+    assert!(!rows.is_empty());
+}
+
+#[test]
+fn seeded_chaos_kills_or_stalls_a_random_service_every_ten_cycles_and_the_target_is_reached() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().expect("tmp");
+    // Seeded: the same faults every run. Every ~10 cycles a random service is killed (abort:
+    // SIGABRT, no cleanup) or stalled past the budget (1.5 s, inside the liveness window); a
+    // restarted service gets the faults due after the cycle it resumes in.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
+    let roles = ["sonar", "dynamics", "tracker", "inference", "control"];
+    let mut faults = Vec::new();
+    let mut fault_cycles = Vec::new();
+    let mut kills = 0;
+    for k in (5..60).step_by(10) {
+        let k = k + rng.random_range(0..3);
+        let role = roles[rng.random_range(0..roles.len())];
+        if rng.random_bool(0.5) {
+            faults.push(format!("{role}:abort,at_cycle={k}"));
+            kills += 1;
+        } else {
+            faults.push(format!("{role}:stall,at_cycle={k},stall_s=1.5"));
+        }
+        fault_cycles.push(k);
+    }
+    // A 1 s budget (only a fault misses it), and restarts enough for any draw.
+    let runtime = runtime_with(
+        dir.path(),
+        &[
+            ("cycle_budget_s = 0.25", "cycle_budget_s = 1.0"),
+            ("max_restarts = 3", "max_restarts = 20"),
+        ],
+        "",
+    );
+    let f: Vec<&str> = faults.iter().map(String::as_str).collect();
+    let (done, rows) = run_scenario_with_faults(
+        dir.path(),
+        &fixture("chaos.toml"),
+        "straight",
+        &runtime,
+        &f,
+        f.len(),
+    );
+    let summary = done.summary();
+    assert_eq!(done.outcome(), "Reached", "{faults:?}\n{}", done.stdout);
+    let last = fault_cycles.last().copied().unwrap_or(0);
+    assert!(rows.iter().any(|r| r.cycle > last), "mission ended before its last fault: {faults:?}");
+    // Every kill seen and restarted.
+    let restarts: u64 = roles.iter().map(|r| done.restarts(r)).sum();
+    assert_eq!(restarts, kills, "{faults:?}\n{}", done.stdout);
+    // Deadline misses only where a fault was injected.
+    for k in fail_safe_cycles(&rows) {
+        assert!(fault_cycles.contains(&k), "fail-safe in cycle {k} without a fault: {faults:?}");
+    }
+    for e in events(&summary, "inference") {
+        if e["fault"] == "no guidance within the cycle budget" {
+            let k = e["cycle"].as_u64().unwrap_or(u64::MAX);
+            assert!(fault_cycles.contains(&k), "miss in cycle {k} without a fault: {faults:?}");
+        }
+    }
 }

@@ -194,7 +194,7 @@ impl Step for ControlStep {
         Ok(())
     }
 
-    fn on_input(&mut self, _cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
+    fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
         let now = &mut self.now;
         match input {
             Input::VehicleState(v) if Some(v.cycle) == self.cycle => {
@@ -209,6 +209,11 @@ impl Step for ControlStep {
                 if Some(g.cycle) == self.cycle && !g.is_fail_safe() && now.command.is_none() =>
             {
                 now.command = Some((g.yaw_delta_rad, g.speed_mps));
+            }
+            // The policy's guidance of a cycle already over (late or delayed): never applied,
+            // counted.
+            Input::Guidance(g) if !g.is_fail_safe() && self.cycle.is_some_and(|c| g.cycle < c) => {
+                cx.report_mut().rejected_inputs += 1;
             }
             _ => {}
         }

@@ -153,11 +153,12 @@ impl Children {
                 a.extend(["--vehicle".into(), s(&m.vehicle), "--control".into(), s(&m.control)]);
             }
         }
-        if first {
-            for (r, fault) in &self.faults {
-                if *r == role {
-                    a.extend(["--fault".into(), fault.to_string()]);
-                }
+        // The first start gets every fault of its role; a restart those due after the cycle it
+        // resumes in (the replayed cycle runs clean, so a fault cannot fire twice).
+        let after = if first { None } else { Some(resume.map_or(0, |r| r.cycle)) };
+        for (r, fault) in &self.faults {
+            if *r == role && after.is_none_or(|k| fault.at_cycle > k) {
+                a.extend(["--fault".into(), fault.to_string()]);
             }
         }
         a
@@ -336,8 +337,9 @@ impl Children {
     ) -> Result<(), RunError> {
         for i in 0..self.slots.len() {
             if self.slots[i].child.is_none() && self.slots[i].restart_at.is_some_and(|t| t <= now) {
-                let r = if self.slots[i].role == ProcessRole::Dynamics { resume } else { None };
-                self.spawn(i, r)?;
+                // Only dynamics resumes from the state (`--resume`); every role's restart
+                // takes the faults due after its cycle.
+                self.spawn(i, resume)?;
             }
         }
         Ok(())

@@ -31,20 +31,25 @@
 //! | `restart.backoff_max_s` | `2.0` | cap of the delay |
 //! | `recording.enabled` | `true` | write the MCAP recording |
 //! | `recording.queue_capacity` | `65536` | messages buffered for the recorder thread |
+//! | `ipc.root_base` | `/tmp/uuv-iox2` | parent of the runs' iceoryx2 roots; leftovers of crashed earlier runs there are removed at start |
 //! | `faults.inject` | `[]` | faults to inject, `[[faults.inject]]` tables (below) |
 //!
 //! A `[[faults.inject]]` table: `role` (`sonar`, `dynamics`, `tracker`, `inference`,
-//! `control`), `kind` (`exit`, `panic`, `abort`, `hang`, `stall`, `slow`, `corrupt`,
-//! `stale-frame`, `repeat-frame`; the last three sonar only), `at_cycle`, and per kind
-//! `stall_s` (stall), `delay_ms` and `cycles` (slow), `values` (corrupt: `nan`, `inf`,
-//! `-inf`, `negative`, `over-range`, `zero`). Each fault goes to its role's first start only.
+//! `control`, `recorder`), `kind` (`exit`, `panic`, `abort`, `hang`, `stall`, `slow`,
+//! `corrupt`, `stale-frame`, `repeat-frame` (the last three sonar only), `drop`, `duplicate`,
+//! `delay` (messages on an input of the role), `disk-full` (recorder only; the recorder also
+//! takes `panic`)), `at_cycle`, and per kind `stall_s` (stall), `delay_ms` and `cycles`
+//! (slow), `values` (corrupt: `nan`, `inf`, `-inf`, `negative`, `over-range`, `zero`), `topic`
+//! (drop, duplicate, delay: `vehicle-state`, `sonar-frame`, `guidance`, `actuation`),
+//! `after_bytes` (disk-full; `at_cycle` optional). Each fault goes to its role's first start,
+//! and to a restart of the role only when due after the cycle the restart resumes in.
 //! What each does and how the runtime reacts: `docs/faults.md`.
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use shared_types::ProcessRole;
-use shared_types::ipc::Fault;
+use shared_types::ipc::{self, Fault, FaultKind};
 
 /// Default location of the runtime configuration, relative to the repository root.
 pub const DEFAULT_RUNTIME_PATH: &str = "config/runtime.toml";
@@ -96,6 +101,8 @@ pub struct RuntimeConfig {
     pub restart: RestartConfig,
     /// MCAP recording.
     pub recording: RecordingConfig,
+    /// iceoryx2 files.
+    pub ipc: IpcConfig,
     /// Fault injection (none by default).
     pub faults: FaultsConfig,
 }
@@ -290,8 +297,24 @@ impl Default for RecordingConfig {
     }
 }
 
+/// Where the runs' iceoryx2 files go.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Parent of every run's iceoryx2 root (`<root_base>/<run id>`); at start the supervisor
+    /// removes what crashed earlier runs left there.
+    pub root_base: PathBuf,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self { root_base: ipc::DEFAULT_ROOT_BASE.into() }
+    }
+}
+
 /// Fault injection: off unless faults are listed (`[[faults.inject]]`); `uuv-supervisor run
-/// --fault ROLE:SPEC` adds more. Each fault goes to its role's first start only.
+/// --fault ROLE:SPEC` adds more. Each fault goes to its role's first start (and to a restart
+/// when due after the cycle it resumes in).
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct FaultsConfig {
@@ -308,8 +331,9 @@ pub struct FaultInjection {
     /// `exit`, `panic`, `abort`, `hang`, `stall`, `slow`, `corrupt`, `stale-frame`,
     /// `repeat-frame`.
     pub kind: String,
-    /// The decision cycle it fires at.
-    pub at_cycle: u64,
+    /// The decision cycle it fires at (required except for `disk-full`).
+    #[serde(default)]
+    pub at_cycle: Option<u64>,
     /// `stall`: seconds without a response.
     #[serde(default)]
     pub stall_s: Option<f64>,
@@ -322,12 +346,22 @@ pub struct FaultInjection {
     /// `corrupt`: `nan`, `inf`, `-inf`, `negative`, `over-range` or `zero`.
     #[serde(default)]
     pub values: Option<String>,
+    /// `drop` / `duplicate` / `delay`: `vehicle-state`, `sonar-frame`, `guidance` or
+    /// `actuation` (an input of the role).
+    #[serde(default)]
+    pub topic: Option<String>,
+    /// `disk-full` (recorder): bytes the recording may take.
+    #[serde(default)]
+    pub after_bytes: Option<u64>,
 }
 
 impl FaultInjection {
     /// The `--fault` spec of this entry (`KIND,at_cycle=N[,KEY=VALUE]...`).
     pub fn spec(&self) -> String {
-        let mut s = format!("{},at_cycle={}", self.kind, self.at_cycle);
+        let mut s = self.kind.clone();
+        if let Some(v) = self.at_cycle {
+            s += &format!(",at_cycle={v}");
+        }
         if let Some(v) = self.stall_s {
             s += &format!(",stall_s={v}");
         }
@@ -340,6 +374,12 @@ impl FaultInjection {
         if let Some(v) = &self.values {
             s += &format!(",values={v}");
         }
+        if let Some(v) = &self.topic {
+            s += &format!(",topic={v}");
+        }
+        if let Some(v) = self.after_bytes {
+            s += &format!(",after_bytes={v}");
+        }
         s
     }
 }
@@ -350,8 +390,11 @@ pub enum FaultArgError {
     /// No `:` between role and spec.
     #[error("--fault {0:?}: expected ROLE:SPEC (e.g. inference:panic,at_cycle=12)")]
     Shape(String),
-    /// The role is not a child role.
-    #[error("fault {spec:?}: unknown role {role:?} (sonar, dynamics, tracker, inference, control)")]
+    /// The role is not a child role or the recorder.
+    #[error(
+        "fault {spec:?}: unknown role {role:?} (sonar, dynamics, tracker, inference, control, \
+         recorder)"
+    )]
     Role {
         /// The whole entry.
         spec: String,
@@ -361,6 +404,9 @@ pub enum FaultArgError {
     /// The spec does not parse.
     #[error(transparent)]
     Spec(#[from] shared_types::ipc::IpcError),
+    /// A fault the role cannot play.
+    #[error(transparent)]
+    Misfit(#[from] Misfit),
     /// A sonar-frame fault given to another role.
     #[error("fault {spec:?}: {kind} is a sonar fault (role must be sonar, not {role})")]
     SonarOnly {
@@ -371,6 +417,17 @@ pub enum FaultArgError {
         /// The role given.
         role: String,
     },
+}
+
+/// A fault the role cannot play (a message fault on a topic it does not read, a recorder
+/// fault given to a service, a service fault given to the recorder).
+#[derive(Debug, thiserror::Error)]
+#[error("fault {spec:?}: {why}")]
+pub struct Misfit {
+    /// The whole entry.
+    pub spec: String,
+    /// Why it does not fit.
+    pub why: String,
 }
 
 /// The child role of a name (`sonar`, `dynamics`, `tracker`, `inference`, `control`).
@@ -384,14 +441,35 @@ pub fn child_role(name: &str) -> Option<ProcessRole> {
 /// Parses a role and a fault spec into what the supervisor hands to the child.
 pub fn parse_fault(role: &str, spec: &str) -> Result<(ProcessRole, Fault), FaultArgError> {
     let whole = format!("{role}:{spec}");
-    let r = child_role(role.trim())
-        .ok_or_else(|| FaultArgError::Role { spec: whole.clone(), role: role.to_string() })?;
+    let name = role.trim();
+    let r = if name == ipc::role_name(ProcessRole::Recorder) {
+        ProcessRole::Recorder
+    } else {
+        child_role(name)
+            .ok_or_else(|| FaultArgError::Role { spec: whole.clone(), role: role.to_string() })?
+    };
     let f = Fault::parse(spec)?;
     if f.is_sonar_only() && r != ProcessRole::Sonar {
         let kind = spec.split(',').next().unwrap_or_default().to_string();
         return Err(FaultArgError::SonarOnly { spec: whole, kind, role: role.to_string() });
     }
-    Ok((r, f))
+    let recorder = r == ProcessRole::Recorder;
+    let why = match f.kind {
+        FaultKind::DiskFull { .. } if !recorder => {
+            Some("disk-full is a recorder fault (role must be recorder)".to_string())
+        }
+        FaultKind::Message { topic, .. } if !ipc::reads_topic(r, topic) => Some(format!(
+            "{name} does not read {} (a message fault hits an input of its role)",
+            ipc::message_topic_name(topic)
+        )),
+        FaultKind::DiskFull { .. } | FaultKind::Panic => None,
+        _ if recorder => Some("the recorder plays only disk-full and panic".to_string()),
+        _ => None,
+    };
+    match why {
+        Some(why) => Err(Misfit { spec: whole, why }.into()),
+        None => Ok((r, f)),
+    }
 }
 
 /// Parses `--fault ROLE:SPEC`.
@@ -447,6 +525,13 @@ impl RuntimeConfig {
                     "must be at least {MIN_TIME_SCALE:e}, got {}",
                     self.clock.time_scale
                 ),
+            });
+        }
+        if self.ipc.root_base.as_os_str().is_empty() {
+            return Err(ConfigError::Value {
+                path: origin.to_string(),
+                field: "ipc.root_base",
+                detail: "must not be empty".into(),
             });
         }
         positive("clock.cycle_budget_s", self.clock.cycle_budget_s)?;

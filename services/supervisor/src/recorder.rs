@@ -4,10 +4,19 @@
 //! per cycle) have their own short queue ([`TRACKS_QUEUE`]) so the main queue's slots stay
 //! small. The thread encodes JSON with a JSON schema per topic, so Foxglove can open and plot
 //! the file.
+//!
+//! The file is written in whole batches of messages ([`BATCH_BYTES`], unchunked MCAP records),
+//! so the file always ends at a message boundary. A failed write (a full disk, `ENOSPC`, real
+//! or injected by `recorder:disk-full,after_bytes=N`) or a panic of the recorder thread (the
+//! injected `recorder:panic,at_cycle=N`) ends the recording cleanly: the file is cut back to
+//! the last whole batch and closed with a data-end record and a footer (a valid MCAP without
+//! a summary section), every message not in it is counted as lost, and the mission goes on.
 
+use std::cell::RefCell;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
@@ -56,14 +65,47 @@ pub struct Record {
     pub msg: Msg,
 }
 
+/// Bytes of messages collected before they are written to the file in one go.
+pub const BATCH_BYTES: usize = 16 * 1024;
+
+/// Bytes of the data-end record, the footer and the closing magic that close a recording cut
+/// short (kept free under an injected disk limit).
+const TAIL_BYTES: u64 = 13 + 29 + 8;
+
+/// Faults the recorder plays (docs/faults.md; none unless configured).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecorderFaults {
+    /// `disk-full,after_bytes=N`: the file system is full once the recording holds N bytes.
+    pub disk_full_after: Option<u64>,
+    /// `panic,at_cycle=N`: the recorder thread panics at the clock tick of cycle N.
+    pub panic_at_cycle: Option<u64>,
+}
+
+/// How a recording ended.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RecordingReport {
+    /// Messages in the file.
+    pub written: u64,
+    /// Messages the recorder thread took but that are not in the file (after a failed write
+    /// or its own crash).
+    pub lost: u64,
+    /// Size of the file, bytes.
+    pub bytes: u64,
+    /// Why the recording ended before the mission, if it did.
+    pub failure: Option<String>,
+    /// The last cycle whose clock tick the recorder had taken when it failed.
+    pub failed_at_cycle: Option<u64>,
+}
+
 /// Cycle-side handle of the recorder.
 #[derive(Debug)]
 pub struct Recorder {
     tx: Option<Sender<Record>>,
     tracks_tx: Option<Sender<(u64, ObstacleTracks)>>,
     dropped: Arc<AtomicU64>,
-    written: Arc<AtomicU64>,
-    thread: Option<JoinHandle<Result<(), String>>>,
+    offered: Arc<AtomicU64>,
+    thread: Option<JoinHandle<RecordingReport>>,
+    report: Option<RecordingReport>,
     path: PathBuf,
 }
 
@@ -94,28 +136,23 @@ impl Recorder {
         path: &Path,
         capacity: usize,
         metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
+        faults: RecorderFaults,
     ) -> Result<Self, String> {
         let file =
             File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
         let (tx, rx) = bounded(capacity);
         let (tracks_tx, tracks_rx) = bounded(TRACKS_QUEUE);
-        let dropped = Arc::new(AtomicU64::new(0));
-        let written = Arc::new(AtomicU64::new(0));
-        let w = written.clone();
-        let shown = path.display().to_string();
         let thread = std::thread::Builder::new()
             .name("uuv-recorder".into())
-            .spawn(move || {
-                write_loop(BufWriter::new(file), rx, tracks_rx, w, metadata)
-                    .map_err(|e| format!("{shown}: {e}"))
-            })
+            .spawn(move || record_thread(file, rx, tracks_rx, metadata, faults))
             .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
         Ok(Self {
             tx: Some(tx),
             tracks_tx: Some(tracks_tx),
-            dropped,
-            written,
+            dropped: Arc::default(),
+            offered: Arc::default(),
             thread: Some(thread),
+            report: None,
             path: path.to_path_buf(),
         })
     }
@@ -123,6 +160,7 @@ impl Recorder {
     /// Queues an obstacle-tracks message (its own queue); never blocks. A full queue drops
     /// it (counted with the others).
     pub fn record_tracks(&self, tracks: &ObstacleTracks) {
+        self.offered.fetch_add(1, Ordering::Relaxed);
         if let Some(tx) = &self.tracks_tx
             && tx.try_send((now_ns(), *tracks)).is_err()
         {
@@ -132,6 +170,7 @@ impl Recorder {
 
     /// Queues a message; never blocks. A full queue drops it (counted).
     pub fn record(&self, msg: Msg) {
+        self.offered.fetch_add(1, Ordering::Relaxed);
         if let Some(tx) = &self.tx {
             match tx.try_send(Record { log_time_ns: now_ns(), msg }) {
                 Ok(()) => {}
@@ -142,19 +181,30 @@ impl Recorder {
         }
     }
 
-    /// Messages dropped so far.
+    /// Messages dropped so far (queue full, or the recorder thread gone).
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
 
-    /// Closes the queue, waits for the thread to write everything; returns messages written.
-    pub fn finish(&mut self) -> Result<u64, String> {
+    /// Messages handed to the recorder so far (written, dropped or lost).
+    pub fn offered(&self) -> u64 {
+        self.offered.load(Ordering::Relaxed)
+    }
+
+    /// Closes the queue, waits for the thread to write everything and close the file; returns
+    /// how the recording ended (a second call returns the same).
+    pub fn finish(&mut self) -> RecordingReport {
         self.tx = None;
         self.tracks_tx = None;
         if let Some(t) = self.thread.take() {
-            t.join().map_err(|_| "recorder thread panicked".to_string())??;
+            // The thread catches its own panics; a join error cannot carry a report.
+            let r = t.join().unwrap_or_else(|_| RecordingReport {
+                failure: Some("recorder thread panicked".into()),
+                ..Default::default()
+            });
+            self.report = Some(r);
         }
-        Ok(self.written.load(Ordering::Relaxed))
+        self.report.clone().unwrap_or_default()
     }
 
     /// The recording's file.
@@ -386,14 +436,196 @@ pub fn encode(msg: &Msg) -> (usize, f64, serde_json::Value) {
     }
 }
 
-fn write_loop(
-    out: BufWriter<File>,
+/// The recording's file, written in whole batches of messages: the `Write` side (the MCAP
+/// writer's) only collects bytes; [`Batches::records_done`] writes a batch once it is
+/// [`BATCH_BYTES`] long, so the file ends at a message boundary whatever happens.
+#[derive(Debug)]
+struct Batches {
+    file: File,
+    pending: Vec<u8>,
+    pending_msgs: u64,
+    /// Bytes in the file, all of whole batches.
+    good: u64,
+    /// Logical stream position (what the MCAP writer has written).
+    pos: u64,
+    /// Injected disk limit.
+    limit: Option<u64>,
+    written: u64,
+    lost: u64,
+    failure: Option<String>,
+}
+
+impl Batches {
+    fn new(file: File, limit: Option<u64>) -> Self {
+        Self {
+            file,
+            pending: Vec::with_capacity(2 * BATCH_BYTES),
+            pending_msgs: 0,
+            good: 0,
+            pos: 0,
+            limit,
+            written: 0,
+            lost: 0,
+            failure: None,
+        }
+    }
+
+    /// `msgs` whole messages (0: other records) are in the batch: write it once it is full.
+    fn records_done(&mut self, msgs: u64) {
+        self.pending_msgs += msgs;
+        if self.pending.len() >= BATCH_BYTES {
+            self.write_batch();
+        }
+    }
+
+    /// Writes the batch; a failed write cuts the file back to its last whole batch and ends
+    /// the recording (later messages count as lost).
+    fn write_batch(&mut self) {
+        let len = self.pending.len() as u64;
+        if self.failure.is_none() && len > 0 {
+            let fits = self.limit.is_none_or(|l| self.good + len + TAIL_BYTES <= l);
+            let r = if fits {
+                self.file.write_all(&self.pending)
+            } else {
+                Err(std::io::Error::from_raw_os_error(libc::ENOSPC))
+            };
+            match r {
+                Ok(()) => {
+                    self.good += len;
+                    self.written += self.pending_msgs;
+                    self.pending_msgs = 0;
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, bytes = self.good, "recording: write failed, recording ends");
+                    self.failure = Some(format!("write failed after {} bytes: {e}", self.good));
+                }
+            }
+        }
+        self.lost += self.pending_msgs;
+        self.pending_msgs = 0;
+        self.pending.clear();
+    }
+
+    /// After a failure: the file cut back to its last whole batch and closed as a valid MCAP
+    /// without a summary section (data end, footer, magic).
+    fn seal(&mut self) {
+        self.lost += self.pending_msgs;
+        self.pending_msgs = 0;
+        self.pending.clear();
+        let mut tail = Vec::with_capacity(TAIL_BYTES as usize);
+        // DataEnd (opcode 0x0F): data_section_crc 0 (not computed).
+        tail.push(0x0F);
+        tail.extend_from_slice(&4u64.to_le_bytes());
+        tail.extend_from_slice(&0u32.to_le_bytes());
+        // Footer (opcode 0x02): no summary section, summary CRC 0.
+        tail.push(0x02);
+        tail.extend_from_slice(&20u64.to_le_bytes());
+        tail.extend_from_slice(&[0; 20]);
+        tail.extend_from_slice(mcap::MAGIC);
+        let r = self
+            .file
+            .set_len(self.good)
+            .and_then(|()| self.file.seek(SeekFrom::Start(self.good)))
+            .and_then(|_| self.file.write_all(&tail));
+        match r {
+            Ok(()) => self.good += tail.len() as u64,
+            Err(e) => {
+                let f = self.failure.get_or_insert_default();
+                *f += &format!("; closing the file failed: {e}");
+            }
+        }
+    }
+}
+
+/// The MCAP writer's view of [`Batches`].
+#[derive(Debug, Clone)]
+struct BatchSink(Rc<RefCell<Batches>>);
+
+impl Write for BatchSink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let mut b = self.0.borrow_mut();
+        b.pos += buf.len() as u64;
+        if b.failure.is_none() {
+            b.pending.extend_from_slice(buf);
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Seek for BatchSink {
+    /// Only the position is asked for (unchunked MCAP never seeks back).
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        match pos {
+            SeekFrom::Current(0) => Ok(self.0.borrow().pos),
+            _ => Err(std::io::Error::new(std::io::ErrorKind::Unsupported, "recorder: no seeking")),
+        }
+    }
+}
+
+/// The recorder thread: writes until both queues close; a panic (injected or not) or a
+/// failed write ends the recording cleanly ([`Batches::seal`]).
+fn record_thread(
+    file: File,
     rx: Receiver<Record>,
     tracks_rx: Receiver<(u64, ObstacleTracks)>,
-    written: Arc<AtomicU64>,
     metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
+    faults: RecorderFaults,
+) -> RecordingReport {
+    let batches = Rc::new(RefCell::new(Batches::new(file, faults.disk_full_after)));
+    let sink = BatchSink(batches.clone());
+    let mut cycle = None;
+    let cycle_ref = &mut cycle;
+    let (rx2, tracks_rx2) = (rx.clone(), tracks_rx.clone());
+    let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        write_loop(sink, &batches, rx2, tracks_rx2, metadata, faults, cycle_ref)
+    }));
+    let mut b = batches.borrow_mut();
+    if run.is_err() {
+        // Whatever is queued or still comes until the end is lost, and counted.
+        b.lost += rx.iter().count() as u64 + tracks_rx.iter().count() as u64;
+    }
+    match run {
+        Ok(Ok(())) if b.failure.is_none() => {}
+        Ok(Ok(())) => b.seal(),
+        Ok(Err(e)) => {
+            b.failure.get_or_insert(e);
+            b.seal();
+        }
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            tracing::error!(panic = %what, "recorder thread panicked: recording ends");
+            b.failure = Some(format!("recorder thread panicked: {what}"));
+            b.seal();
+        }
+    }
+    RecordingReport {
+        written: b.written,
+        lost: b.lost,
+        bytes: b.good,
+        failed_at_cycle: b.failure.as_ref().and(cycle),
+        failure: b.failure.clone(),
+    }
+}
+
+fn write_loop(
+    sink: BatchSink,
+    batches: &Rc<RefCell<Batches>>,
+    rx: Receiver<Record>,
+    tracks_rx: Receiver<(u64, ObstacleTracks)>,
+    metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
+    faults: RecorderFaults,
+    cycle: &mut Option<u64>,
 ) -> Result<(), String> {
-    let mut w = mcap::Writer::new(out).map_err(|e| e.to_string())?;
+    let opts = mcap::WriteOptions::new().use_chunks(false);
+    let mut w = mcap::Writer::with_options(sink, opts).map_err(|e| e.to_string())?;
     for (name, metadata) in metadata {
         w.write_metadata(&mcap::records::Metadata { name, metadata }).map_err(|e| e.to_string())?;
     }
@@ -404,9 +636,14 @@ fn write_loop(
             .add_channel(sid, TOPICS[i], "json", &Default::default())
             .map_err(|e| e.to_string())?;
     }
+    batches.borrow_mut().records_done(0);
     let mut seq = [0u32; 8];
     let mut buf = Vec::with_capacity(4096);
     let mut write = |i: usize, log_time: u64, sim: f64, value: serde_json::Value| {
+        if batches.borrow().failure.is_some() {
+            batches.borrow_mut().lost += 1;
+            return Ok(());
+        }
         buf.clear();
         serde_json::to_writer(&mut buf, &value).map_err(|e| e.to_string())?;
         seq[i] += 1;
@@ -417,7 +654,7 @@ fn write_loop(
             publish_time: if sim.is_finite() && sim >= 0.0 { (sim * 1e9) as u64 } else { 0 },
         };
         w.write_to_known_channel(&header, &buf).map_err(|e| e.to_string())?;
-        written.fetch_add(1, Ordering::Relaxed);
+        batches.borrow_mut().records_done(1);
         Ok::<(), String>(())
     };
     // Both queues until both are closed (a closed one is replaced by `never`).
@@ -427,6 +664,12 @@ fn write_loop(
         select! {
             recv(rx) -> rec => match rec {
                 Ok(rec) => {
+                    if let Msg::Clock(t) = &rec.msg {
+                        *cycle = Some(t.cycle);
+                        if faults.panic_at_cycle == Some(t.cycle) && t.stop == 0 {
+                            panic!("fault injection: recorder panic at cycle {}", t.cycle);
+                        }
+                    }
                     let (i, sim, value) = encode(&rec.msg);
                     write(i, rec.log_time_ns, sim, value)?;
                 }
@@ -447,7 +690,14 @@ fn write_loop(
             },
         }
     }
-    w.finish().map_err(|e| e.to_string())?;
+    let mut b = batches.borrow_mut();
+    if b.failure.is_none() {
+        drop(b);
+        // The summary and footer go to the batch, written last.
+        w.finish().map_err(|e| e.to_string())?;
+        b = batches.borrow_mut();
+        b.write_batch();
+    }
     Ok(())
 }
 
@@ -463,7 +713,7 @@ mod tests {
             "scenario".to_string(),
             [("toml".to_string(), "name = \"x\"".to_string())].into(),
         )];
-        let mut r = Recorder::start(&p, 16, meta).expect("start");
+        let mut r = Recorder::start(&p, 16, meta, RecorderFaults::default()).expect("start");
         r.record(Msg::State(VehicleState { cycle: 3, x_m: 12.5, ..Default::default() }));
         r.record(Msg::Guidance(Guidance {
             cycle: 3,
@@ -476,7 +726,8 @@ mod tests {
         tracks.tracks[0].id = 7;
         tracks.tracks[0].vx_mps = 4.0;
         r.record_tracks(&tracks);
-        assert_eq!(r.finish().expect("finish"), 4);
+        let report = r.finish();
+        assert_eq!((report.written, report.lost, report.failure), (4, 0, None));
         let bytes = std::fs::read(&p).expect("read");
         let mut topics = Vec::new();
         for m in mcap::MessageStream::new(&bytes).expect("stream") {
@@ -509,13 +760,81 @@ mod tests {
             tx: Some(tx),
             tracks_tx: None,
             dropped: Arc::default(),
-            written: Arc::default(),
+            offered: Arc::default(),
             thread: None,
+            report: None,
             path: dir.path().join("x"),
         };
         r.record(Msg::Clock(ClockTick::default()));
         r.record(Msg::Clock(ClockTick::default()));
         r.record(Msg::Clock(ClockTick::default()));
         assert_eq!(r.dropped(), 2);
+        assert_eq!(r.offered(), 3);
+    }
+
+    /// Records `cycles` cycles of a clock tick, 10 states and a sonar frame each.
+    fn record_cycles(faults: RecorderFaults, cycles: u64) -> (RecordingReport, Vec<u8>, u64) {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("r.mcap");
+        let mut r = Recorder::start(&p, 1 << 16, Vec::new(), faults).expect("start");
+        for k in 0..cycles {
+            r.record(Msg::Clock(ClockTick { cycle: k, ..Default::default() }));
+            for tick in 0..10 {
+                r.record(Msg::State(VehicleState { cycle: k, tick, ..Default::default() }));
+            }
+            r.record(Msg::Sonar(SonarFrame { cycle: k, ..Default::default() }));
+        }
+        let report = r.finish();
+        let offered = r.offered() - r.dropped();
+        (report, std::fs::read(&p).expect("read"), offered)
+    }
+
+    /// Every message of a recording, read with the `mcap` reader (an error fails the test).
+    fn read_all(bytes: &[u8]) -> u64 {
+        let mut n = 0;
+        for m in mcap::MessageStream::new(bytes).expect("stream") {
+            m.expect("message");
+            n += 1;
+        }
+        n
+    }
+
+    #[test]
+    fn a_full_disk_ends_the_recording_cleanly_and_counts_the_loss() {
+        let limit = 40_000;
+        let (report, bytes, offered) = record_cycles(
+            RecorderFaults { disk_full_after: Some(limit), ..Default::default() },
+            50,
+        );
+        assert!(
+            report.failure.as_deref().is_some_and(|f| f.contains("No space left")),
+            "{report:?}"
+        );
+        assert!(report.bytes <= limit && report.bytes == bytes.len() as u64, "{report:?}");
+        assert!(report.written > 0 && report.lost > 0, "{report:?}");
+        assert_eq!(report.written + report.lost, offered, "every message accounted");
+        assert_eq!(read_all(&bytes), report.written);
+        assert!(report.failed_at_cycle.is_some_and(|k| k < 50), "{report:?}");
+    }
+
+    #[test]
+    fn a_recorder_panic_leaves_a_valid_file_up_to_its_last_batch() {
+        let (report, bytes, offered) =
+            record_cycles(RecorderFaults { panic_at_cycle: Some(30), ..Default::default() }, 50);
+        assert!(report.failure.as_deref().is_some_and(|f| f.contains("panicked")), "{report:?}");
+        assert_eq!(report.failed_at_cycle, Some(30));
+        // Messages after the panic are counted as lost too.
+        assert_eq!(report.written + report.lost, offered, "{report:?}");
+        assert!(report.written > 0);
+        assert_eq!(read_all(&bytes), report.written);
+    }
+
+    #[test]
+    fn without_faults_every_message_is_in_the_file() {
+        let (report, bytes, offered) = record_cycles(RecorderFaults::default(), 50);
+        assert_eq!((report.written, report.lost, report.failure.clone()), (offered, 0, None));
+        assert_eq!(read_all(&bytes), offered);
+        // The summary section is there: the writer finished normally.
+        assert!(mcap::Summary::read(&bytes).expect("summary").is_some());
     }
 }

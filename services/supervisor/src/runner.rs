@@ -18,7 +18,7 @@ use shared_types::ipc::{
 };
 
 use shared_types::ProcessRole;
-use shared_types::ipc::Fault;
+use shared_types::ipc::{Fault, FaultKind};
 
 use crate::children::Children;
 use crate::clock::{Beat, Clock};
@@ -26,7 +26,7 @@ use crate::config::RuntimeConfig;
 use crate::mission::Mission;
 use crate::ports::Ports;
 use crate::reactions::{self, Verdict};
-use crate::recorder::Recorder;
+use crate::recorder::{Recorder, RecorderFaults};
 use crate::stats::Percentiles;
 use crate::trace::write_trace;
 
@@ -128,8 +128,18 @@ pub struct Summary {
     pub stages: StageStats,
     /// Messages written to the recording.
     pub recorded: u64,
-    /// Messages the recorder dropped (queue full).
+    /// Messages the recorder dropped (queue full, or the recorder thread gone).
     pub recorder_dropped: u64,
+    /// Messages the recorder took but that are not in the file (a full disk, its own crash).
+    pub recording_lost: u64,
+    /// Size of the recording, bytes.
+    pub recording_bytes: u64,
+    /// Why the recording ended before the mission (it is then a valid MCAP up to there).
+    pub recording_failure: Option<String>,
+    /// iceoryx2 files of crashed earlier runs removed at start.
+    pub stale_files_removed: u64,
+    /// The crashed earlier runs whose files were removed at start.
+    pub stale_runs_removed: Vec<String>,
     /// Simulated time at the end, seconds.
     pub sim_time_s: f64,
     /// Last vehicle state.
@@ -315,15 +325,23 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
     std::fs::create_dir_all(run_dir.join("logs")).map_err(|e| file_err(&run_dir, e))?;
     // External services (systemd) name the run in their environment; the supervisor joins
     // it. Otherwise every run gets its own prefix and root.
+    let base = &opts.config.ipc.root_base;
     let run = if opts.external {
         RunIpc::from_env()?
     } else {
-        RunIpc::with_default_root(&format!("{}-{}", stamp, std::process::id()))?
+        RunIpc::with_root_base(&format!("{}-{}", stamp, std::process::id()), base)?
     };
     let run_id = run.run_id().to_string();
     // A previous run with the same id cannot exist (pid + second), but a crashed earlier
-    // supervisor may have left this root: start clean.
+    // supervisor may have left this root: start clean. Runs of crashed earlier supervisors
+    // under the same base (no live process) are removed too.
     run.remove_leftovers();
+    let stale = if opts.external { Vec::new() } else { RunIpc::remove_stale_runs(base, &run_id) };
+    if opts.progress {
+        for (id, n) in &stale {
+            println!("removed {n} stale iceoryx2 files of crashed run {id}");
+        }
+    }
     if opts.progress {
         println!(
             "run {} folder {} ipc root {} prefix {}",
@@ -341,6 +359,8 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
         tracing::debug!(leftovers_removed, "removed files left by iceoryx2");
     }
     let mut summary = result?;
+    summary.stale_files_removed = stale.iter().map(|(_, n)| *n as u64).sum();
+    summary.stale_runs_removed = stale.into_iter().map(|(id, _)| id).collect();
     summary.wall_s = started.elapsed().as_secs_f64();
     summary.leftovers = leftovers;
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
@@ -379,11 +399,17 @@ fn setup(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Setup, RunEr
         ]
         .into(),
     )];
-    let recorder = match &recording {
-        Some(p) => {
-            Recorder::start(p, cfg.recording.queue_capacity, meta).map_err(|e| file_err(p, e))?
+    let mut faults = RecorderFaults::default();
+    for (_, f) in opts.faults.iter().filter(|(r, _)| *r == ProcessRole::Recorder) {
+        match f.kind {
+            FaultKind::DiskFull { after_bytes } => faults.disk_full_after = Some(after_bytes),
+            _ => faults.panic_at_cycle = Some(f.at_cycle),
         }
-        None => Recorder::start(Path::new("/dev/null"), 1, Vec::new())
+    }
+    let recorder = match &recording {
+        Some(p) => Recorder::start(p, cfg.recording.queue_capacity, meta, faults)
+            .map_err(|e| file_err(p, e))?,
+        None => Recorder::start(Path::new("/dev/null"), 1, Vec::new(), RecorderFaults::default())
             .map_err(|e| file_err(Path::new("/dev/null"), e))?,
     };
     let mut env: Vec<(String, String)> =
@@ -505,8 +531,20 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     children.stop_all(Duration::from_secs_f64(cfg.liveness.stop_timeout_s));
     let _ = run.cleanup_dead_nodes();
     ports.drain_final(m, &recorder)?;
+    let rec = recorder.finish();
     let dropped = recorder.dropped();
-    let recorded = recorder.finish().map_err(|e| file_err(recorder.path(), e))?;
+    if let Some(why) = &rec.failure {
+        m.faults.push(
+            rec.failed_at_cycle.unwrap_or(m.cycle),
+            "recorder",
+            why.clone(),
+            format!(
+                "recording ended cleanly at {} bytes (a valid MCAP up to there); {} later \
+                 messages lost and counted; the mission went on",
+                rec.bytes, rec.lost
+            ),
+        );
+    }
 
     let trace_path = run_dir.join("trace.csv");
     write_trace(&trace_path, &m.rows).map_err(|e| file_err(&trace_path, e))?;
@@ -526,8 +564,13 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             .map(|s| (role_name(s.role).to_string(), s.tracker.total()))
             .collect(),
         stages: m.stats(),
-        recorded,
+        recorded: rec.written,
         recorder_dropped: dropped,
+        recording_lost: rec.lost,
+        recording_bytes: rec.bytes,
+        recording_failure: rec.failure,
+        stale_files_removed: 0,
+        stale_runs_removed: Vec::new(),
         sim_time_s: fs.sim_time_s,
         final_state: [fs.x_m, fs.y_m, fs.psi_rad, fs.u_mps, fs.v_mps, fs.r_radps],
         wall_s: 0.0,
@@ -605,6 +648,19 @@ pub fn summary_text(s: &Summary) -> String {
         t += &format!(" -> {}", p.display());
     }
     t += "\n";
+    if let Some(why) = &s.recording_failure {
+        t += &format!(
+            "recording ended:  {why}; {} messages lost, file valid up to {} bytes\n",
+            s.recording_lost, s.recording_bytes
+        );
+    }
+    if s.stale_files_removed > 0 {
+        t += &format!(
+            "stale ipc files:  {} removed at start (crashed runs {})\n",
+            s.stale_files_removed,
+            s.stale_runs_removed.join(", ")
+        );
+    }
     t += &format!("run folder:       {}\n", s.run_dir.display());
     t
 }

@@ -667,6 +667,7 @@ fn write_loop(
                     if let Msg::Clock(t) = &rec.msg {
                         *cycle = Some(t.cycle);
                         if faults.panic_at_cycle == Some(t.cycle) && t.stop == 0 {
+                            batches.borrow_mut().lost += 1; // this tick
                             panic!("fault injection: recorder panic at cycle {}", t.cycle);
                         }
                     }

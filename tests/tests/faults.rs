@@ -155,13 +155,12 @@ fn corrupt_stale_and_zero_sonar_frames_are_rejected_counted_and_kept_from_the_ne
     }
 }
 
-#[test]
-fn outside_sigkill_and_sigstop_are_detected_and_the_children_restarted() {
-    let dir = tempfile::tempdir().expect("tmp");
-    let (sc, mo, cfg) =
-        (s(&fixture("short.toml")), s(&random_model()), s(&fixture("runtime-fast.toml")));
+/// Starts a real-time (x5) run of `scenario` with the straight policy and waits until it is
+/// past cycle 10; returns it with its iceoryx2 prefix and root.
+fn start_at_cycle_10(dir: &Path, scenario: &Path, runtime: &Path) -> (Supervisor, String, PathBuf) {
+    let (sc, mo, cfg) = (s(scenario), s(&random_model()), s(runtime));
     let mut sup = Supervisor::start(
-        dir.path(),
+        dir,
         &[
             "--scenario",
             &sc,
@@ -178,6 +177,14 @@ fn outside_sigkill_and_sigstop_are_detected_and_the_children_restarted() {
     let (prefix, root) = sup.ipc_files();
     sup.wait_for_line("clock starts", Duration::from_secs(60));
     sup.wait_for_cycle(10, Duration::from_secs(60));
+    (sup, prefix, root)
+}
+
+#[test]
+fn outside_sigkill_and_sigstop_are_detected_and_the_children_restarted() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let (sup, prefix, root) =
+        start_at_cycle_10(dir.path(), &fixture("short.toml"), &fixture("runtime-fast.toml"));
     let pids = sup.child_pids();
     let pid = |role: &str| pids.iter().find(|(r, _)| r == role).map(|(_, p)| *p).expect(role);
     // SAFETY: kill(2) on children of the supervisor this test started, still running.
@@ -296,28 +303,9 @@ fn stale_files_of_a_crashed_run_are_removed_at_the_next_start() {
     // An isolated root base for both runs, so only the first run's leftovers can be there.
     let base = dir.path().join("iox2");
     let runtime = runtime_with(dir.path(), &[], &format!("[ipc]\nroot_base = {:?}\n", s(&base)));
-    let (mo, cfg) = (s(&random_model()), s(&runtime));
     // Run 1, real time x5: the supervisor and every child killed with SIGKILL mid-mission.
     let run1 = dir.path().join("run1");
-    let long = s(&fixture("long.toml"));
-    let mut sup = Supervisor::start(
-        &run1,
-        &[
-            "--scenario",
-            &long,
-            "--model",
-            &mo,
-            "--config",
-            &cfg,
-            "--policy",
-            "straight",
-            "--time-scale",
-            "5",
-        ],
-    );
-    let (prefix1, root1) = sup.ipc_files();
-    sup.wait_for_line("clock starts", Duration::from_secs(60));
-    sup.wait_for_cycle(10, Duration::from_secs(60));
+    let (sup, prefix1, root1) = start_at_cycle_10(&run1, &fixture("long.toml"), &runtime);
     let pids: Vec<u32> = sup.child_pids().into_iter().map(|(_, p)| p).collect();
     sup.signal(libc::SIGKILL);
     for p in &pids {

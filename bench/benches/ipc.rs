@@ -8,7 +8,17 @@
 //!   (ClockTick -> VehicleState(k,0) -> SonarFrame -> Guidance -> 10 x (Actuation ->
 //!   VehicleState) -> WorldStatus), 25 hops across 5 threads with no compute: the runtime's
 //!   per-cycle IPC overhead (target < 1 ms).
+//! - `ipc/round_trip_sonar_frame_guidance_uds` and `..._crossbeam`: the same hop (a
+//!   SonarFrame's bytes out, a Guidance's back) over a Unix domain socket pair between two
+//!   threads and over in-process crossbeam channels, in the same run, as reference points.
+//!   After the criterion groups, each of the three transports is also timed one round trip
+//!   at a time ([`PER_HOP_SAMPLES`]) and its p50 / p99 / max printed (`peer: ...` lines).
+//!
+//! `UUV_HOG=N` runs N busy threads (a CPU hog) for the whole bench run: the same figures
+//! under load.
 
+use std::io::{Read, Write};
+use std::os::unix::net::UnixStream;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -67,6 +77,31 @@ fn attach<'a, T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
     ws.attach_notification(inbox.listener().expect("listener")).expect("attach")
 }
 
+/// Round trips timed one at a time per transport for the percentile lines.
+const PER_HOP_SAMPLES: usize = 20_000;
+
+/// Times `n` single calls of `once` and prints their p50 / p99 / max (microseconds).
+fn per_hop(name: &str, n: usize, mut once: impl FnMut()) {
+    for _ in 0..n / 10 {
+        once(); // warm-up
+    }
+    let mut ns: Vec<u64> = (0..n)
+        .map(|_| {
+            let t = Instant::now();
+            once();
+            t.elapsed().as_nanos() as u64
+        })
+        .collect();
+    ns.sort_unstable();
+    let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+    println!(
+        "peer: {name:<10} round trip SonarFrame -> Guidance, {n} samples: p50 {:.2} us, p99 {:.2} us, max {:.2} us",
+        q(0.5),
+        q(0.99),
+        q(1.0)
+    );
+}
+
 fn round_trip(c: &mut Criterion) {
     let run = run_ipc("rt");
     let stop = Arc::new(AtomicBool::new(false));
@@ -114,10 +149,84 @@ fn round_trip(c: &mut Criterion) {
             })
         });
         g.finish();
+        per_hop("iceoryx2", PER_HOP_SAMPLES, || {
+            k += 1;
+            out.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
+            let mut got = false;
+            while !got {
+                wait(&ws);
+                inbox.take(|r| got |= r.cycle == k).expect("take");
+            }
+        });
         stop.store(true, Ordering::Relaxed);
         let _ = echo.join();
     }
     run.remove_leftovers();
+}
+
+const FRAME_BYTES: usize = size_of::<SonarFrame>();
+const GUIDANCE_BYTES: usize = size_of::<Guidance>();
+
+/// The same hop over a Unix domain socket pair: a frame's bytes out (its cycle in the first
+/// eight), a guidance's bytes back with the cycle.
+fn round_trip_uds(c: &mut Criterion) {
+    let (mut client, mut server) = UnixStream::pair().expect("socket pair");
+    let echo = std::thread::spawn(move || {
+        let mut frame = [0u8; FRAME_BYTES];
+        let mut guidance = [0u8; GUIDANCE_BYTES];
+        while server.read_exact(&mut frame).is_ok() {
+            guidance[..8].copy_from_slice(&frame[..8]);
+            if server.write_all(&guidance).is_err() {
+                break;
+            }
+        }
+    });
+    let mut frame = [0u8; FRAME_BYTES];
+    let mut guidance = [0u8; GUIDANCE_BYTES];
+    let mut k = 0u64;
+    let mut once = || {
+        k += 1;
+        frame[..8].copy_from_slice(&k.to_le_bytes());
+        client.write_all(&frame).expect("write");
+        client.read_exact(&mut guidance).expect("read");
+        assert_eq!(guidance[..8], k.to_le_bytes());
+    };
+    let mut g = c.benchmark_group("ipc");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    g.bench_function("round_trip_sonar_frame_guidance_uds", |b| b.iter(&mut once));
+    g.finish();
+    per_hop("uds", PER_HOP_SAMPLES, &mut once);
+    drop(once);
+    drop(client);
+    let _ = echo.join();
+}
+
+/// The same hop over in-process crossbeam channels (one slot each way).
+fn round_trip_crossbeam(c: &mut Criterion) {
+    let (frame_tx, frame_rx) = crossbeam::channel::bounded::<SonarFrame>(1);
+    let (guid_tx, guid_rx) = crossbeam::channel::bounded::<Guidance>(1);
+    let echo = std::thread::spawn(move || {
+        for f in frame_rx.iter() {
+            if guid_tx.send(Guidance { cycle: f.cycle, ..Default::default() }).is_err() {
+                break;
+            }
+        }
+    });
+    let mut k = 0u64;
+    let mut once = || {
+        k += 1;
+        frame_tx.send(SonarFrame { cycle: k, ..Default::default() }).expect("send");
+        let g = guid_rx.recv().expect("recv");
+        assert_eq!(g.cycle, k);
+    };
+    let mut g = c.benchmark_group("ipc");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    g.bench_function("round_trip_sonar_frame_guidance_crossbeam", |b| b.iter(&mut once));
+    g.finish();
+    per_hop("crossbeam", PER_HOP_SAMPLES, &mut once);
+    drop(once);
+    drop(frame_tx);
+    let _ = echo.join();
 }
 
 fn lockstep_cycle(c: &mut Criterion) {
@@ -260,5 +369,21 @@ fn lockstep_cycle(c: &mut Criterion) {
     run.remove_leftovers();
 }
 
-criterion_group!(benches, round_trip, lockstep_cycle);
+/// Starts `UUV_HOG` busy threads (none when unset); they spin until the process ends.
+fn hog(_: &mut Criterion) {
+    let n: usize = std::env::var("UUV_HOG").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    for _ in 0..n {
+        std::thread::spawn(|| {
+            let mut x = 0u64;
+            loop {
+                x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+            }
+        });
+    }
+    if n > 0 {
+        println!("CPU hog: {n} busy threads");
+    }
+}
+
+criterion_group!(benches, hog, round_trip, round_trip_uds, round_trip_crossbeam, lockstep_cycle);
 criterion_main!(benches);

@@ -1387,6 +1387,31 @@ impl FaultPlan {
     }
 }
 
+/// The `tracing` target of the decision-latency probes: at `debug` level, the sonar logs
+/// `latency_point="frame"` when it publishes frame k and dynamics logs
+/// `latency_point="actuation"` when it applies the actuation (k, 0), each with `cycle` and the
+/// wall clock `wall_ns` (ns since the Unix epoch, comparable across the processes of one
+/// machine). Off unless `RUST_LOG` enables it (`uuv_latency=debug`); `bench/examples/
+/// decision_latency.rs` reads the two logs.
+pub const LATENCY_TARGET: &str = "uuv_latency";
+
+/// Logs one decision-latency probe ([`LATENCY_TARGET`]); the clock is read only when the
+/// target is enabled.
+#[macro_export]
+macro_rules! latency_point {
+    ($point:expr, $cycle:expr) => {
+        tracing::debug!(
+            target: "uuv_latency",
+            latency_point = $point,
+            cycle = $cycle,
+            wall_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
+            "latency probe"
+        )
+    };
+}
+
 /// Encodes a vehicle state exactly (f64 bit patterns) for `uuv-dynamics --resume`.
 pub fn encode_resume(s: &crate::VehicleState) -> String {
     format!(

@@ -135,6 +135,9 @@ impl Step for DynamicsStep {
         self.state =
             uuv_dynamics::integrate(&self.params, &self.state, thrust, 1.0 / CONTROL_RATE_HZ);
         self.cycle_ns += started.elapsed().as_nanos() as u64;
+        if self.tick == 0 {
+            shared_types::latency_point!("actuation", self.cycle);
+        }
         self.tick += 1;
         self.publish()?;
         if self.tick == CONTROL_TICKS_PER_DECISION {

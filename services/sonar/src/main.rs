@@ -153,6 +153,7 @@ impl Step for SonarStep {
                     self.frame_out.publish(frame)?;
                 }
             }
+            shared_types::latency_point!("frame", k);
             self.last_frame = Some(frame);
         }
         self.step_ns = started.elapsed().as_nanos() as u64;

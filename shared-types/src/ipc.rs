@@ -1388,28 +1388,29 @@ impl FaultPlan {
 }
 
 /// The `tracing` target of the decision-latency probes: at `debug` level, the sonar logs
-/// `latency_point="frame"` when it publishes frame k and dynamics logs
-/// `latency_point="actuation"` when it applies the actuation (k, 0), each with `cycle` and the
+/// `latency_point="frame"` for frame k (the clock read just before it is published) and
+/// dynamics logs `latency_point="actuation"` for the actuation (k, 0) (read as it is
+/// applied), each with `cycle` and the
 /// wall clock `wall_ns` (ns since the Unix epoch, comparable across the processes of one
 /// machine). Off unless `RUST_LOG` enables it (`uuv_latency=debug`); `bench/examples/
 /// decision_latency.rs` reads the two logs.
 pub const LATENCY_TARGET: &str = "uuv_latency";
 
-/// Logs one decision-latency probe ([`LATENCY_TARGET`]); the clock is read only when the
-/// target is enabled.
-#[macro_export]
-macro_rules! latency_point {
-    ($point:expr, $cycle:expr) => {
-        tracing::debug!(
-            target: "uuv_latency",
-            latency_point = $point,
-            cycle = $cycle,
-            wall_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as u64),
-            "latency probe"
-        )
-    };
+/// The wall clock (ns since the Unix epoch) for a decision-latency probe, read only when
+/// [`LATENCY_TARGET`] is enabled at `debug` (else `None`, at the cost of one level check).
+pub fn latency_clock() -> Option<u64> {
+    tracing::enabled!(target: "uuv_latency", tracing::Level::DEBUG).then(|| {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64)
+    })
+}
+
+/// Logs a decision-latency probe taken with [`latency_clock`] (nothing for `None`).
+pub fn latency_point(point: &'static str, cycle: u64, wall_ns: Option<u64>) {
+    if let Some(wall_ns) = wall_ns {
+        tracing::debug!(target: "uuv_latency", latency_point = point, cycle, wall_ns, "latency probe");
+    }
 }
 
 /// Encodes a vehicle state exactly (f64 bit patterns) for `uuv-dynamics --resume`.

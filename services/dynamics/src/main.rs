@@ -136,7 +136,7 @@ impl Step for DynamicsStep {
             uuv_dynamics::integrate(&self.params, &self.state, thrust, 1.0 / CONTROL_RATE_HZ);
         self.cycle_ns += started.elapsed().as_nanos() as u64;
         if self.tick == 0 {
-            shared_types::latency_point!("actuation", self.cycle);
+            ipc::latency_point("actuation", self.cycle, ipc::latency_clock());
         }
         self.tick += 1;
         self.publish()?;

@@ -138,6 +138,7 @@ impl Step for SonarStep {
             self.sonar.scan(&self.world, s.pose(), k, &mut self.ranges);
             let frame =
                 SonarFrame { cycle: k, sim_time_s: t_k, pose: s.pose(), ranges_m: self.ranges };
+            let published = ipc::latency_clock();
             // An injected frame fault (off unless configured; docs/faults.md).
             match cx.frame_fault(k) {
                 None => self.frame_out.publish(frame)?,
@@ -153,7 +154,7 @@ impl Step for SonarStep {
                     self.frame_out.publish(frame)?;
                 }
             }
-            shared_types::latency_point!("frame", k);
+            ipc::latency_point("frame", k, published);
             self.last_frame = Some(frame);
         }
         self.step_ns = started.elapsed().as_nanos() as u64;

@@ -171,6 +171,8 @@ fn draw(
         .build_cartesian_2d((lo..hi).log_scale(), 0.0..top)?;
     chart
         .configure_mesh()
+        .x_labels(6)
+        .x_label_formatter(&|v| format!("{v:.0}"))
         .x_desc("latency (us, log scale)")
         .y_desc("decisions")
         .label_style((font, 14))

@@ -44,8 +44,9 @@ fn probes(log: &Path, point: &str) -> Vec<(u64, u64)> {
         .collect()
 }
 
-/// One real-time run; returns the decision latencies (us) of its cycles.
-fn run(root: &Path, work: &Path, tag: &str, cycles: u64, scale: f64) -> Vec<f64> {
+/// One real-time run; returns the decision latencies (us) of its cycles and the run's
+/// deadline misses (`summary.json`).
+fn run(root: &Path, work: &Path, tag: &str, cycles: u64, scale: f64) -> (Vec<f64>, u64) {
     let bin = std::env::current_exe().expect("exe");
     // target/<profile>/examples/decision_latency -> target/<profile>
     let bins = bin.parent().and_then(Path::parent).expect("profile dir");
@@ -77,7 +78,9 @@ fn run(root: &Path, work: &Path, tag: &str, cycles: u64, scale: f64) -> Vec<f64>
         })
         .collect();
     us.sort_by(f64::total_cmp);
-    us
+    let summary = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&summary).expect("summary.json");
+    (us, summary["deadline_misses"].as_u64().expect("deadline_misses"))
 }
 
 fn q(v: &[f64], p: f64) -> f64 {
@@ -95,7 +98,7 @@ fn main() {
     let work = std::env::temp_dir().join(format!("uuv-latency-{}", std::process::id()));
     std::fs::create_dir_all(&work).expect("work dir");
 
-    let idle = run(&root, &work, "idle", cycles, scale);
+    let (idle, idle_misses) = run(&root, &work, "idle", cycles, scale);
     let stop = Arc::new(AtomicBool::new(false));
     let hogs: Vec<_> = (0..hog_threads)
         .map(|_| {
@@ -108,7 +111,7 @@ fn main() {
             })
         })
         .collect();
-    let loaded = run(&root, &work, "hog", cycles, scale);
+    let (loaded, loaded_misses) = run(&root, &work, "hog", cycles, scale);
     stop.store(true, Ordering::Relaxed);
     for h in hogs {
         let _ = h.join();
@@ -116,10 +119,11 @@ fn main() {
     let _ = std::fs::remove_dir_all(&work);
 
     let mut series = Vec::new();
-    for (name, v) in [("idle", &idle), (&*format!("CPU hog ({hog_threads} threads)"), &loaded)] {
+    let hog_name = format!("CPU hog ({hog_threads} threads)");
+    for (name, v, misses) in [("idle", &idle, idle_misses), (&*hog_name, &loaded, loaded_misses)] {
         assert!(!v.is_empty(), "{name}: no paired probes");
         let line = format!(
-            "{name}: {} decisions, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+            "{name}: {} decisions, p50 {:.0} us, p99 {:.0} us, max {:.0} us, {misses} deadline misses",
             v.len(),
             q(v, 0.5),
             q(v, 0.99),

@@ -196,7 +196,6 @@ fn round_trip_uds(c: &mut Criterion) {
     g.bench_function("round_trip_sonar_frame_guidance_uds", |b| b.iter(&mut once));
     g.finish();
     per_hop("uds", PER_HOP_SAMPLES, &mut once);
-    drop(once);
     drop(client);
     let _ = echo.join();
 }
@@ -224,7 +223,6 @@ fn round_trip_crossbeam(c: &mut Criterion) {
     g.bench_function("round_trip_sonar_frame_guidance_crossbeam", |b| b.iter(&mut once));
     g.finish();
     per_hop("crossbeam", PER_HOP_SAMPLES, &mut once);
-    drop(once);
     drop(frame_tx);
     let _ = echo.join();
 }

@@ -663,6 +663,14 @@ values = "-inf"
             ("role = \"control\"\nkind = \"stale-frame\"\nat_cycle = 1", "sonar fault"),
             ("role = \"sonar\"\nkind = \"stall\"\nat_cycle = 1", "stall_s"),
             ("role = \"sonar\"\nkind = \"exit\"", "at_cycle"),
+            // a message fault hits an input of its role; recorder faults only the recorder
+            (
+                "role = \"dynamics\"\nkind = \"drop\"\nat_cycle = 1\ntopic = \"guidance\"",
+                "does not read",
+            ),
+            ("role = \"control\"\nkind = \"delay\"\nat_cycle = 1", "topic"),
+            ("role = \"sonar\"\nkind = \"disk-full\"\nafter_bytes = 9", "recorder fault"),
+            ("role = \"recorder\"\nkind = \"exit\"\nat_cycle = 1", "only disk-full and panic"),
         ] {
             let e =
                 RuntimeConfig::from_toml_str(&format!("[[faults.inject]]\n{entry}\n"), "rt.toml")
@@ -675,5 +683,18 @@ values = "-inf"
             "abort,at_cycle=9"
         );
         assert!(parse_fault_arg("tracker").is_err());
+        for (arg, role) in [
+            ("control:delay,at_cycle=7,topic=guidance", ProcessRole::Control),
+            ("inference:drop,at_cycle=2,topic=vehicle-state", ProcessRole::Inference),
+            ("recorder:disk-full,after_bytes=4096", ProcessRole::Recorder),
+            ("recorder:panic,at_cycle=3", ProcessRole::Recorder),
+        ] {
+            assert_eq!(parse_fault_arg(arg).expect(arg).0, role, "{arg}");
+        }
+        let toml =
+            "[[faults.inject]]\nrole = \"recorder\"\nkind = \"disk-full\"\nafter_bytes = 64\n";
+        let cfg = RuntimeConfig::from_toml_str(toml, "rt.toml").expect("disk-full");
+        let f = cfg.injected_faults("rt.toml").expect("valid");
+        assert_eq!(f[0].1.to_string(), "disk-full,at_cycle=0,after_bytes=64");
     }
 }

@@ -69,12 +69,15 @@ struct RunArgs {
     /// Do not draw the figures after the mission.
     #[arg(long)]
     no_figures: bool,
-    /// Inject a fault into a service at its first start (repeatable; added to the config's
-    /// [[faults.inject]]). ROLE is sonar, dynamics, tracker, inference or control; SPEC is
+    /// Inject a fault into a service (repeatable; added to the config's [[faults.inject]];
+    /// a restarted service gets those due after the cycle it resumes in). ROLE is sonar,
+    /// dynamics, tracker, inference, control or recorder; SPEC is
     /// KIND,at_cycle=N[,KEY=VALUE]... with KIND one of: exit, panic, abort (crash), hang (for
-    /// good), stall (stall_s=S: once, then resume), slow (delay_ms=D,cycles=N), and for the
+    /// good), stall (stall_s=S: once, then resume), slow (delay_ms=D,cycles=N), for the
     /// sonar corrupt (values=nan|inf|-inf|negative|over-range|zero), stale-frame,
-    /// repeat-frame. Example: --fault inference:slow,at_cycle=5,delay_ms=800,cycles=2.
+    /// repeat-frame; drop, duplicate, delay (topic=vehicle-state|sonar-frame|guidance|
+    /// actuation, an input of the role); for the recorder disk-full (after_bytes=N) and panic.
+    /// Example: --fault inference:slow,at_cycle=5,delay_ms=800,cycles=2.
     /// Detection and reaction per fault: docs/faults.md.
     #[arg(long, value_name = "ROLE:SPEC")]
     fault: Vec<String>,

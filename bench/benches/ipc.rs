@@ -131,25 +131,7 @@ fn round_trip(c: &mut Criterion) {
         let _g = attach(&ws, &inbox);
         std::thread::sleep(Duration::from_millis(100));
         let mut k = 0u64;
-        let mut g = c.benchmark_group("ipc");
-        g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
-        g.bench_function("round_trip_sonar_frame_guidance", |b| {
-            b.iter_custom(|iters| {
-                let start = Instant::now();
-                for _ in 0..iters {
-                    k += 1;
-                    out.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
-                    let mut got = false;
-                    while !got {
-                        wait(&ws);
-                        inbox.take(|r| got |= r.cycle == k).expect("take");
-                    }
-                }
-                start.elapsed()
-            })
-        });
-        g.finish();
-        per_hop("iceoryx2", PER_HOP_SAMPLES, || {
+        let once = || {
             k += 1;
             out.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
             let mut got = false;
@@ -157,7 +139,8 @@ fn round_trip(c: &mut Criterion) {
                 wait(&ws);
                 inbox.take(|r| got |= r.cycle == k).expect("take");
             }
-        });
+        };
+        bench_hop(c, "round_trip_sonar_frame_guidance", "iceoryx2", once);
         stop.store(true, Ordering::Relaxed);
         let _ = echo.join();
     }
@@ -166,6 +149,16 @@ fn round_trip(c: &mut Criterion) {
 
 const FRAME_BYTES: usize = size_of::<SonarFrame>();
 const GUIDANCE_BYTES: usize = size_of::<Guidance>();
+
+/// The criterion bench `ipc/<id>` of one round trip `once`, then its per-hop percentiles
+/// (`peer: <label> ...`).
+fn bench_hop(c: &mut Criterion, id: &str, label: &str, mut once: impl FnMut()) {
+    let mut g = c.benchmark_group("ipc");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    g.bench_function(id, |b| b.iter(&mut once));
+    g.finish();
+    per_hop(label, PER_HOP_SAMPLES, once);
+}
 
 /// The same hop over a Unix domain socket pair: a frame's bytes out (its cycle in the first
 /// eight), a guidance's bytes back with the cycle.
@@ -191,11 +184,7 @@ fn round_trip_uds(c: &mut Criterion) {
         client.read_exact(&mut guidance).expect("read");
         assert_eq!(guidance[..8], k.to_le_bytes());
     };
-    let mut g = c.benchmark_group("ipc");
-    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
-    g.bench_function("round_trip_sonar_frame_guidance_uds", |b| b.iter(&mut once));
-    g.finish();
-    per_hop("uds", PER_HOP_SAMPLES, &mut once);
+    bench_hop(c, "round_trip_sonar_frame_guidance_uds", "uds", &mut once);
     drop(client);
     let _ = echo.join();
 }
@@ -218,11 +207,7 @@ fn round_trip_crossbeam(c: &mut Criterion) {
         let g = guid_rx.recv().expect("recv");
         assert_eq!(g.cycle, k);
     };
-    let mut g = c.benchmark_group("ipc");
-    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
-    g.bench_function("round_trip_sonar_frame_guidance_crossbeam", |b| b.iter(&mut once));
-    g.finish();
-    per_hop("crossbeam", PER_HOP_SAMPLES, &mut once);
+    bench_hop(c, "round_trip_sonar_frame_guidance_crossbeam", "crossbeam", &mut once);
     drop(frame_tx);
     let _ = echo.join();
 }

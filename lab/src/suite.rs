@@ -215,6 +215,8 @@ pub fn suite_markdown(r: &SuiteReport) -> String {
         r.config.first_map,
         r.config.first_map + r.config.maps
     );
+    s += "`suite.png` labels: T = Table 1, R = rotated, D = dynamic (speed, m/s), N = noisy sonar; \
+          each followed by the obstacle count or the speed.\n";
     for sec in &r.sections {
         s += &format!("\n## {} ({:.0} s)\n\n{}.\n\n", sec.name, sec.wall_s, sec.source);
         s += &eval::markdown_table(&sec.groups);
@@ -266,9 +268,13 @@ pub fn write_suite(r: &SuiteReport, dir: &Path) -> Result<(), EvalError> {
         .collect();
     let png = dir.join("suite.png");
     let caption = format!(
-        "T: Table 1, R: rotated, D: dynamic (m/s), N: noisy sonar - {}{}",
+        "{}{}",
         r.policy,
-        r.model.as_ref().map(|m| format!(" ({})", m.display())).unwrap_or_default()
+        r.model
+            .as_ref()
+            .and_then(|m| m.file_name())
+            .map(|m| format!(" {}", m.to_string_lossy()))
+            .unwrap_or_default()
     );
     crate::figures::eval_bars_png(&png, &bars, &caption)
         .map_err(|e| EvalError::Figure { path: png, reason: e.to_string() })

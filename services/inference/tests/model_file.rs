@@ -281,24 +281,38 @@ fn every_committed_model_loads_and_matches_its_reference_forward() {
     assert!(files.len() >= 2, "models/ holds default and paper-scale: {files:?}");
     for path in files {
         let model = Model::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        // The default architecture, over the grid of the model's input layout (80 x 10, or
-        // 80 x 14 for the motion-aware model's predicted scans).
+        // The CNN's default architecture over the grid of the model's input layout (80 x 10,
+        // or 80 x 14 for the motion-aware model's predicted scans), or the DQN's Q-network.
         let width = model.inputs().grid_width();
-        let expected = NetworkConfig { input_width: width, ..NetworkConfig::default() };
+        let is_q = model.network().config().outputs == uuv_inference::policy::dqn::DQN_ACTIONS;
+        let expected = if is_q {
+            uuv_inference::policy::dqn::q_network_config()
+        } else {
+            NetworkConfig { input_width: width, ..NetworkConfig::default() }
+        };
         assert_eq!(model.network().config(), &expected, "{}", path.display());
         let r = RefModel::from_bytes(&std::fs::read(&path).unwrap()).unwrap();
         let mut ws = model.workspace();
+        let outputs = expected.outputs;
         // An open sea, then a wall ahead at 30 m; the target ahead.
         for range in [120.0f32, 30.0] {
             let grid = vec![range; 80 * width];
             let mut side = vec![0.0f32; 22];
             side[1] = 600.0; // target distance
-            let mut out = [0.0f32; 2];
+            let mut out = vec![0.0f32; outputs];
             model.forward(&mut ws, &grid, &side, &mut out);
             let want = r.forward(&grid, &side);
-            for i in 0..2 {
+            for i in 0..outputs {
                 let (lo, hi) = model.output_range(i);
-                assert!((lo..=hi).contains(&out[i]), "{}: output {i} = {}", path.display(), out[i]);
+                if !is_q {
+                    // A tanh head stays inside the command limits; Q-values are unbounded.
+                    assert!(
+                        (lo..=hi).contains(&out[i]),
+                        "{}: output {i} = {}",
+                        path.display(),
+                        out[i]
+                    );
+                }
                 let d = (out[i] as f64 - want[i]).abs() / (hi - lo) as f64;
                 assert!(
                     d < 1e-5,

@@ -16,7 +16,7 @@ use uuv_sonar::fls::SonarConfig;
 /// (docs/evaluation.md, "The evaluation suite").
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// `cnn` (with --model), `expert`, or a classical planner (`vfh`, `apf`, `gap`,
+    /// `cnn` or `drl` (with --model), `expert`, or a classical planner (`vfh`, `apf`, `gap`,
     /// `straight`).
     #[arg(long, required_unless_present = "replot", default_value = "")]
     pub policy: String,
@@ -124,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let report = SuiteReport {
         policy: args.policy.clone(),
-        model: (args.policy == "cnn").then(|| args.model.clone()),
+        model: matches!(args.policy.as_str(), "cnn" | "drl").then(|| args.model.clone()),
         config: cfg,
         threads: pool.current_num_threads(),
         sections,

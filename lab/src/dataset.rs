@@ -5,7 +5,7 @@
 //! from a model file) drives -- each decision handed to the expert instead with probability
 //! `beta` -- and the expert labels every visited state, so the network sees the states its own
 //! mistakes lead to. A sample is exactly the network input at one decision, as
-//! [`PolicyHistory`] builds it for the [`CnnPolicy`] (the executed commands are the fed-back
+//! [`NetworkInput`] builds it for the [`CnnPolicy`] (sanitising, history and any predicted scans; the executed commands are the fed-back
 //! outputs), plus the expert's label.
 //!
 //! Episodes are pure functions of their map seed ([`crate::seeds::learning_seed`]), run in
@@ -24,8 +24,8 @@ use shared_types::{BEAM_COUNT, HISTORY_T, PolicyKind};
 use uuv_control::ControllerConfig;
 use uuv_dynamics::{State, VehicleParams};
 use uuv_inference::model::Model;
-use uuv_inference::policy::{CnnPolicy, Command, Observation, Policy};
-use uuv_inference::policy_input::{MAX_GRID_LEN, PolicyInput, SIDE_LEN, target_relative};
+use uuv_inference::policy::{CnnPolicy, Command, NetworkInput, Observation, Policy};
+use uuv_inference::policy_input::{MAX_GRID_LEN, SIDE_LEN};
 use uuv_inference::prediction::InputLayout;
 use uuv_sonar::fls::SonarConfig;
 use uuv_sonar::scenario::learning_map;
@@ -710,22 +710,15 @@ fn run_episode(
         sonar_seed: map_seed,
     };
     let mut out = Dataset::default();
-    let mut input = PolicyInput::new(&cfg.inputs).map_err(|e| cerr("inputs", &e))?;
-    let gl = input.grid_len();
+    // The network input exactly as the CNN assembles it (sanitising included).
+    let mut input = NetworkInput::with_layout(&cfg.inputs).map_err(|e| cerr("inputs", &e))?;
     let cap = (setup.scenario.time_limit_s.max(0.0) as usize + 1).min(100_000);
-    out.grid.reserve(cap * gl);
-    let mut grid = [0.0f32; MAX_GRID_LEN];
-    let mut side = [0.0f32; SIDE_LEN];
+    out.grid.reserve(cap * cfg.inputs.grid_len());
     let mut labeler = Expert::new(cfg.expert.clone(), &env.vehicle, &env.control);
     let expert_drives = model.is_none();
     let mut record = |ctx: &crate::mission::DecisionContext<'_>| {
         let obs = ctx.obs;
-        if input.scan_count() == 0 {
-            input.reset(obs.speed_mps as f32);
-        }
-        input.push_scan(obs.time_s, obs.pose, obs.ranges_m);
-        let (b, d) = target_relative(obs.pose, obs.target_x_m, obs.target_y_m);
-        input.features(b as f32, d as f32, &mut grid[..gl], &mut side);
+        input.observe(obs);
         let label = if expert_drives {
             ctx.command
         } else {
@@ -734,8 +727,8 @@ fn run_episode(
             l
         };
         input.push_output(ctx.command.yaw_delta_rad as f32, ctx.command.speed_mps as f32);
-        out.grid.extend_from_slice(&grid[..gl]);
-        out.side.extend_from_slice(&side);
+        out.grid.extend_from_slice(input.grid());
+        out.side.extend_from_slice(input.side());
         out.label.extend_from_slice(&[label.yaw_delta_rad as f32, label.speed_mps as f32]);
         out.map_seed.push(map_seed);
         out.cycle.push(obs.cycle as u32);

@@ -518,9 +518,10 @@ pub fn read_recording(path: &Path) -> Vec<Recorded> {
 }
 
 /// Checks that a run accounts for every cycle: the trace has one row for every cycle from 0
-/// to its last, the recording (a valid MCAP) holds a guidance of each of them, and each
-/// fail-safe cycle has a fail-safe guidance in the recording and a fault event of that cycle
-/// in `summary.json` (its cause). Returns the recording.
+/// to its last (in real time, a cycle missing from it must be an overrun in `summary.json`
+/// with its tick in the recording), the recording (a valid MCAP) holds a guidance of each
+/// row, and each fail-safe cycle has a fail-safe guidance in the recording and a fault event
+/// of that cycle in `summary.json` (its cause). Returns the recording.
 pub fn assert_every_cycle_accounted(
     run_dir: &Path,
     rows: &[uuv_supervisor::trace::TraceRow],
@@ -532,9 +533,29 @@ pub fn assert_every_cycle_accounted(
         summary["recorded"].as_u64().unwrap_or(0),
         "messages in the file vs the summary's count"
     );
-    let cycles: Vec<u64> = rows.iter().map(|r| r.cycle).collect();
-    let expected: Vec<u64> = (0..rows.len() as u64).collect();
-    assert_eq!(cycles, expected, "the trace skips or repeats a cycle");
+    let events = summary["faults"].as_array().cloned().unwrap_or_default();
+    // A real-time cycle that a stopped or dead process kept from completing took no decision
+    // (no trace row, no guidance); it must be an overrun event of its own cycle, and its tick
+    // must be in the recording. Lockstep runs have no overruns, so no gap at all.
+    let overrun = |k: u64| {
+        events.iter().any(|e| {
+            e["cycle"] == k
+                && e["role"] == "supervisor"
+                && e["fault"]
+                    .as_str()
+                    .is_some_and(|f| f.contains("not complete when the next tick"))
+        })
+    };
+    let ticked = |k: u64| rec.iter().any(|m| m.topic == "uuv/clock" && m.value["cycle"] == k);
+    let mut expected = 0;
+    for r in rows {
+        assert!(r.cycle >= expected, "the trace repeats cycle {} or goes back", r.cycle);
+        for k in expected..r.cycle {
+            assert!(overrun(k), "cycle {k} is neither in the trace nor an overrun: {events:?}");
+            assert!(ticked(k), "overrun cycle {k} has no clock tick in the recording");
+        }
+        expected = r.cycle + 1;
+    }
     let guidance = |k: u64, fail_safe: Option<bool>| {
         rec.iter().any(|m| {
             m.topic == "uuv/guidance"
@@ -542,7 +563,6 @@ pub fn assert_every_cycle_accounted(
                 && fail_safe.is_none_or(|f| m.value["fail_safe"] == f)
         })
     };
-    let events = summary["faults"].as_array().cloned().unwrap_or_default();
     for r in rows {
         assert!(guidance(r.cycle, None), "cycle {} has no guidance in the recording", r.cycle);
         if r.fail_safe {

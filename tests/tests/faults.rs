@@ -14,11 +14,11 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use uuv_e2e::{
-    Finished, Supervisor, all_child_pids, collect_logs, events, fail_safe_cycles, fixture,
-    random_model, read_recording_prefix, rejected, run_files, run_scenario_with_faults,
-    runtime_with, wait_until_gone,
+    Finished, Supervisor, all_child_pids, assert_every_cycle_accounted, collect_logs, events,
+    fail_safe_cycles, fixture, random_model, read_recording_prefix, rejected, run_files,
+    run_scenario_with_faults, runtime_with, wait_until_gone,
 };
-use uuv_supervisor::trace::TraceRow;
+use uuv_supervisor::trace::{TraceRow, read_trace};
 
 fn s(p: &Path) -> String {
     p.display().to_string()
@@ -180,36 +180,63 @@ fn start_at_cycle_10(dir: &Path, scenario: &Path, runtime: &Path) -> (Supervisor
     (sup, prefix, root)
 }
 
-#[test]
-fn outside_sigkill_and_sigstop_are_detected_and_the_children_restarted() {
+/// A real-time run of `short.toml` in which, past cycle 10, every role of `killed` gets
+/// `kill -9` and every role of `stopped` gets `SIGSTOP` from outside (from this test, not from
+/// an injection point), all at once. Each is detected as what it was (`killed by signal 9`;
+/// no health report past the liveness window: `hung`), restarted once, and the mission goes on
+/// to its end; nothing is left behind.
+fn outside_signals_are_detected_and_the_children_restarted(killed: &[&str], stopped: &[&str]) {
     let dir = tempfile::tempdir().expect("tmp");
     let (sup, prefix, root) =
         start_at_cycle_10(dir.path(), &fixture("short.toml"), &fixture("runtime-fast.toml"));
     let pids = sup.child_pids();
     let pid = |role: &str| pids.iter().find(|(r, _)| r == role).map(|(_, p)| *p).expect(role);
-    // SAFETY: kill(2) on children of the supervisor this test started, still running.
-    unsafe {
-        libc::kill(pid("tracker") as i32, libc::SIGKILL);
-        libc::kill(pid("inference") as i32, libc::SIGSTOP);
+    for (roles, signal) in [(killed, libc::SIGKILL), (stopped, libc::SIGSTOP)] {
+        for role in roles {
+            // SAFETY: kill(2) on a child of the supervisor this test started, still running
+            // (no child has been restarted yet, so the pid is the first start's).
+            unsafe { libc::kill(pid(role) as i32, signal) };
+        }
     }
     let done = sup.finish(Duration::from_secs(90));
     assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
     let summary = done.summary();
-    // kill -9: seen as the signal; SIGSTOP: seen as a hang (no health report past the
-    // liveness timeout), killed; both restarted once, and the mission finished.
-    assert_eq!(done.restarts("tracker"), 1, "{}", done.stdout);
-    assert_eq!(done.restarts("inference"), 1, "{}", done.stdout);
     let has = |role: &str, what: &str| {
         events(&summary, role).iter().any(|e| e["fault"].as_str().is_some_and(|f| f.contains(what)))
     };
-    assert!(has("tracker", "killed by signal 9"), "{summary}");
-    assert!(has("inference", "hung"), "{summary}");
-    // While inference was stopped, control held the deadline with its fail-safe.
-    assert!(summary["deadline_misses"].as_u64().unwrap_or(0) >= 1, "{}", done.stdout);
+    for (roles, seen_as) in [(killed, "killed by signal 9"), (stopped, "hung")] {
+        for role in roles {
+            assert_eq!(done.restarts(role), 1, "{role}\n{}", done.stdout);
+            assert!(has(role, seen_as), "{role}: no '{seen_as}' event\n{summary}");
+        }
+    }
+    // While a stopped child was silent the cycles did not complete in time: counted (as
+    // deadline misses with control's fail-safe, or as overruns when control or dynamics
+    // itself was stopped), and every cycle is in the trace and the recording all the same.
+    let late = ["deadline_misses", "cycle_overruns"].map(|k| summary[k].as_u64().unwrap_or(0));
+    assert!(late.iter().sum::<u64>() >= 1, "{}", done.stdout);
+    let rows = read_trace(&done.run_dir.join("trace.csv")).expect("trace.csv");
+    assert_every_cycle_accounted(&done.run_dir, &rows, &summary);
     let outcome = done.outcome();
     assert!(["Reached", "Timeout"].iter().any(|o| outcome == *o), "{outcome}\n{}", done.stdout);
     wait_until_gone(&all_child_pids(&done.stdout), Duration::from_secs(10), &done.stdout);
     assert_eq!(run_files(&prefix, &root), Vec::<PathBuf>::new());
+}
+
+#[test]
+fn outside_sigkill_of_tracker_sonar_control_and_sigstop_of_inference_dynamics() {
+    outside_signals_are_detected_and_the_children_restarted(
+        &["tracker", "sonar", "control"],
+        &["inference", "dynamics"],
+    );
+}
+
+#[test]
+fn outside_sigkill_of_dynamics_inference_and_sigstop_of_sonar_tracker_control() {
+    outside_signals_are_detected_and_the_children_restarted(
+        &["dynamics", "inference"],
+        &["sonar", "tracker", "control"],
+    );
 }
 
 #[test]

@@ -13,6 +13,8 @@
 //!   threads and over in-process crossbeam channels, in the same run, as reference points.
 //!   After the criterion groups, each of the three transports is also timed one round trip
 //!   at a time ([`PER_HOP_SAMPLES`]) and its p50 / p99 / max printed (`peer: ...` lines).
+//! - `peer: iceoryx2-polled` / `uds-polled`: the same hop with both ends busy-polling, to
+//!   split the event-driven figures into transport and wake-up (the runtime never polls).
 //!
 //! `UUV_HOG=N` runs N busy threads (a CPU hog) for the whole bench run: the same figures
 //! under load.
@@ -95,7 +97,7 @@ fn per_hop(name: &str, n: usize, mut once: impl FnMut()) {
     ns.sort_unstable();
     let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
     println!(
-        "peer: {name:<10} round trip SonarFrame -> Guidance, {n} samples: p50 {:.2} us, p99 {:.2} us, max {:.2} us",
+        "peer: {name:<15} round trip SonarFrame -> Guidance, {n} samples: p50 {:.2} us, p99 {:.2} us, max {:.2} us",
         q(0.5),
         q(0.99),
         q(1.0)
@@ -209,6 +211,92 @@ fn round_trip_crossbeam(c: &mut Criterion) {
     };
     bench_hop(c, "round_trip_sonar_frame_guidance_crossbeam", "crossbeam", &mut once);
     drop(frame_tx);
+    let _ = echo.join();
+}
+
+/// The same hop with both ends busy-polling (no event, no WaitSet, no blocking read), for
+/// iceoryx2 (`publish_quiet` + `drain`: the zero-copy data path alone) and for the Unix socket
+/// (non-blocking reads): what each transport costs without the kernel wake-up that the
+/// event-driven figures above pay. The runtime never polls (it would spin a core per
+/// service); these lines only split the event-driven hop into transport and wake-up. Printed
+/// as `peer: ...-polled` lines, after the event-driven ones.
+fn polled_reference(_: &mut Criterion) {
+    let run = run_ipc("poll");
+    let stop = Arc::new(AtomicBool::new(false));
+    let echo = spawn_stage(&run, "echo", &stop, |node, stop| {
+        let frames = open::<SonarFrame>(&node, Topic::SonarFrame);
+        let guid = open::<Guidance>(&node, Topic::Guidance);
+        let inbox = frames.inbox(16, false).expect("inbox");
+        let mut out = guid.outbox().expect("outbox");
+        while !stop.load(Ordering::Relaxed) {
+            let mut last = None;
+            inbox.drain(|f| last = Some(f.cycle)).expect("drain");
+            if let Some(k) = last {
+                out.publish_quiet(Guidance { cycle: k, ..Default::default() }).expect("publish");
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    });
+    {
+        let node = run.node("client", false).expect("node");
+        let frames = open::<SonarFrame>(&node, Topic::SonarFrame);
+        let guid = open::<Guidance>(&node, Topic::Guidance);
+        let mut out = frames.outbox().expect("outbox");
+        let inbox = guid.inbox(16, false).expect("inbox");
+        std::thread::sleep(Duration::from_millis(100));
+        let mut k = 0u64;
+        per_hop("iceoryx2-polled", PER_HOP_SAMPLES, || {
+            k += 1;
+            out.publish_quiet(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
+            let mut got = false;
+            while !got {
+                inbox.drain(|r| got |= r.cycle == k).expect("drain");
+                std::hint::spin_loop();
+            }
+        });
+        stop.store(true, Ordering::Relaxed);
+        let _ = echo.join();
+    }
+    run.remove_leftovers();
+
+    let (mut client, mut server) = UnixStream::pair().expect("socket pair");
+    client.set_nonblocking(true).expect("non-blocking");
+    server.set_nonblocking(true).expect("non-blocking");
+    /// Reads exactly `buf.len()` bytes from a non-blocking socket, spinning; false at EOF.
+    fn spin_read(s: &mut UnixStream, buf: &mut [u8]) -> bool {
+        let mut at = 0;
+        while at < buf.len() {
+            match s.read(&mut buf[at..]) {
+                Ok(0) => return false,
+                Ok(n) => at += n,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::hint::spin_loop(),
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+    let echo = std::thread::spawn(move || {
+        let mut frame = [0u8; FRAME_BYTES];
+        let mut guidance = [0u8; GUIDANCE_BYTES];
+        while spin_read(&mut server, &mut frame) {
+            guidance[..8].copy_from_slice(&frame[..8]);
+            if server.write_all(&guidance).is_err() {
+                break;
+            }
+        }
+    });
+    let mut frame = [0u8; FRAME_BYTES];
+    let mut guidance = [0u8; GUIDANCE_BYTES];
+    let mut k = 0u64;
+    per_hop("uds-polled", PER_HOP_SAMPLES, || {
+        k += 1;
+        frame[..8].copy_from_slice(&k.to_le_bytes());
+        client.write_all(&frame).expect("write");
+        assert!(spin_read(&mut client, &mut guidance), "echo closed");
+        assert_eq!(guidance[..8], k.to_le_bytes());
+    });
+    drop(client);
     let _ = echo.join();
 }
 
@@ -368,5 +456,13 @@ fn hog(_: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, hog, round_trip, round_trip_uds, round_trip_crossbeam, lockstep_cycle);
+criterion_group!(
+    benches,
+    hog,
+    round_trip,
+    round_trip_uds,
+    round_trip_crossbeam,
+    polled_reference,
+    lockstep_cycle
+);
 criterion_main!(benches);

@@ -70,6 +70,13 @@ pub struct TrackerConfig {
     /// spans >= 6 beams at 120 m, while one-beam clusters are mostly points sliding along a
     /// grazing face (they would look like obstacles moving at the vehicle's speed).
     pub min_cluster_beams: u32,
+    /// Up to this many neighbouring no-return beams between two returns whose points are
+    /// within the gap of one neighbouring pair (`max(cluster_gap_m, cluster_gap_beams * r *
+    /// 1.5 deg)`) are a missed return inside one surface: filled in with the interpolated
+    /// range (0 = off). A sonar that loses returns (its `dropout_probability`) would otherwise
+    /// cut an obstacle into two clusters and move its measurement by half its extent; a real
+    /// opening that narrow (4 m up to 51 m range, 9.4 m at 120 m) is no way through anyway.
+    pub bridge_missed_beams: u32,
     /// A cluster end whose return is farther than `120 m - far_truncation_margin_m`, next to a
     /// no-return beam, may continue beyond the range limit: it counts as truncated. Metres.
     pub far_truncation_margin_m: f64,
@@ -174,6 +181,7 @@ impl Default for TrackerConfig {
             face_tolerance_m: 1.0,
             max_face_step_m: 30.0,
             min_cluster_beams: 2,
+            bridge_missed_beams: 1,
             far_truncation_margin_m: 10.0,
             range_sigma_m: 0.1,
             surface_sigma_m: 0.5,

@@ -108,6 +108,9 @@ pub struct BeamCounts {
     pub rejected: u32,
     /// Returns nearer than `min_range_m`.
     pub too_close: u32,
+    /// No-return beams filled in between two returns of one surface
+    /// (`TrackerConfig::bridge_missed_beams`); counted in neither `returns` nor `no_returns`.
+    pub bridged: u32,
     /// Clusters kept (at least `min_cluster_beams` beams).
     pub clusters: u32,
     /// Clusters dropped for having too few beams.
@@ -209,9 +212,48 @@ impl Segmentation {
             };
         }
 
+        let step = beam_step_rad();
+        // Pass 0: a missed return inside a surface (at most `bridge_missed_beams` no-return
+        // beams between two returns whose points are within the gap of one neighbouring
+        // pair) is filled in, its range
+        // interpolated between the two: a sonar that loses returns would otherwise cut one
+        // obstacle into two clusters and move its measurement by half its extent.
+        let bridge = cfg.bridge_missed_beams as usize;
+        if bridge > 0 {
+            let mut last_return: Option<usize> = None;
+            for i in 0..BEAM_COUNT {
+                if self.kind[i] != BeamKind::Return {
+                    continue;
+                }
+                if let Some(a) = last_return
+                    && i > a + 1
+                    && i - a - 1 <= bridge
+                    && self.kind[a + 1..i].iter().all(|k| *k == BeamKind::NoReturn)
+                {
+                    let (p, q) = (self.point[a], self.point[i]);
+                    let (ra, rb) = (self.range_m[a], self.range_m[i]);
+                    let arcs = (i - a) as f64;
+                    let gap = cfg.cluster_gap_m.max(cfg.cluster_gap_beams * 0.5 * (ra + rb) * step);
+                    if (q[0] - p[0]).hypot(q[1] - p[1]) <= gap {
+                        for j in a + 1..i {
+                            let w = (j - a) as f64 / arcs;
+                            let r = ra + w * (rb - ra);
+                            let [cb, sb] = self.beam_cs[j];
+                            let (c, s) = (cp * cb - sp * sb, sp * cb + cp * sb);
+                            self.kind[j] = BeamKind::Return;
+                            self.range_m[j] = r;
+                            self.point[j] = [pose.x_m + r * c, pose.y_m + r * s];
+                            counts.no_returns -= 1;
+                            counts.bridged += 1;
+                        }
+                    }
+                }
+                last_return = Some(i);
+            }
+        }
+
         // Pass 1: runs of neighbouring returns whose points are within the gap.
         self.count = 0;
-        let step = beam_step_rad();
         let mut runs = 0usize;
         let mut start: Option<usize> = None;
         for i in 0..=BEAM_COUNT {
@@ -488,6 +530,46 @@ mod tests {
         assert!((c.centroid[0] - 50.0 * b.cos()).abs() < 1e-9);
         assert!((c.centroid[1] - 50.0 * b.sin()).abs() < 1e-9 && c.centroid[1] < 0.0);
         assert!(c.truncated_start && !c.truncated_end, "beam 0 is the swath edge");
+    }
+
+    #[test]
+    fn a_single_missed_return_inside_a_surface_is_filled_in_and_a_real_opening_is_not() {
+        let mut seg = Segmentation::new();
+        let pose = Pose { x_m: 0.0, y_m: 0.0, psi_rad: 0.0 };
+        let whole = scan_with(30..=49, 60.0);
+        let mut missed = whole;
+        missed[40] = MAX_RANGE_M;
+        let on = TrackerConfig::default();
+        seg.segment(&on, pose, &whole);
+        let reference = seg.clusters()[0];
+        seg.segment(&on, pose, &missed);
+        assert_eq!(seg.clusters().len(), 1, "one surface, one cluster");
+        let c = seg.clusters()[0];
+        assert_eq!((c.first_beam, c.last_beam), (30, 49));
+        assert!(
+            (c.centroid[0] - reference.centroid[0]).hypot(c.centroid[1] - reference.centroid[1])
+                < 1e-6
+        );
+        assert_eq!(seg.return_range_m(40), 60.0);
+        let counts = seg.counts();
+        assert_eq!((counts.bridged, counts.returns, counts.no_returns), (1, 19, 60));
+        // Off: the same scan is two clusters.
+        let off = TrackerConfig { bridge_missed_beams: 0, ..Default::default() };
+        seg.segment(&off, pose, &missed);
+        assert_eq!(seg.clusters().len(), 2);
+        // Two missed beams are more than one: not filled in by default, filled in with 2.
+        missed[41] = MAX_RANGE_M;
+        seg.segment(&on, pose, &missed);
+        assert_eq!((seg.clusters().len(), seg.counts().bridged), (2, 0));
+        let two = TrackerConfig { bridge_missed_beams: 2, ..Default::default() };
+        seg.segment(&two, pose, &missed);
+        assert_eq!((seg.clusters().len(), seg.counts().bridged), (1, 2));
+        // An opening between two obstacles at different ranges (60 and 75 m) stays open.
+        let mut opening = scan_with(30..=39, 60.0);
+        opening[41..=49].fill(75.0);
+        seg.segment(&on, pose, &opening);
+        assert_eq!((seg.clusters().len(), seg.counts().bridged), (2, 0));
+        assert_eq!(seg.beam_kind(40), BeamKind::NoReturn);
     }
 
     #[test]

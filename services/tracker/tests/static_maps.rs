@@ -65,3 +65,80 @@ fn static_maps_give_slow_confirmed_tracks() {
     assert!(pct(0.99) < 0.3, "p99 false speed {} m/s on static maps", pct(0.99));
     assert!(worst < 0.5, "false speed {worst} m/s on a static map");
 }
+
+/// The same maps through the sonar's noise model at the evaluation suite's levels (range
+/// sigma 0.5 m, 5 % missed returns, 0.5 % false returns per beam): the false speeds of the
+/// tracks the motion-aware CNN's predictor moves (from their second hit,
+/// `uuv_inference::prediction::MIN_TRACK_HITS`) and of the confirmed ones, with and without
+/// the filling-in of single missed returns (`bridge_missed_beams`). Figures quoted in
+/// docs/tracker.md (`cargo test -p uuv-tracker --test static_maps -- --nocapture`).
+#[test]
+fn noisy_sonar_on_static_maps_with_missed_returns_filled_in() {
+    let seeds = clear_seeds(8);
+    let noisy = uuv_sonar::SonarConfig {
+        range_sigma_m: 0.5,
+        dropout_probability: 0.05,
+        false_return_probability: 0.005,
+    };
+    // (speed of every track-scan with >= 2 hits, of every confirmed track-scan), sorted.
+    let speeds = |sonar: uuv_sonar::SonarConfig, bridge: u32| {
+        let cfg = TrackerConfig { bridge_missed_beams: bridge, ..TrackerConfig::default() };
+        let (mut moved, mut confirmed) = (Vec::new(), Vec::new());
+        for &seed in &seeds {
+            let map = learning_map(30, seed);
+            common::run_with_sonar(
+                &map,
+                cfg.clone(),
+                sonar,
+                seed,
+                61,
+                |t| north_pose(EIGHT_KNOTS, t),
+                |_, _, set| {
+                    let hits2 = set.tracks().iter().filter(|t| t.hits >= 2);
+                    moved.extend(hits2.map(|t| t.speed_mps()));
+                    confirmed.extend(set.confirmed().map(|t| t.speed_mps()));
+                },
+            );
+        }
+        moved.sort_by(f64::total_cmp);
+        confirmed.sort_by(f64::total_cmp);
+        (moved, confirmed)
+    };
+    let share = |v: &[f64], above: f64| {
+        v.iter().filter(|&&s| s > above).count() as f64 / v.len().max(1) as f64
+    };
+    let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q) as usize];
+    let show = |what: &str, (moved, confirmed): &(Vec<f64>, Vec<f64>)| {
+        println!("FIGURE {what}");
+        for (kind, v) in [("hits >= 2", moved), ("confirmed", confirmed)] {
+            println!(
+                "  {kind}: {} track-scans; speed median {:.3}, p95 {:.3}, p99 {:.3} m/s; \
+                 {:.1} % above 0.5 m/s, {:.1} % above 1 m/s",
+                v.len(),
+                pct(v, 0.5),
+                pct(v, 0.95),
+                pct(v, 0.99),
+                100.0 * share(v, 0.5),
+                100.0 * share(v, 1.0)
+            );
+        }
+    };
+    println!("static maps, seeds {seeds:?}, 60 s north at 8 kn");
+    let clean = speeds(uuv_sonar::SonarConfig::default(), 1);
+    let clean_unbridged = speeds(uuv_sonar::SonarConfig::default(), 0);
+    let raw = speeds(noisy, 0);
+    let bridged = speeds(noisy, 1);
+    show("noise-free sonar (filling-in on)", &clean);
+    show("noisy sonar, missed returns not filled in", &raw);
+    show("noisy sonar, single missed returns filled in (default)", &bridged);
+    // A noise-free scan has no missed return inside a surface on these maps: unchanged.
+    assert_eq!(clean, clean_unbridged);
+    // Measured: 29.3 % -> 13.0 % of the moved track-scans above 1 m/s; confirmed p99
+    // 4.05 -> 1.06 m/s.
+    assert!(
+        share(&bridged.0, 1.0) < 0.6 * share(&raw.0, 1.0),
+        "filling-in halves fast false tracks"
+    );
+    assert!(pct(&bridged.1, 0.99) < 0.5 * pct(&raw.1, 0.99), "confirmed p99 false speed halves");
+    assert!(pct(&bridged.1, 0.5) < 0.3, "the typical confirmed track stays slow");
+}

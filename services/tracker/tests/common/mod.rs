@@ -39,10 +39,23 @@ pub fn run(
     cfg: TrackerConfig,
     scans: usize,
     pose: impl Fn(f64) -> Pose,
+    each: impl FnMut(usize, &World, &ObstacleTracks),
+) -> Tracker {
+    run_with_sonar(scenario, cfg, SonarConfig::default(), 0, scans, pose, each)
+}
+
+/// [`run`] through a sonar with `sonar`'s noise model (seeded with `seed`).
+pub fn run_with_sonar(
+    scenario: &Scenario,
+    cfg: TrackerConfig,
+    sonar: SonarConfig,
+    seed: u64,
+    scans: usize,
+    pose: impl Fn(f64) -> Pose,
     mut each: impl FnMut(usize, &World, &ObstacleTracks),
 ) -> Tracker {
     let mut world = World::new(scenario);
-    let sonar = Sonar::new(SonarConfig::default(), 0);
+    let sonar = Sonar::new(sonar, seed);
     let mut tracker = Tracker::new(cfg).expect("config");
     let mut ranges = [0.0f32; BEAM_COUNT];
     for k in 0..scans {

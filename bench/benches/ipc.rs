@@ -162,14 +162,39 @@ fn bench_hop(c: &mut Criterion, id: &str, label: &str, mut once: impl FnMut()) {
     per_hop(label, PER_HOP_SAMPLES, once);
 }
 
-/// The same hop over a Unix domain socket pair: a frame's bytes out (its cycle in the first
-/// eight), a guidance's bytes back with the cycle.
-fn round_trip_uds(c: &mut Criterion) {
+/// Reads exactly `buf.len()` bytes, blocking; false at EOF or on an error.
+fn read_blocking(s: &mut UnixStream, buf: &mut [u8]) -> bool {
+    s.read_exact(buf).is_ok()
+}
+
+/// Reads exactly `buf.len()` bytes from a non-blocking socket, spinning; false at EOF or on
+/// an error.
+fn read_spinning(s: &mut UnixStream, buf: &mut [u8]) -> bool {
+    let mut at = 0;
+    while at < buf.len() {
+        match s.read(&mut buf[at..]) {
+            Ok(0) => return false,
+            Ok(n) => at += n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::hint::spin_loop(),
+            Err(_) => return false,
+        }
+    }
+    true
+}
+
+type SocketRead = fn(&mut UnixStream, &mut [u8]) -> bool;
+
+/// A socket pair with an echo thread on one end answering each frame's bytes with a
+/// guidance's carrying the same cycle (first eight bytes); returns the round trip on the
+/// other end (`read`s with `read`) and the echo thread, which ends when the round trip drops.
+fn uds_echo(read: SocketRead, non_blocking: bool) -> (impl FnMut(), JoinHandle<()>) {
     let (mut client, mut server) = UnixStream::pair().expect("socket pair");
+    client.set_nonblocking(non_blocking).expect("socket mode");
+    server.set_nonblocking(non_blocking).expect("socket mode");
     let echo = std::thread::spawn(move || {
         let mut frame = [0u8; FRAME_BYTES];
         let mut guidance = [0u8; GUIDANCE_BYTES];
-        while server.read_exact(&mut frame).is_ok() {
+        while read(&mut server, &mut frame) {
             guidance[..8].copy_from_slice(&frame[..8]);
             if server.write_all(&guidance).is_err() {
                 break;
@@ -179,15 +204,22 @@ fn round_trip_uds(c: &mut Criterion) {
     let mut frame = [0u8; FRAME_BYTES];
     let mut guidance = [0u8; GUIDANCE_BYTES];
     let mut k = 0u64;
-    let mut once = || {
+    let once = move || {
         k += 1;
         frame[..8].copy_from_slice(&k.to_le_bytes());
         client.write_all(&frame).expect("write");
-        client.read_exact(&mut guidance).expect("read");
+        assert!(read(&mut client, &mut guidance), "echo closed");
         assert_eq!(guidance[..8], k.to_le_bytes());
     };
+    (once, echo)
+}
+
+/// The same hop over a Unix domain socket pair (blocking reads): a frame's bytes out, a
+/// guidance's bytes back with the cycle.
+fn round_trip_uds(c: &mut Criterion) {
+    let (mut once, echo) = uds_echo(read_blocking, false);
     bench_hop(c, "round_trip_sonar_frame_guidance_uds", "uds", &mut once);
-    drop(client);
+    drop(once);
     let _ = echo.join();
 }
 
@@ -260,43 +292,8 @@ fn polled_reference(_: &mut Criterion) {
     }
     run.remove_leftovers();
 
-    let (mut client, mut server) = UnixStream::pair().expect("socket pair");
-    client.set_nonblocking(true).expect("non-blocking");
-    server.set_nonblocking(true).expect("non-blocking");
-    /// Reads exactly `buf.len()` bytes from a non-blocking socket, spinning; false at EOF.
-    fn spin_read(s: &mut UnixStream, buf: &mut [u8]) -> bool {
-        let mut at = 0;
-        while at < buf.len() {
-            match s.read(&mut buf[at..]) {
-                Ok(0) => return false,
-                Ok(n) => at += n,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::hint::spin_loop(),
-                Err(_) => return false,
-            }
-        }
-        true
-    }
-    let echo = std::thread::spawn(move || {
-        let mut frame = [0u8; FRAME_BYTES];
-        let mut guidance = [0u8; GUIDANCE_BYTES];
-        while spin_read(&mut server, &mut frame) {
-            guidance[..8].copy_from_slice(&frame[..8]);
-            if server.write_all(&guidance).is_err() {
-                break;
-            }
-        }
-    });
-    let mut frame = [0u8; FRAME_BYTES];
-    let mut guidance = [0u8; GUIDANCE_BYTES];
-    let mut k = 0u64;
-    per_hop("uds-polled", PER_HOP_SAMPLES, || {
-        k += 1;
-        frame[..8].copy_from_slice(&k.to_le_bytes());
-        client.write_all(&frame).expect("write");
-        assert!(spin_read(&mut client, &mut guidance), "echo closed");
-        assert_eq!(guidance[..8], k.to_le_bytes());
-    });
-    drop(client);
+    let (once, echo) = uds_echo(read_spinning, true);
+    per_hop("uds-polled", PER_HOP_SAMPLES, once);
     let _ = echo.join();
 }
 

@@ -91,13 +91,15 @@ out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper
 "Figures 5 and 6), from `uuv-lab compare --scenario scenarios/S.toml --policies cnn,vfh,apf,gap,expert --png",
 "results/compare/S.png`. VFH+ and the potential field were tuned on learning maps only (`docs/baselines.md`).", ""]
 SUITES = [("default", "CNN, models/default.safetensors"), ("paper-scale", "CNN, models/paper-scale.safetensors"),
-          ("motion", "CNN, models/motion.safetensors")]
+          ("motion", "CNN, models/motion.safetensors"), ("motion-paper-scale", "CNN, models/motion-paper-scale.safetensors"),
+          ("drl", "double DQN, models/drl.safetensors"), ("drl-moving", "double DQN, models/drl-moving.safetensors")]
 out += ["Evaluation suites (docs/evaluation.md, \"The evaluation suite\"): every shipped model through `uuv-lab suite`",
 "(Table 1, rotated rectangles, the dynamic speeds, the Table 1 maps through the noisy sonar, the designed scenarios;",
 "300 maps per group):", "", "```sh"]
 suites = {}
 for m, _ in SUITES:
-    out.append(f"uuv-lab suite --policy cnn --model models/{m}.safetensors --out results/suite/{m}")
+    policy = "drl" if m.startswith("drl") else "cnn"
+    out.append(f"uuv-lab suite --policy {policy} --model models/{m}.safetensors --out results/suite/{m}")
     suites[m] = json.load(open(f"results/suite/{m}/suite.json"))
 out.append("```")
 cols = []

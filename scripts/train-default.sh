@@ -17,6 +17,8 @@
 #                                       # whose 30 moving ones move at 0, 1, 2, 3 or 4.12 m/s
 #                                       # (mixed per map), taught by the tracked expert
 #                                       # (config/expert/tracked.toml; docs/evaluation.md)
+#   scripts/train-default.sh --motion --paper  # models/motion-paper-scale.*: the same at the
+#                                       # paper's scale (7966 s on the shared 2-core machine)
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
 # same trainer thread count). Work files go to $WORK (default target/train-default or

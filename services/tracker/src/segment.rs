@@ -203,21 +203,17 @@ impl Segmentation {
                 BeamKind::TooClose
             } else {
                 counts.returns += 1;
-                let r = f64::from(r);
-                let [cb, sb] = self.beam_cs[i];
-                let (c, s) = (cp * cb - sp * sb, sp * cb + cp * sb);
-                self.range_m[i] = r;
-                self.point[i] = [pose.x_m + r * c, pose.y_m + r * s];
+                self.set_return(i, f64::from(r), pose, (sp, cp));
                 BeamKind::Return
             };
         }
 
         let step = beam_step_rad();
         // Pass 0: a missed return inside a surface (at most `bridge_missed_beams` no-return
-        // beams between two returns whose points are within the gap of one neighbouring
-        // pair) is filled in, its range
-        // interpolated between the two: a sonar that loses returns would otherwise cut one
-        // obstacle into two clusters and move its measurement by half its extent.
+        // beams between two returns that are within one neighbouring pair's gap) is filled
+        // in, its range interpolated between the two: a sonar that loses returns would
+        // otherwise cut one obstacle into two clusters and move its measurement by half its
+        // extent.
         let bridge = cfg.bridge_missed_beams as usize;
         if bridge > 0 {
             let mut last_return: Option<usize> = None;
@@ -229,23 +225,16 @@ impl Segmentation {
                     && i > a + 1
                     && i - a - 1 <= bridge
                     && self.kind[a + 1..i].iter().all(|k| *k == BeamKind::NoReturn)
+                    && self.within_gap(cfg, a, i, step)
                 {
-                    let (p, q) = (self.point[a], self.point[i]);
                     let (ra, rb) = (self.range_m[a], self.range_m[i]);
                     let arcs = (i - a) as f64;
-                    let gap = cfg.cluster_gap_m.max(cfg.cluster_gap_beams * 0.5 * (ra + rb) * step);
-                    if (q[0] - p[0]).hypot(q[1] - p[1]) <= gap {
-                        for j in a + 1..i {
-                            let w = (j - a) as f64 / arcs;
-                            let r = ra + w * (rb - ra);
-                            let [cb, sb] = self.beam_cs[j];
-                            let (c, s) = (cp * cb - sp * sb, sp * cb + cp * sb);
-                            self.kind[j] = BeamKind::Return;
-                            self.range_m[j] = r;
-                            self.point[j] = [pose.x_m + r * c, pose.y_m + r * s];
-                            counts.no_returns -= 1;
-                            counts.bridged += 1;
-                        }
+                    for j in a + 1..i {
+                        let w = (j - a) as f64 / arcs;
+                        self.set_return(j, ra + w * (rb - ra), pose, (sp, cp));
+                        self.kind[j] = BeamKind::Return;
+                        counts.no_returns -= 1;
+                        counts.bridged += 1;
                     }
                 }
                 last_return = Some(i);
@@ -259,12 +248,7 @@ impl Segmentation {
         for i in 0..=BEAM_COUNT {
             let is_return = i < BEAM_COUNT && self.kind[i] == BeamKind::Return;
             if let Some(s) = start {
-                let joins = is_return && {
-                    let (a, b) = (self.point[i - 1], self.point[i]);
-                    let d = (b[0] - a[0]).hypot(b[1] - a[1]);
-                    let r_mean = 0.5 * (self.range_m[i - 1] + self.range_m[i]);
-                    d <= cfg.cluster_gap_m.max(cfg.cluster_gap_beams * r_mean * step)
-                };
+                let joins = is_return && self.within_gap(cfg, i - 1, i, step);
                 if !joins {
                     self.runs[runs] = (s, i - 1);
                     runs += 1;
@@ -299,6 +283,23 @@ impl Segmentation {
         }
         counts.clusters = self.count as u32;
         self.counts = counts;
+    }
+
+    /// Beam `i` holds a return at range `r` from `pose` (`sin_cos` of its heading).
+    fn set_return(&mut self, i: usize, r: f64, pose: Pose, (sp, cp): (f64, f64)) {
+        let [cb, sb] = self.beam_cs[i];
+        let (c, s) = (cp * cb - sp * sb, sp * cb + cp * sb);
+        self.range_m[i] = r;
+        self.point[i] = [pose.x_m + r * c, pose.y_m + r * s];
+    }
+
+    /// Whether the returns of beams `a` and `b` are within one neighbouring pair's join gap,
+    /// `max(cluster_gap_m, cluster_gap_beams * r_mean * 1.5 deg)`.
+    fn within_gap(&self, cfg: &TrackerConfig, a: usize, b: usize, step: f64) -> bool {
+        let (p, q) = (self.point[a], self.point[b]);
+        let r_mean = 0.5 * (self.range_m[a] + self.range_m[b]);
+        (q[0] - p[0]).hypot(q[1] - p[1])
+            <= cfg.cluster_gap_m.max(cfg.cluster_gap_beams * r_mean * step)
     }
 
     /// Whether the run `a0..=a1` and the run `b0..=b1` (with `b0 == a1 + 1`) are one flat face:

@@ -118,7 +118,7 @@ for _ in $(seq 1 120); do
     for s in "${services[@]}" supervisor; do
         [ "$(cx systemctl is-active "uuv-$s.service" || true)" = active ] && active=$((active + 1))
     done
-    [ "$active" -eq 6 ] && [ -n "$(ls "$root/run/uuv/iox2" 2>/dev/null)" ] && break
+    [ "$active" -eq 6 ] && [ -n "$(cx ls /run/uuv/iox2 2>/dev/null)" ] && break
     sleep 0.5
 done
 sleep 2
@@ -147,7 +147,8 @@ for s in supervisor "${services[@]}"; do
         check "uuv-$s: private network" "$([ $net = private ] && echo 0 || echo 1)"
     fi
 done
-run_stat=$(stat -c '%u %a' "$root/run/uuv" 2>/dev/null || echo missing)
+# /run is the container's own tmpfs: looked at from inside
+run_stat=$(cx stat -c '%u %a' /run/uuv 2>/dev/null || echo missing)
 check "/run/uuv owned by uuv, mode 750 (uid and mode: $run_stat)" "$([ "$run_stat" = "$uuv_uid 750" ] && echo 0 || echo 1)"
 shm=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' -printf '%u\n' | sort | uniq -c | tr -s ' ')
 echo "  /dev/shm files of the run by owner: ${shm:-none}"
@@ -178,7 +179,7 @@ else
     check "summary.json in /var/lib/uuv/runs/current" 1
 fi
 sleep 2
-check "/run/uuv removed after the supervisor stopped" "$([ ! -e "$root/run/uuv" ] && echo 0 || echo 1)"
+check "/run/uuv removed after the supervisor stopped" "$(cx test ! -e /run/uuv && echo 0 || echo 1)"
 left=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' | wc -l)
 check "no /dev/shm file of the run left ($left)" "$([ "$left" -eq 0 ] && echo 0 || echo 1)"
 if [ "$failed" -ne 0 ]; then

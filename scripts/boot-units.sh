@@ -11,7 +11,9 @@
 #    /dev/shm is uuv's;
 #  - the mission ends with the supervisor's exit 0 (unit result success), a summary.json and
 #    a non-empty recording in /var/lib/uuv/runs/current;
-#  - after it, /run/uuv is gone and no /dev/shm file of the run is left.
+#  - after it, /run/uuv is gone and no /dev/shm file of the run is left;
+#  - a second mission with uuv-inference hanging at cycle 5 (UUV_FAULT in a drop-in) ends
+#    the same way, the supervisor having killed the hung service and systemd restarted it.
 # Needs root. Installs debootstrap and systemd-container (Debian packages) when missing and
 # makes a minimal bookworm root once (ROOTFS, ~250 MB, a few minutes of downloads), copied
 # afresh for every boot. UUV_BIN_DIR (default target/release) holds the binaries; KEEP=1
@@ -111,77 +113,99 @@ failed=0
 check() { # what, condition (already evaluated: 0 = pass)
     if [ "$2" -eq 0 ]; then echo "  ok   $1"; else echo "  FAIL $1"; failed=1; fi
 }
-cx systemctl start uuv.target
-# sample the running set once every service is active and ready
-for _ in $(seq 1 120); do
-    active=0
-    for s in "${services[@]}" supervisor; do
-        [ "$(cx systemctl is-active "uuv-$s.service" || true)" = active ] && active=$((active + 1))
+# One mission through uuv.target ($1: its label): the running set sampled once every unit is
+# active, then the mission's end.
+mission() {
+    rm -f "$root/var/lib/uuv/runs/current/summary.json"
+    cx systemctl stop uuv.target # a target stays active after its units ended
+    cx systemctl start uuv.target
+    # sample the running set once every service is active and ready
+    for _ in $(seq 1 120); do
+        active=0
+        for s in "${services[@]}" supervisor; do
+            [ "$(cx systemctl is-active "uuv-$s.service" || true)" = active ] && active=$((active + 1))
+        done
+        [ "$active" -eq 6 ] && [ -n "$(cx ls /run/uuv/iox2 2>/dev/null)" ] && break
+        sleep 0.5
     done
-    [ "$active" -eq 6 ] && [ -n "$(cx ls /run/uuv/iox2 2>/dev/null)" ] && break
-    sleep 0.5
-done
-sleep 2
-echo "boot-units: running set (uid of uuv: $uuv_uid)"
-printf '  %-11s %6s %5s %-18s %-18s %3s %3s %-8s %s\n' unit pid uid CapEff CapBnd nnp sec userns netns
-sup_net=$(cx readlink /proc/1/ns/net)
-for s in supervisor "${services[@]}"; do
-    pid=$(cx systemctl show -p MainPID --value "uuv-$s.service")
-    if [ -z "$pid" ] || [ "$pid" = 0 ]; then
-        check "uuv-$s.service is running" 1
-        continue
-    fi
-    st=$(cx cat "/proc/$pid/status")
-    f() { awk -v k="$1:" '$1 == k { print $2 }' <<<"$st"; }
-    uid=$(f Uid) eff=$(f CapEff) bnd=$(f CapBnd) nnp=$(f NoNewPrivs) sec=$(f Seccomp)
-    userns=$(cx readlink "/proc/$pid/ns/user") netns=$(cx readlink "/proc/$pid/ns/net")
-    [ "$netns" = "$sup_net" ] && net=host || net=private
-    printf '  %-11s %6s %5s %-18s %-18s %3s %3s %-8s %s\n' "$s" "$pid" "$uid" "$eff" "$bnd" "$nnp" \
-        "$sec" "${userns#user:}" "$net"
-    check "uuv-$s: uid uuv, no capabilities, no_new_privs, seccomp" \
-        "$([ "$uid" = "$uuv_uid" ] && [ "$eff" = 0000000000000000 ] && [ "$bnd" = 0000000000000000 ] &&
-            [ "$nnp" = 1 ] && [ "$sec" = 2 ] && echo 0 || echo 1)"
-    if [ "$s" = supervisor ]; then
-        check "uuv-supervisor: host network (AF_INET kept for the live view)" "$([ $net = host ] && echo 0 || echo 1)"
-    else
-        check "uuv-$s: private network" "$([ $net = private ] && echo 0 || echo 1)"
-    fi
-done
-# /run is the container's own tmpfs: looked at from inside
-run_stat=$(cx stat -c '%u %a' /run/uuv 2>/dev/null || echo missing)
-check "/run/uuv owned by uuv, mode 750 (uid and mode: $run_stat)" "$([ "$run_stat" = "$uuv_uid 750" ] && echo 0 || echo 1)"
-shm=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' -printf '%u\n' | sort | uniq -c | tr -s ' ')
-echo "  /dev/shm files of the run by owner: ${shm:-none}"
-check "the run's /dev/shm files are uuv's" "$([ -n "$shm" ] && ! grep -vq " uuv$" <<<"$shm" && echo 0 || echo 1)"
+    sleep 2
+    echo "boot-units: $1: running set (uid of uuv: $uuv_uid)"
+    printf '  %-11s %6s %5s %-18s %-18s %3s %3s %-8s %s\n' unit pid uid CapEff CapBnd nnp sec userns netns
+    sup_net=$(cx readlink /proc/1/ns/net)
+    for s in supervisor "${services[@]}"; do
+        pid=$(cx systemctl show -p MainPID --value "uuv-$s.service")
+        if [ -z "$pid" ] || [ "$pid" = 0 ]; then
+            check "uuv-$s.service is running" 1
+            continue
+        fi
+        st=$(cx cat "/proc/$pid/status")
+        f() { awk -v k="$1:" '$1 == k { print $2 }' <<<"$st"; }
+        uid=$(f Uid) eff=$(f CapEff) bnd=$(f CapBnd) nnp=$(f NoNewPrivs) sec=$(f Seccomp)
+        userns=$(cx readlink "/proc/$pid/ns/user") netns=$(cx readlink "/proc/$pid/ns/net")
+        [ "$netns" = "$sup_net" ] && net=host || net=private
+        printf '  %-11s %6s %5s %-18s %-18s %3s %3s %-8s %s\n' "$s" "$pid" "$uid" "$eff" "$bnd" "$nnp" \
+            "$sec" "${userns#user:}" "$net"
+        check "uuv-$s: uid uuv, no capabilities, no_new_privs, seccomp" \
+            "$([ "$uid" = "$uuv_uid" ] && [ "$eff" = 0000000000000000 ] && [ "$bnd" = 0000000000000000 ] &&
+                [ "$nnp" = 1 ] && [ "$sec" = 2 ] && echo 0 || echo 1)"
+        if [ "$s" = supervisor ]; then
+            check "uuv-supervisor: host network (AF_INET kept for the live view)" "$([ $net = host ] && echo 0 || echo 1)"
+        else
+            check "uuv-$s: private network" "$([ $net = private ] && echo 0 || echo 1)"
+        fi
+    done
+    # /run is the container's own tmpfs: looked at from inside
+    run_stat=$(cx stat -c '%u %a' /run/uuv 2>/dev/null || echo missing)
+    check "/run/uuv owned by uuv, mode 750 (uid and mode: $run_stat)" "$([ "$run_stat" = "$uuv_uid 750" ] && echo 0 || echo 1)"
+    shm=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' -printf '%u\n' | sort | uniq -c | tr -s ' ')
+    echo "  /dev/shm files of the run by owner: ${shm:-none}"
+    check "the run's /dev/shm files are uuv's" "$([ -n "$shm" ] && ! grep -vq " uuv$" <<<"$shm" && echo 0 || echo 1)"
 
-echo "boot-units: waiting for the mission (at most $TIMEOUT_S s)"
-for _ in $(seq 1 $((TIMEOUT_S * 2))); do
-    [ "$(cx systemctl is-active uuv-supervisor.service || true)" = active ] || break
-    sleep 0.5
-done
-result=$(cx systemctl show -p Result --value uuv-supervisor.service)
-status=$(cx systemctl show -p ExecMainStatus --value uuv-supervisor.service)
-check "uuv-supervisor ended with exit 0, result $result (status $status)" \
-    "$([ "$result" = success ] && [ "$status" = 0 ] && echo 0 || echo 1)"
-summary="$root/var/lib/uuv/runs/current/summary.json"
-if [ -f "$summary" ]; then
-    python3 - "$summary" <<'EOF'
+    echo "boot-units: $1: waiting for the mission (at most $TIMEOUT_S s)"
+    for _ in $(seq 1 $((TIMEOUT_S * 2))); do
+        [ "$(cx systemctl is-active uuv-supervisor.service || true)" = active ] || break
+        sleep 0.5
+    done
+    result=$(cx systemctl show -p Result --value uuv-supervisor.service)
+    status=$(cx systemctl show -p ExecMainStatus --value uuv-supervisor.service)
+    check "uuv-supervisor ended with exit 0, result $result (status $status)" \
+        "$([ "$result" = success ] && [ "$status" = 0 ] && echo 0 || echo 1)"
+    summary="$root/var/lib/uuv/runs/current/summary.json"
+    if [ -f "$summary" ]; then
+        python3 - "$summary" <<'EOF'
 import json, sys
 s = json.load(open(sys.argv[1]))
 print("  summary: outcome %s, %d cycles, %d deadline misses, %d overruns, restarts %s, "
       "%d messages recorded (%d bytes), leftovers %s" % (
           json.dumps(s["outcome"]), s["cycles"], s["deadline_misses"], s["cycle_overruns"],
           s["restarts"], s["recorded"], s["recording_bytes"], s["leftovers"]))
+for f in s["faults"][:4]:
+    print("  fault seen:", json.dumps(f))
 EOF
-    check "summary.json and a recording in /var/lib/uuv/runs/current" \
-        "$([ -s "$root/var/lib/uuv/runs/current/recording.mcap" ] && echo 0 || echo 1)"
-else
-    check "summary.json in /var/lib/uuv/runs/current" 1
-fi
-sleep 2
-check "/run/uuv removed after the supervisor stopped" "$(cx test ! -e /run/uuv && echo 0 || echo 1)"
-left=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' | wc -l)
-check "no /dev/shm file of the run left ($left)" "$([ "$left" -eq 0 ] && echo 0 || echo 1)"
+        check "summary.json and a recording in /var/lib/uuv/runs/current" \
+            "$([ -s "$root/var/lib/uuv/runs/current/recording.mcap" ] && echo 0 || echo 1)"
+    else
+        check "summary.json in /var/lib/uuv/runs/current" 1
+    fi
+    sleep 2
+    check "/run/uuv removed after the supervisor stopped" "$(cx test ! -e /run/uuv && echo 0 || echo 1)"
+    left=$(cx find /dev/shm -maxdepth 1 -name 'uuvvehicle_*' | wc -l)
+    check "no /dev/shm file of the run left ($left)" "$([ "$left" -eq 0 ] && echo 0 || echo 1)"
+}
+
+mission "mission 1"
+# Mission 2: uuv-inference hangs at cycle 5 (UUV_FAULT in a drop-in, docs/faults.md); the
+# supervisor, in a unit of its own, must see it silent, kill it (SIGKILL across the units'
+# user namespaces: same UID), systemd restarts it (Restart=on-failure) into the same
+# sandbox, and it rejoins a bus the four others kept (RemoveIPC= waits for the last unit).
+mkdir -p "$root/etc/systemd/system/uuv-inference.service.d"
+printf '[Service]\nEnvironment=UUV_FAULT=hang,at_cycle=5\n' \
+    >"$root/etc/systemd/system/uuv-inference.service.d/fault.conf"
+cx systemctl daemon-reload
+mission "mission 2 (inference hangs)"
+restarts=$(cx systemctl show -p NRestarts --value uuv-inference.service)
+check "uuv-inference restarted by systemd after the supervisor killed it (NRestarts $restarts)" \
+    "$([ "${restarts:-0}" -ge 1 ] && echo 0 || echo 1)"
 if [ "$failed" -ne 0 ]; then
     echo "boot-units: the journal of the set:"
     cx journalctl --no-pager -o short-monotonic -u 'uuv-*' | tail -60

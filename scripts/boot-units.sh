@@ -113,22 +113,8 @@ failed=0
 check() { # what, condition (already evaluated: 0 = pass)
     if [ "$2" -eq 0 ]; then echo "  ok   $1"; else echo "  FAIL $1"; failed=1; fi
 }
-# One mission through uuv.target ($1: its label): the running set sampled once every unit is
-# active, then the mission's end.
-mission() {
-    rm -f "$root/var/lib/uuv/runs/current/summary.json"
-    cx systemctl stop uuv.target # a target stays active after its units ended
-    cx systemctl start uuv.target
-    # sample the running set once every service is active and ready
-    for _ in $(seq 1 120); do
-        active=0
-        for s in "${services[@]}" supervisor; do
-            [ "$(cx systemctl is-active "uuv-$s.service" || true)" = active ] && active=$((active + 1))
-        done
-        [ "$active" -eq 6 ] && [ -n "$(cx ls /run/uuv/iox2 2>/dev/null)" ] && break
-        sleep 0.5
-    done
-    sleep 2
+# The running set: user, capabilities, namespaces of every unit, the bus's owners ($1: label).
+sample() {
     echo "boot-units: $1: running set (uid of uuv: $uuv_uid)"
     printf '  %-11s %6s %5s %-18s %-18s %3s %3s %-8s %s\n' unit pid uid CapEff CapBnd nnp sec userns netns
     sup_net=$(cx readlink /proc/1/ns/net)
@@ -161,6 +147,26 @@ mission() {
     echo "  /dev/shm files of the run by owner: ${shm:-none}"
     check "the run's /dev/shm files are uuv's" "$([ -n "$shm" ] && ! grep -vq " uuv$" <<<"$shm" && echo 0 || echo 1)"
 
+}
+# One mission through uuv.target ($1: its label; $2 = sample: look at the running set): the running set sampled once every unit is
+# active, then the mission's end.
+mission() {
+    rm -f "$root/var/lib/uuv/runs/current/summary.json"
+    cx systemctl stop uuv.target # a target stays active after its units ended
+    cx systemctl start uuv.target
+    # sample the running set once every service is active and ready
+    for _ in $(seq 1 120); do
+        active=0
+        for s in "${services[@]}" supervisor; do
+            [ "$(cx systemctl is-active "uuv-$s.service" || true)" = active ] && active=$((active + 1))
+        done
+        [ "$active" -eq 6 ] && [ -n "$(cx ls /run/uuv/iox2 2>/dev/null)" ] && break
+        sleep 0.5
+    done
+    sleep 2
+    if [ "$2" = sample ]; then
+        sample "$1"
+    fi
     echo "boot-units: $1: waiting for the mission (at most $TIMEOUT_S s)"
     for _ in $(seq 1 $((TIMEOUT_S * 2))); do
         [ "$(cx systemctl is-active uuv-supervisor.service || true)" = active ] || break
@@ -193,7 +199,7 @@ EOF
     check "no /dev/shm file of the run left ($left)" "$([ "$left" -eq 0 ] && echo 0 || echo 1)"
 }
 
-mission "mission 1"
+mission "mission 1" sample
 # Mission 2: uuv-inference hangs at cycle 5 (UUV_FAULT in a drop-in, docs/faults.md); the
 # supervisor, in a unit of its own, must see it silent, kill it (SIGKILL across the units'
 # user namespaces: same UID), systemd restarts it (Restart=on-failure) into the same
@@ -202,7 +208,8 @@ mkdir -p "$root/etc/systemd/system/uuv-inference.service.d"
 printf '[Service]\nEnvironment=UUV_FAULT=hang,at_cycle=5\n' \
     >"$root/etc/systemd/system/uuv-inference.service.d/fault.conf"
 cx systemctl daemon-reload
-mission "mission 2 (inference hangs)"
+# (not sampled: the hang, the kill and the restart come seconds after the start)
+mission "mission 2 (inference hangs)" no-sample
 restarts=$(cx systemctl show -p NRestarts --value uuv-inference.service)
 check "uuv-inference restarted by systemd after the supervisor killed it (NRestarts $restarts)" \
     "$([ "${restarts:-0}" -ge 1 ] && echo 0 || echo 1)"

@@ -159,6 +159,37 @@ pub struct TrackerConfig {
     /// A track not updated for longer than this is deleted, whatever the reason (outside the
     /// swath, occluded, missed), seconds.
     pub max_coast_s: f64,
+    /// A tentative track that is not observable (outside the swath, beyond the range limit,
+    /// occluded) coasts instead of being deleted while the time since its last update is at
+    /// most this, seconds; it is deleted once that time exceeds it. 0 (the default, the
+    /// behaviour the committed motion-aware models were measured with) deletes it as soon as
+    /// it is not observable, so an obstacle that a tentative track followed and that dips
+    /// out of the swath or behind a nearer one for a scan or two comes back as a new track,
+    /// with a new id and no velocity. `services/tracker/robust.toml`: 8.
+    pub tentative_coast_s: f64,
+    /// Association of a track with a cluster cut at one or both ends through its centroid
+    /// (the loose gate of a re-anchoring or a hold): the cluster may lie up to
+    /// `reanchor_span_factor` times the track's span (the largest extent of any cluster it took,
+    /// cut or not: a lower bound of the body's size) from the predicted position, instead of
+    /// half the larger extent of the two. A body that reappears from behind an occluder or at
+    /// the swath edge shows another part of itself (the other end): its cut cluster lies up to
+    /// the body's size from the point the track follows. 0 (the default, today's behaviour)
+    /// keeps half the larger extent. `services/tracker/robust.toml`: 1.
+    pub reanchor_span_factor: f64,
+    /// The distance gate of a track that has not been updated for a while grows by this many
+    /// velocity standard deviations (larger axis) times the time it has gone unobserved
+    /// (since its last update, less one scan period): its predicted position drifts by its
+    /// velocity error times that time. 0 (the default, today's behaviour): no growth.
+    /// `services/tracker/robust.toml`: 2.
+    pub coast_gate_sigmas: f64,
+    /// Whether a track that follows one end of a cut body (`docs/tracker.md`, "Anchor") is
+    /// tested for occlusion over the whole span it has shown, on the side of the cut, rather
+    /// than over the visible part's radius around that end: the end of a body passing behind
+    /// a nearer obstacle sits at the shadow's edge, so the beams around it alone read as
+    /// open water and a hidden body counted misses (a tentative track was deleted by the
+    /// M-of-N rule while it was hidden). false (the default) is today's behaviour.
+    /// `services/tracker/robust.toml`: true.
+    pub occlusion_over_span: bool,
     /// A track is observable only if its bearing is at least this far inside the swath edge
     /// (+-60 deg), degrees.
     pub swath_margin_deg: f64,
@@ -201,6 +232,10 @@ impl Default for TrackerConfig {
             confirm_velocity_sigma_mps: 0.6,
             delete_misses: 3,
             max_coast_s: 15.0,
+            tentative_coast_s: 0.0,
+            reanchor_span_factor: 0.0,
+            coast_gate_sigmas: 0.0,
+            occlusion_over_span: false,
             swath_margin_deg: 1.5,
             range_margin_m: 5.0,
             occlusion_margin_m: 3.0,
@@ -269,6 +304,9 @@ impl TrackerConfig {
             ("swath_margin_deg", self.swath_margin_deg),
             ("range_margin_m", self.range_margin_m),
             ("occlusion_margin_m", self.occlusion_margin_m),
+            ("tentative_coast_s", self.tentative_coast_s),
+            ("reanchor_span_factor", self.reanchor_span_factor),
+            ("coast_gate_sigmas", self.coast_gate_sigmas),
         ];
         for (field, value) in non_negative {
             if !value.is_finite() || value < 0.0 {

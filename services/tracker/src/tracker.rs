@@ -112,6 +112,9 @@ struct Track {
     observed: u32,
     extent_m: f64,
     radius_m: f64,
+    /// The largest extent of any cluster the track took, cut or not (a lower bound of the
+    /// body's size): the loose gate of cut clusters (`reanchor_span_factor`).
+    span_m: f64,
     /// Updated, held or missed this scan (false: not observable).
     observable: bool,
     /// Associated with a truncated cluster this scan (alive, state not updated).
@@ -145,6 +148,7 @@ impl Track {
         observed: 0,
         extent_m: 0.0,
         radius_m: 0.0,
+        span_m: 0.0,
         observable: true,
         held: false,
         anchor: Anchor::Centroid,
@@ -327,7 +331,7 @@ impl Tracker {
         for t in self.tracks.iter_mut().filter(|t| t.active) {
             t.filter.predict(dt, self.cfg.acceleration_psd_m2ps3);
         }
-        self.gate(pose);
+        self.gate(pose, time_s, dt);
         self.assign();
         self.apply(time_s, pose);
         self.start_tracks(time_s, pose);
@@ -335,7 +339,7 @@ impl Tracker {
         Ok(&self.out)
     }
 
-    fn gate(&mut self, pose: Pose) {
+    fn gate(&mut self, pose: Pose, time_s: f64, dt: f64) {
         let n = self.seg.clusters().len();
         self.used[..].fill(false);
         self.gated[..].fill(false);
@@ -348,9 +352,19 @@ impl Tracker {
             for (m, c) in self.seg.clusters().iter().enumerate().take(n) {
                 // Besides the statistical gate, the predicted reference point may move at most
                 // within the body (half the larger extent) plus a slack: a coasting track's
-                // grown covariance must not reach a neighbouring obstacle.
-                let max_jump = 0.5 * c.extent_m.max(t.extent_m) + self.cfg.association_slack_m;
-                let gate = |z: Vector2<f64>, r: &Matrix2<f64>| {
+                // grown covariance must not reach a neighbouring obstacle. The slack grows
+                // with the time the track went unobserved (`coast_gate_sigmas`), and a cut
+                // cluster taken through its centroid (the loose gate) may lie up to the
+                // track's span away (`reanchor_span_factor`): another part of the body.
+                let half = 0.5 * c.extent_m.max(t.extent_m);
+                let unobserved_s = (time_s - t.last_update_s - dt).max(0.0);
+                let pv = &t.filter.covariance;
+                let sigma_v = pv[(2, 2)].max(pv[(3, 3)]).max(0.0).sqrt();
+                let slack = self.cfg.association_slack_m
+                    + self.cfg.coast_gate_sigmas * sigma_v * unobserved_s;
+                let loose_half = half.max(self.cfg.reanchor_span_factor * t.span_m);
+                let gate = |z: Vector2<f64>, r: &Matrix2<f64>, loose: bool| {
+                    let max_jump = if loose { loose_half } else { half } + slack;
                     let jump = (z[0] - t.filter.state[0]).hypot(z[1] - t.filter.state[1]);
                     if jump > max_jump {
                         return None;
@@ -359,10 +373,14 @@ impl Tracker {
                 };
                 let mut u = t.pair_use(&self.cfg, c, pose);
                 let mut d2 = match u {
-                    PairUse::Centroid => gate(cluster_z(c), &cluster_r(c)),
-                    _ => {
+                    PairUse::Centroid => gate(cluster_z(c), &cluster_r(c), false),
+                    PairUse::End(_) => {
                         let (z, r) = t.measurement(&self.cfg, c, u);
-                        gate(z, &r)
+                        gate(z, &r, false)
+                    }
+                    PairUse::Reanchor(_) | PairUse::Hold => {
+                        let (z, r) = t.measurement(&self.cfg, c, u);
+                        gate(z, &r, true)
                     }
                 };
                 // An end that does not fit the track's offset to it belongs to another set of
@@ -372,7 +390,7 @@ impl Tracker {
                     && let PairUse::End(k) = u
                     && c.single_uncut_end() == Some(k)
                 {
-                    d2 = gate(cluster_z(c), &cluster_r(c));
+                    d2 = gate(cluster_z(c), &cluster_r(c), true);
                     u = PairUse::Reanchor(k);
                 }
                 if let Some(d2) = d2 {
@@ -410,7 +428,17 @@ impl Tracker {
 
     /// Whether a track at world `p` (radius `radius_m`) would be seen by this scan, i.e. is
     /// inside the swath and range limit and not hidden behind nearer returns.
-    fn observable(&self, pose: Pose, p: [f64; 2], radius_m: f64) -> bool {
+    ///
+    /// `span`: for a track following end 0 (port) or 1 (starboard) of a cut body, that end
+    /// and the span the body has shown (`occlusion_over_span`): the beams tested run from
+    /// the end over the span towards the other end's side, not only the radius around it.
+    fn observable(
+        &self,
+        pose: Pose,
+        p: [f64; 2],
+        radius_m: f64,
+        span: Option<(usize, f64)>,
+    ) -> bool {
         let (dx, dy) = (p[0] - pose.x_m, p[1] - pose.y_m);
         let rho = dx.hypot(dy);
         let bearing = wrap_pi(dy.atan2(dx) - pose.psi_rad);
@@ -421,10 +449,16 @@ impl Tracker {
         }
         // Beams across the track's angular extent (at least the nearest one).
         let half = radius_m.atan2(rho);
+        let (mut below, mut above) = (half, half);
+        match span {
+            Some((0, s)) => above = above.max(s.atan2(rho)),
+            Some((_, s)) => below = below.max(s.atan2(rho)),
+            None => {}
+        }
         let (first, step) = (beam_bearing_rad(0), beam_step_rad());
         let nearest = ((bearing - first) / step).round().clamp(0.0, (BEAM_COUNT - 1) as f64);
-        let lo = ((bearing - half - first) / step).ceil().clamp(0.0, (BEAM_COUNT - 1) as f64);
-        let hi = ((bearing + half - first) / step).floor().clamp(0.0, (BEAM_COUNT - 1) as f64);
+        let lo = ((bearing - below - first) / step).ceil().clamp(0.0, (BEAM_COUNT - 1) as f64);
+        let hi = ((bearing + above - first) / step).floor().clamp(0.0, (BEAM_COUNT - 1) as f64);
         let (lo, hi) = if lo <= hi {
             (lo as usize, hi as usize)
         } else {
@@ -524,11 +558,16 @@ impl Tracker {
                         t.extent_m = c.extent_m;
                         t.radius_m = c.radius_m;
                     }
+                    t.span_m = t.span_m.max(c.extent_m);
                 }
             }
             if !updated {
                 let p = [t.filter.state[0], t.filter.state[1]];
-                if self.observable(pose, p, t.radius_m) {
+                let span = match t.anchor {
+                    Anchor::End(k) if self.cfg.occlusion_over_span => Some((k, t.span_m)),
+                    _ => None,
+                };
+                if self.observable(pose, p, t.radius_m, span) {
                     self.report.missed += 1;
                     t.misses = t.misses.saturating_add(1);
                     t.history <<= 1;
@@ -548,7 +587,12 @@ impl Tracker {
                 if enough_hits && sigma_v <= self.cfg.confirm_velocity_sigma_mps {
                     t.confirmed = true;
                     self.report.confirmed += 1;
-                } else if !t.observable || (t.observed >= self.cfg.confirm_window && !enough_hits) {
+                } else if (!t.observable
+                    && time_s - t.last_update_s > self.cfg.tentative_coast_s)
+                    || (t.observed >= self.cfg.confirm_window && !enough_hits)
+                {
+                    // Not observable: deleted at once by default (`tentative_coast_s` = 0),
+                    // else it coasts for that long.
                     delete = true;
                 }
             } else if t.misses >= self.cfg.delete_misses {
@@ -607,6 +651,7 @@ impl Tracker {
                 observed: 1,
                 extent_m: c.extent_m,
                 radius_m: c.radius_m,
+                span_m: c.extent_m,
                 observable: true,
                 held: false,
                 anchor,

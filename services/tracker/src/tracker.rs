@@ -587,8 +587,7 @@ impl Tracker {
                 if enough_hits && sigma_v <= self.cfg.confirm_velocity_sigma_mps {
                     t.confirmed = true;
                     self.report.confirmed += 1;
-                } else if (!t.observable
-                    && time_s - t.last_update_s > self.cfg.tentative_coast_s)
+                } else if (!t.observable && time_s - t.last_update_s > self.cfg.tentative_coast_s)
                     || (t.observed >= self.cfg.confirm_window && !enough_hits)
                 {
                     // Not observable: deleted at once by default (`tentative_coast_s` = 0),

@@ -142,3 +142,67 @@ fn noisy_sonar_on_static_maps_with_missed_returns_filled_in() {
     assert!(pct(&bridged.1, 0.99) < 0.5 * pct(&raw.1, 0.99), "confirmed p99 false speed halves");
     assert!(pct(&bridged.1, 0.5) < 0.3, "the typical confirmed track stays slow");
 }
+
+/// The same static maps with the edge-and-occlusion setting (`robust.toml`): coasting
+/// tentative tracks and wider gates for cut clusters must not make static obstacles look
+/// faster. Speeds of the track-scans with >= 2 hits (the ones the predicted scans move) and of
+/// the confirmed ones, noise-free and through the noisy sonar, beside the default's.
+#[test]
+fn robust_setting_keeps_static_obstacles_slow() {
+    let seeds = clear_seeds(8);
+    let noisy = uuv_sonar::SonarConfig {
+        range_sigma_m: 0.5,
+        dropout_probability: 0.05,
+        false_return_probability: 0.005,
+    };
+    let speeds = |cfg: &TrackerConfig, sonar: uuv_sonar::SonarConfig| {
+        let (mut moved, mut confirmed) = (Vec::new(), Vec::new());
+        for &seed in &seeds {
+            common::run_with_sonar(
+                &learning_map(30, seed),
+                cfg.clone(),
+                sonar,
+                seed,
+                61,
+                |t| north_pose(EIGHT_KNOTS, t),
+                |_, _, set| {
+                    moved
+                        .extend(set.tracks().iter().filter(|t| t.hits >= 2).map(|t| t.speed_mps()));
+                    confirmed.extend(set.confirmed().map(|t| t.speed_mps()));
+                },
+            );
+        }
+        moved.sort_by(f64::total_cmp);
+        confirmed.sort_by(f64::total_cmp);
+        (moved, confirmed)
+    };
+    let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q) as usize];
+    let share = |v: &[f64]| v.iter().filter(|&&s| s > 1.0).count() as f64 / v.len().max(1) as f64;
+    let mut figures = Vec::new();
+    for (label, cfg) in [("default", TrackerConfig::default()), ("robust", common::robust())] {
+        for (sonar_label, sonar) in
+            [("noise-free", uuv_sonar::SonarConfig::default()), ("noisy", noisy)]
+        {
+            let (moved, confirmed) = speeds(&cfg, sonar);
+            println!(
+                "FIGURE static maps [{label}, {sonar_label}]: hits >= 2: {} track-scans, p99 {:.3} \
+                 m/s, {:.1} % above 1 m/s; confirmed: {} track-scans, median {:.3}, p99 {:.3}, max \
+                 {:.3} m/s",
+                moved.len(),
+                pct(&moved, 0.99),
+                100.0 * share(&moved),
+                confirmed.len(),
+                pct(&confirmed, 0.5),
+                pct(&confirmed, 0.99),
+                confirmed.last().copied().unwrap_or(0.0)
+            );
+            figures.push((moved, confirmed));
+        }
+    }
+    let (robust_clean, robust_noisy) = (&figures[2], &figures[3]);
+    assert!(pct(&robust_clean.1, 0.99) < 0.3, "robust: confirmed p99 on noise-free static maps");
+    assert!(
+        share(&robust_noisy.0) < 1.2 * share(&figures[1].0),
+        "robust: no more fast false tracks through noise"
+    );
+}

@@ -37,7 +37,7 @@ fn digest(cfg: &TrackerConfig) -> (u64, usize) {
             cfg.clone(),
             90,
             // A mission-like weave: 20 deg either side of north, switching every 12 s.
-            |k, _| if (k / 12) % 2 == 0 { 20.0 } else { -20.0 },
+            |k, _| if (k / 12).is_multiple_of(2) { 20.0 } else { -20.0 },
             |dec| {
                 let set = dec.tracker.tracks();
                 d.word(set.scan);

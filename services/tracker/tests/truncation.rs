@@ -157,7 +157,7 @@ fn at(range: f64, bearing_deg: f64) -> [f64; 2] {
 
 /// Mission-like weave: 10 deg to starboard, then to port, switching every 8 s.
 fn weave(k: usize, _: &uuv_dynamics::State) -> f64 {
-    if (k / 8) % 2 == 0 { 10.0 } else { -10.0 }
+    if (k / 8).is_multiple_of(2) { 10.0 } else { -10.0 }
 }
 
 fn north(_: usize, _: &uuv_dynamics::State) -> f64 {

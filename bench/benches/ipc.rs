@@ -40,6 +40,7 @@ fn run_ipc(tag: &str) -> RunIpc {
     let id = format!("bench-{tag}-{}", std::process::id());
     let run = RunIpc::with_default_root(&id).expect("run id");
     run.remove_leftovers();
+    run.secure_root(Some(&shared_types::ipc::default_root_base())).expect("private root");
     run
 }
 

@@ -22,6 +22,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+use crate::safe_fs::{Removal, SkipReason, Skipped};
 use crate::{
     CONTROL_TICKS_PER_DECISION, DECISION_PERIOD_S, HealthReport, HealthState, ProcessRole,
 };
@@ -65,8 +66,29 @@ impl ServiceTiming {
     }
 }
 
-/// Directory under which per-run root paths are created when none is given.
-pub const DEFAULT_ROOT_BASE: &str = "/tmp/uuv-iox2";
+/// Environment variable systemd sets for a unit with `RuntimeDirectory=` (the first path is
+/// the default root base there).
+pub const ENV_SYSTEMD_RUNTIME_DIRECTORY: &str = "RUNTIME_DIRECTORY";
+
+/// The directory under which per-run root paths are created when none is configured, the
+/// first that applies: systemd's `RuntimeDirectory=` (`$RUNTIME_DIRECTORY`, e.g. `/run/uuv`),
+/// `$XDG_RUNTIME_DIR/uuv` (the user's own runtime directory, `/run/user/<uid>`), otherwise
+/// `/tmp/uuv-iox2-<uid>`. Each is a per-user directory: [`crate::safe_fs::ensure_private_dir`]
+/// creates it `0700` and refuses it when a link, foreign or writable by others.
+pub fn default_root_base() -> PathBuf {
+    let var = |name: &str| std::env::var_os(name).map(PathBuf::from).filter(|p| p.is_absolute());
+    if let Some(dirs) = std::env::var_os(ENV_SYSTEMD_RUNTIME_DIRECTORY) {
+        // systemd lists several directories separated by ':' when the unit names several
+        let first = dirs.to_string_lossy().split(':').next().map(PathBuf::from);
+        if let Some(d) = first.filter(|p| p.is_absolute()) {
+            return d;
+        }
+    }
+    if let Some(xdg) = var("XDG_RUNTIME_DIR") {
+        return xdg.join("uuv");
+    }
+    PathBuf::from(format!("/tmp/uuv-iox2-{}", crate::safe_fs::effective_uid()))
+}
 /// Directory holding POSIX shared memory on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
 /// Node name of the supervisor; services watch this node to detect a lost supervisor.
@@ -141,6 +163,9 @@ pub enum IpcError {
         /// iceoryx2's error.
         detail: String,
     },
+    /// A root base or run root that others could write, or that is a link or not ours.
+    #[error(transparent)]
+    UnsafeDirectory(#[from] crate::safe_fs::UnsafeDir),
     /// A `--fault` specification could not be parsed.
     #[error(
         "invalid fault {spec:?}: {why} (expected KIND,at_cycle=N[,KEY=VALUE]..., docs/faults.md)"
@@ -181,9 +206,10 @@ impl RunIpc {
         Ok(Self { run_id: run_id.to_string(), root: root.to_path_buf(), config })
     }
 
-    /// A run with identifier `run_id` under the default root base (`/tmp/uuv-iox2/<id>`).
+    /// A run with identifier `run_id` under the default root base
+    /// ([`default_root_base`]`/<id>`).
     pub fn with_default_root(run_id: &str) -> Result<Self, IpcError> {
-        Self::new(run_id, &Path::new(DEFAULT_ROOT_BASE).join(run_id))
+        Self::new(run_id, &default_root_base().join(run_id))
     }
 
     /// A run with identifier `run_id` under the root base `base` (`<base>/<id>`).
@@ -195,29 +221,52 @@ impl RunIpc {
     /// other than `own` whose supervisor (the pid its id ends with, `<stamp>-<pid>`) is gone
     /// and none of whose iceoryx2 nodes is alive loses its dead nodes' resources, its
     /// `/dev/shm` files and its root. A run of another shape (external services) or with a
-    /// live process is left alone. Returns (run id, files removed) per run cleaned.
-    pub fn remove_stale_runs(base: &Path, own: &str) -> Vec<(String, usize)> {
-        let mut cleaned = Vec::new();
-        let Ok(entries) = std::fs::read_dir(base) else { return cleaned };
+    /// live process is left alone; so is anything that is a symbolic link, not a directory
+    /// or not owned by this user (reported in [`StaleRuns::skipped`] and logged). Nothing is
+    /// followed through a link and nothing outside a run's own root and `/dev/shm` files is
+    /// removed ([`crate::safe_fs`]).
+    pub fn remove_stale_runs(base: &Path, own: &str) -> StaleRuns {
+        let mut out = StaleRuns::default();
+        let Ok(entries) = std::fs::read_dir(base) else { return out };
+        let me = crate::safe_fs::effective_uid();
         for e in entries.flatten() {
             let id = e.file_name().to_string_lossy().into_owned();
             let pid = id.rsplit_once('-').and_then(|(_, p)| p.parse::<u32>().ok());
             let Some(pid) = pid else { continue };
-            if id == own || !e.path().is_dir() || pid_alive(pid) {
+            if id == own {
                 continue;
             }
-            let Ok(run) = Self::new(&id, &e.path()) else { continue };
-            if run.any_node_alive() {
-                continue;
+            // DirEntry::metadata does not follow a link
+            let path = e.path();
+            let why = match e.metadata() {
+                Err(err) => Some(SkipReason::Io(format!("cannot examine: {err}"))),
+                Ok(m) if m.file_type().is_symlink() => Some(SkipReason::Link),
+                Ok(m) if !m.is_dir() => None,
+                Ok(m) if std::os::unix::fs::MetadataExt::uid(&m) != me => {
+                    Some(SkipReason::ForeignOwner { uid: std::os::unix::fs::MetadataExt::uid(&m) })
+                }
+                Ok(_) if pid_alive(pid) => None,
+                Ok(_) => {
+                    let Ok(run) = Self::new(&id, &path) else { continue };
+                    if run.any_node_alive() {
+                        continue;
+                    }
+                    // Counted before iceoryx2 removes the dead nodes' resources itself.
+                    let n = run.listing().files.len();
+                    let _ = run.cleanup_dead_nodes();
+                    let removal = run.remove_leftovers();
+                    out.skipped.extend(removal.skipped);
+                    tracing::warn!(run = %id, files = n, "removed the iceoryx2 files of a crashed earlier run");
+                    out.cleaned.push((id, n));
+                    None
+                }
+            };
+            if let Some(reason) = why {
+                tracing::warn!(path = %path.display(), %reason, "left alone by the stale-run cleanup");
+                out.skipped.push(Skipped { path, reason });
             }
-            // Counted before iceoryx2 removes the dead nodes' resources itself.
-            let n = run.leftovers().len();
-            let _ = run.cleanup_dead_nodes();
-            run.remove_leftovers();
-            tracing::warn!(run = %id, files = n, "removed the iceoryx2 files of a crashed earlier run");
-            cleaned.push((id, n));
         }
-        cleaned
+        out
     }
 
     /// Whether any iceoryx2 node of the run is alive (an error counts as alive: hands off).
@@ -234,7 +283,7 @@ impl RunIpc {
     }
 
     /// The run a service belongs to, from `UUV_RUN_ID` and `UUV_IPC_ROOT` (set by the
-    /// supervisor or the systemd unit; the root defaults to `/tmp/uuv-iox2/<id>`).
+    /// supervisor or the systemd unit; the root defaults to [`default_root_base`]`/<id>`).
     pub fn from_env() -> Result<Self, IpcError> {
         let id = std::env::var(ENV_RUN_ID).map_err(|_| IpcError::MissingEnv(ENV_RUN_ID))?;
         match std::env::var(ENV_IPC_ROOT) {
@@ -249,6 +298,18 @@ impl RunIpc {
             (ENV_RUN_ID, self.run_id.clone()),
             (ENV_IPC_ROOT, self.root.to_string_lossy().into_owned()),
         ]
+    }
+
+    /// Makes the run's root safe to use before any process of the run starts: the root base
+    /// `base` (when given) and the root must be directories only this user can write
+    /// ([`crate::safe_fs::ensure_private_dir`]: created `0700` when missing; refused, with
+    /// the path, owner and mode, when a link, foreign, or group- or world-writable).
+    pub fn secure_root(&self, base: Option<&Path>) -> Result<(), IpcError> {
+        if let Some(base) = base {
+            crate::safe_fs::ensure_private_dir(base, "iceoryx2 root base")?;
+        }
+        crate::safe_fs::ensure_private_dir(&self.root, "iceoryx2 run root")?;
+        Ok(())
     }
 
     /// The run identifier.
@@ -273,7 +334,12 @@ impl RunIpc {
 
     /// Creates this process's node. `signals` decides whether iceoryx2 handles SIGINT/SIGTERM
     /// (then [`WaitSet`] waits return `Interrupt`/`TerminationRequest`).
+    ///
+    /// The process's umask becomes `077` first: iceoryx2 creates some of its directories
+    /// `0755` and leaves the rest to the umask, so without it others could list a run's
+    /// services; with it every file and directory of the run is private to its user.
     pub fn node(&self, name: &str, signals: bool) -> Result<Node<ipc::Service>, IpcError> {
+        rustix::process::umask(rustix::fs::Mode::from_raw_mode(0o077));
         let err = |d: String| IpcError::Node { name: name.to_string(), detail: d };
         let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
         let mode = if signals {
@@ -281,12 +347,19 @@ impl RunIpc {
         } else {
             SignalHandlingMode::Disabled
         };
-        NodeBuilder::new()
+        let node = NodeBuilder::new()
             .name(&node_name)
             .config(&self.config)
             .signal_handling_mode(mode)
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("{e:?}")))
+            .map_err(|e| err(format!("{e:?}")))?;
+        // iceoryx2 0.10 makes the run's node-counter segment (`/dev/shm/<prefix>*
+        // .global_mgmt`) 0666 on purpose; a run is one user's, so take group and others off.
+        let prefix = self.prefix();
+        crate::safe_fs::restrict_entries(Path::new(SHM_DIR), &|n| {
+            n.as_encoded_bytes().starts_with(prefix.as_bytes())
+        });
+        Ok(node)
     }
 
     /// The liveness of the node named `name` in this run.
@@ -333,36 +406,49 @@ impl RunIpc {
     }
 
     /// Files of this run still present: shared memory under `/dev/shm` with the run's prefix
-    /// and anything under the run's root path.
+    /// and anything under the run's root path, reached without following a link (a link or
+    /// a foreign file there is listed too: it is left behind).
     pub fn leftovers(&self) -> Vec<PathBuf> {
-        let mut out = Vec::new();
+        let l = self.listing();
+        l.files.into_iter().chain(l.skipped.into_iter().map(|s| s.path)).collect()
+    }
+
+    /// What [`RunIpc::remove_leftovers`] would remove and skip.
+    fn listing(&self) -> crate::safe_fs::Listing {
         let prefix = self.prefix();
-        if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    out.push(e.path());
-                }
-            }
-        }
-        collect_files(&self.root, &mut out);
-        out
+        let mut l = crate::safe_fs::list_entries(Path::new(SHM_DIR), &|n| {
+            n.as_encoded_bytes().starts_with(prefix.as_bytes())
+        });
+        let root = crate::safe_fs::list_tree(&self.root);
+        l.files.extend(root.files);
+        l.skipped.extend(root.skipped);
+        l
     }
 
     /// Removes every file of the run (after all its processes stopped): shared memory with the
-    /// run's prefix and the root path. Returns how many files were removed.
-    pub fn remove_leftovers(&self) -> usize {
-        let files = self.leftovers();
-        let mut removed = 0;
-        for f in &files {
-            if std::fs::remove_file(f).is_ok() {
-                removed += 1;
-            }
-        }
-        if self.root.exists() {
-            let _ = std::fs::remove_dir_all(&self.root);
-        }
-        removed
+    /// run's prefix and the root path, never through a symbolic link and never outside them
+    /// ([`crate::safe_fs::remove_tree`]). What was left alone is in [`Removal::skipped`].
+    pub fn remove_leftovers(&self) -> Removal {
+        let prefix = self.prefix();
+        let mut r = crate::safe_fs::remove_entries(Path::new(SHM_DIR), &|n| {
+            n.as_encoded_bytes().starts_with(prefix.as_bytes())
+        });
+        let root = crate::safe_fs::remove_tree(&self.root);
+        r.files += root.files;
+        r.dirs += root.dirs;
+        r.skipped.extend(root.skipped);
+        r
     }
+}
+
+/// What [`RunIpc::remove_stale_runs`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StaleRuns {
+    /// (run id, files removed) per crashed earlier run cleaned.
+    pub cleaned: Vec<(String, usize)>,
+    /// Entries left alone: links, foreign or unreadable entries of the base, and whatever
+    /// a cleaned run's removal skipped.
+    pub skipped: Vec<Skipped>,
 }
 
 /// Whether process `pid` exists and is not a zombie.
@@ -374,19 +460,6 @@ fn pid_alive(pid: u32) -> bool {
             Some("Z") | Some("X")
         ),
         Err(_) => false,
-    }
-}
-
-fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                collect_files(&p, out);
-            } else {
-                out.push(p);
-            }
-        }
     }
 }
 
@@ -1522,6 +1595,7 @@ pub fn run_service<E: AsRef<dyn std::error::Error + Send + Sync + 'static>>(
 mod tests {
     use super::*;
     use crate::{ClockTick, Guidance};
+    use std::os::unix::fs::PermissionsExt;
 
     #[derive(Debug)]
     struct Wrapped(std::io::Error, bool);
@@ -1561,7 +1635,9 @@ mod tests {
                 .map(|d| d.subsec_nanos())
                 .unwrap_or(0)
         );
-        RunIpc::with_default_root(&id).expect("valid run id")
+        let run = RunIpc::with_default_root(&id).expect("valid run id");
+        run.secure_root(Some(&default_root_base())).expect("private root");
+        run
     }
 
     #[test]
@@ -1570,7 +1646,18 @@ mod tests {
         assert!(RunIpc::with_default_root("a/b").is_err());
         let r = RunIpc::with_default_root("20260101-1").expect("valid");
         assert_eq!(r.prefix(), "uuv20260101-1_");
-        assert_eq!(r.root(), Path::new("/tmp/uuv-iox2/20260101-1"));
+        assert_eq!(r.root(), default_root_base().join("20260101-1"));
+    }
+
+    #[test]
+    fn the_default_root_base_is_per_user() {
+        // whichever applies here: systemd's, the session's, or /tmp/uuv-iox2-<uid>
+        let base = default_root_base();
+        assert!(base.is_absolute());
+        let per_user = std::env::var_os(ENV_SYSTEMD_RUNTIME_DIRECTORY).is_some()
+            || std::env::var_os("XDG_RUNTIME_DIR").is_some()
+            || base == Path::new(&format!("/tmp/uuv-iox2-{}", crate::safe_fs::effective_uid()));
+        assert!(per_user, "{}", base.display());
     }
 
     #[test]
@@ -1699,6 +1786,14 @@ mod tests {
             assert_eq!(run.node_liveness("ipc-test").expect("list"), NodeLiveness::Alive);
             assert_eq!(run.node_liveness("nobody").expect("list"), NodeLiveness::Absent);
             assert!(!run.leftovers().is_empty(), "a live run has files");
+            // iceoryx2's files: 0600 / 0750 or tighter (nothing for others, no group write)
+            for f in run.leftovers() {
+                let mode =
+                    std::fs::symlink_metadata(&f).expect("stat").permissions().mode() & 0o7777;
+                assert_eq!(mode & 0o027, 0, "{} has mode {mode:04o}", f.display());
+            }
+            let root_mode = std::fs::metadata(run.root()).expect("root").permissions().mode();
+            assert_eq!(root_mode & 0o077, 0, "run root mode {root_mode:o}");
         }
         run.remove_leftovers();
         assert!(run.leftovers().is_empty(), "left behind: {:?}", run.leftovers());

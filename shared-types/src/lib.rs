@@ -16,6 +16,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
 pub mod node;
+pub mod realtime;
+pub mod safe_fs;
 pub mod tracks;
 
 pub use tracks::{MAX_TRACKS, ObstacleTracks, TrackEstimate, TrackStatus};

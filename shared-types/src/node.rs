@@ -292,6 +292,8 @@ impl ServiceLoop {
     /// service loads its model or configuration after this, before [`ServiceLoop::run`]
     /// reports `Ready`.
     pub fn start(role: ProcessRole, args: &NodeArgs) -> Result<Self, IpcError> {
+        // Asked by the supervisor's [realtime] settings: lock before the loop allocates.
+        crate::realtime::lock_memory_if_asked();
         let core = ServiceCore::start(role, &args.faults)?;
         Ok(Self { core, inputs: Vec::new() })
     }

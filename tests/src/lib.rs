@@ -161,11 +161,18 @@ impl Supervisor {
     /// Starts `uuv-supervisor run` with `args` (plus `--run-dir`, `--no-build`, `--no-figures`)
     /// from the repository root.
     pub fn start(run_dir: &Path, args: &[&str]) -> Supervisor {
+        Self::start_as(run_dir, args, None)
+    }
+
+    /// [`Supervisor::start`] as the user and group `uid` (the test must run as root), with
+    /// that user's default root base (no `XDG_RUNTIME_DIR` or `RUNTIME_DIRECTORY` of ours),
+    /// from `run_dir` (every path in `args` and the config must then be absolute).
+    pub fn start_as(run_dir: &Path, args: &[&str], uid: Option<u32>) -> Supervisor {
         ensure_binaries();
         std::fs::create_dir_all(run_dir).expect("run dir");
         let log = std::fs::File::create(run_dir.join("supervisor.log")).expect("supervisor.log");
-        let mut child = Command::new(bin_dir().join("uuv-supervisor"))
-            .current_dir(workspace_root())
+        let mut cmd = Command::new(bin_dir().join("uuv-supervisor"));
+        cmd.current_dir(workspace_root())
             .arg("run")
             .args(args)
             .arg("--run-dir")
@@ -175,7 +182,15 @@ impl Supervisor {
             // The tests read the children's info lines and inject faults themselves: a
             // developer's RUST_LOG or UUV_FAULT must not change what they see.
             .env("RUST_LOG", "info")
-            .env_remove("UUV_FAULT")
+            .env_remove("UUV_FAULT");
+        if let Some(uid) = uid {
+            std::os::unix::process::CommandExt::uid(&mut cmd, uid);
+            std::os::unix::process::CommandExt::gid(&mut cmd, uid);
+            // another user may not reach this checkout: every path it needs is absolute
+            cmd.current_dir(run_dir);
+            cmd.env_remove("XDG_RUNTIME_DIR").env_remove("RUNTIME_DIRECTORY").env("HOME", "/");
+        }
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(log)
@@ -360,27 +375,14 @@ pub fn wait_until_gone(pids: &[u32], limit: Duration, context: &str) {
 
 /// Files of a run still present: `/dev/shm/<prefix>*` and anything under the root.
 pub fn run_files(prefix: &str, root: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(prefix) {
-                out.push(e.path());
-            }
-        }
-    }
-    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
-        if let Ok(entries) = std::fs::read_dir(d) {
-            for e in entries.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    walk(&p, out);
-                } else {
-                    out.push(p);
-                }
-            }
-        }
-    }
-    walk(root, &mut out);
+    // listed without following links (a link there is listed, not entered)
+    let shm = shared_types::safe_fs::list_entries(Path::new("/dev/shm"), &|n| {
+        n.as_encoded_bytes().starts_with(prefix.as_bytes())
+    });
+    let tree = shared_types::safe_fs::list_tree(root);
+    let mut out = shm.files;
+    out.extend(tree.files);
+    out.extend(shm.skipped.into_iter().chain(tree.skipped).map(|s| s.path));
     out
 }
 

@@ -8,11 +8,12 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use shared_types::ipc::{self, Fault, RunIpc, role_name};
-use shared_types::{HealthReport, HealthState, ProcessRole, VehicleState};
+use shared_types::{HealthReport, HealthState, ProcessRole, VehicleState, realtime};
 
 use crate::config::RuntimeConfig;
+use crate::config::binary_dir;
+use crate::report::{RunError, file_err};
 use crate::restart::{Failure, RestartTracker};
-use crate::runner::{RunError, binary_dir, file_err};
 
 fn binary_name(cfg: &RuntimeConfig, role: ProcessRole) -> &str {
     match role {
@@ -38,6 +39,9 @@ pub(crate) struct ChildSlot {
     pub(crate) safe_reported: bool,
     /// Reported ready at least once (any start).
     pub(crate) ever_ready: bool,
+    /// With `[realtime]` on: what the kernel granted at its last ready, and what it refused.
+    pub(crate) rt: Option<realtime::Granted>,
+    pub(crate) rt_warnings: Vec<String>,
 }
 
 /// Every child of the run, in [`shared_types::ipc::CHILD_ROLES`] order.
@@ -91,6 +95,8 @@ impl Children {
                     starts: 0,
                     ever_ready: false,
                     safe_reported: false,
+                    rt: None,
+                    rt_warnings: Vec::new(),
                 })
                 .collect(),
             bin_dir: binary_dir(cfg),
@@ -187,6 +193,10 @@ impl Children {
             .map_err(|e| file_err(&log_path, e))?;
         let log2 = log.try_clone().map_err(|e| file_err(&log_path, e))?;
         let mut cmd = Command::new(&path);
+        let rt = &self.cfg.realtime;
+        if rt.enabled && rt.lock_memory {
+            cmd.env(realtime::ENV_LOCK_MEMORY, "1");
+        }
         cmd.args(&args)
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .stdin(Stdio::null())
@@ -201,7 +211,21 @@ impl Children {
             detail: e.to_string(),
         })?;
         let now = Instant::now();
+        // Policy and CPU set by pid, before the child gets far; it locks its own memory.
+        let rt_warnings = if rt.enabled {
+            let req = realtime::Request {
+                fifo_priority: Some(rt.priority_of(role)),
+                cpus: rt.cpus.clone(),
+            };
+            realtime::apply(child.id(), &req)
+        } else {
+            Vec::new()
+        };
+        for w in &rt_warnings {
+            tracing::warn!(role = role_name(role), "real-time: {w}");
+        }
         let slot = &mut self.slots[i];
+        slot.rt_warnings.extend(rt_warnings);
         slot.pid = child.id();
         slot.child = Some(child);
         slot.spawned_at = now;
@@ -254,6 +278,9 @@ impl Children {
         if rep.state == HealthState::Ready as u32 && !slot.ready {
             slot.ready = true;
             slot.ever_ready = true;
+            if self.cfg.realtime.enabled {
+                slot.rt = Some(realtime::granted(slot.pid));
+            }
             tracing::info!(role = role_name(slot.role), pid = slot.pid, "child ready");
             if slot.starts > 1 {
                 self.replay_needed = true;

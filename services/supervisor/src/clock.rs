@@ -12,7 +12,7 @@ use shared_types::{ClockMode, ClockTick};
 
 use crate::mission::Mission;
 use crate::recorder::{Msg, Recorder};
-use crate::runner::RunError;
+use crate::report::RunError;
 
 /// What the clock did on one wake.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -31,8 +31,12 @@
 //! | `restart.backoff_max_s` | `2.0` | cap of the delay |
 //! | `recording.enabled` | `true` | write the MCAP recording |
 //! | `recording.queue_capacity` | `65536` | messages buffered for the recorder thread |
-//! | `ipc.root_base` | `/tmp/uuv-iox2` | parent of the runs' iceoryx2 roots; leftovers of crashed earlier runs there are removed at start |
+//! | `ipc.root_base` | `$RUNTIME_DIRECTORY`, else `$XDG_RUNTIME_DIR/uuv`, else `/tmp/uuv-iox2-<uid>` | parent of the runs' iceoryx2 roots, an absolute path only its owner can write (created 0700; a link, a foreign or a group- or world-writable base is refused); leftovers of crashed earlier runs there are removed at start, never through a link |
 //! | `faults.inject` | `[]` | faults to inject, `[[faults.inject]]` tables (below) |
+//! | `realtime.enabled` | `false` | `SCHED_FIFO` priorities, locked memory, pinning for the supervisor and the five services (`--realtime`) |
+//! | `realtime.priority` | `40` | the supervisor's `SCHED_FIFO` priority (6..=99); dynamics, sonar, inference, control, tracker one lower each |
+//! | `realtime.lock_memory` | `true` | `mlockall` in every process of the set |
+//! | `realtime.cpus` | `[]` | CPUs every process of the set is pinned to; empty: any |
 //!
 //! A `[[faults.inject]]` table: `role` (`sonar`, `dynamics`, `tracker`, `inference`,
 //! `control`, `recorder`), `kind` (`exit`, `panic`, `abort`, `hang`, `stall`, `slow`,
@@ -105,6 +109,8 @@ pub struct RuntimeConfig {
     pub ipc: IpcConfig,
     /// Fault injection (none by default).
     pub faults: FaultsConfig,
+    /// Real-time scheduling of the per-cycle processes (off by default).
+    pub realtime: RealtimeConfig,
 }
 
 /// Where the service binaries are.
@@ -298,17 +304,51 @@ impl Default for RecordingConfig {
 }
 
 /// Where the runs' iceoryx2 files go.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IpcConfig {
     /// Parent of every run's iceoryx2 root (`<root_base>/<run id>`); at start the supervisor
-    /// removes what crashed earlier runs left there.
-    pub root_base: PathBuf,
+    /// removes what crashed earlier runs left there. `None`: the per-user default,
+    /// [`ipc::default_root_base`].
+    pub root_base: Option<PathBuf>,
 }
 
-impl Default for IpcConfig {
+/// Opt-in real-time treatment of the supervisor and the five services (`uuv-supervisor run
+/// --realtime` turns it on): `SCHED_FIFO` priorities in pipeline order (the supervisor's
+/// clock at `priority`, then dynamics, sonar, inference, control and the tracker one lower
+/// each), locked memory and optional CPU pinning. What each process got is read back from the
+/// kernel and reported in the summary; a refusal is a warning, never a failure.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Turn it on.
+    pub enabled: bool,
+    /// `SCHED_FIFO` priority of the supervisor (6..=99); the services follow one lower each.
+    pub priority: i32,
+    /// Lock every process's memory (`mlockall`).
+    pub lock_memory: bool,
+    /// CPUs every process of the set is pinned to; empty: any.
+    pub cpus: Vec<usize>,
+}
+
+impl Default for RealtimeConfig {
     fn default() -> Self {
-        Self { root_base: ipc::DEFAULT_ROOT_BASE.into() }
+        Self { enabled: false, priority: 40, lock_memory: true, cpus: Vec::new() }
+    }
+}
+
+impl RealtimeConfig {
+    /// The `SCHED_FIFO` priority of `role` (pipeline order below the supervisor's clock).
+    pub fn priority_of(&self, role: ProcessRole) -> i32 {
+        let below = match role {
+            ProcessRole::Dynamics => 1,
+            ProcessRole::Sonar => 2,
+            ProcessRole::Inference => 3,
+            ProcessRole::Control => 4,
+            ProcessRole::Tracker => 5,
+            _ => 0,
+        };
+        self.priority - below
     }
 }
 
@@ -527,11 +567,29 @@ impl RuntimeConfig {
                 ),
             });
         }
-        if self.ipc.root_base.as_os_str().is_empty() {
+        if let Some(base) = &self.ipc.root_base
+            && !base.is_absolute()
+        {
             return Err(ConfigError::Value {
                 path: origin.to_string(),
                 field: "ipc.root_base",
-                detail: "must not be empty".into(),
+                detail: format!("must be an absolute path, got {:?}", base.display().to_string()),
+            });
+        }
+        if !(6..=99).contains(&self.realtime.priority) {
+            return Err(ConfigError::Value {
+                path: origin.to_string(),
+                field: "realtime.priority",
+                detail: format!("must be in 6..=99 (SCHED_FIFO), got {}", self.realtime.priority),
+            });
+        }
+        // A CPU this machine lacks is the kernel's to refuse (a warning at start); one beyond
+        // any CPU set (CPU_SETSIZE) cannot even be asked for.
+        if let Some(c) = self.realtime.cpus.iter().find(|&&c| c >= 1024) {
+            return Err(ConfigError::Value {
+                path: origin.to_string(),
+                field: "realtime.cpus",
+                detail: format!("CPU {c} is beyond any CPU set (at most 1023)"),
             });
         }
         positive("clock.cycle_budget_s", self.clock.cycle_budget_s)?;
@@ -590,6 +648,17 @@ impl RuntimeConfig {
     }
 }
 
+/// Where the service binaries are.
+pub fn binary_dir(cfg: &RuntimeConfig) -> PathBuf {
+    if let Some(d) = &cfg.binaries.dir {
+        return d.clone();
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -620,6 +689,37 @@ mod tests {
         let e = RuntimeConfig::from_toml_str("[restart]\npolicy = \"sometimes\"\n", "rt.toml")
             .unwrap_err();
         assert!(e.to_string().contains("policy"), "{e}");
+    }
+
+    #[test]
+    fn realtime_and_ipc_sections_parse_and_bad_values_are_named() {
+        let cfg = RuntimeConfig::from_toml_str(
+            "[realtime]\nenabled = true\npriority = 50\ncpus = [1]\n[ipc]\nroot_base = \"/srv/uuv\"\n",
+            "rt.toml",
+        )
+        .expect("valid");
+        assert!(cfg.realtime.enabled && cfg.realtime.lock_memory);
+        assert_eq!(cfg.realtime.cpus, vec![1]);
+        let order = [
+            ProcessRole::Dynamics,
+            ProcessRole::Sonar,
+            ProcessRole::Inference,
+            ProcessRole::Control,
+            ProcessRole::Tracker,
+        ]
+        .map(|r| cfg.realtime.priority_of(r));
+        assert_eq!(order, [49, 48, 47, 46, 45], "pipeline order below the supervisor's 50");
+        assert_eq!(cfg.ipc.root_base.as_deref(), Some(Path::new("/srv/uuv")));
+        for (text, field) in [
+            ("[realtime]\npriority = 3\n", "realtime.priority"),
+            ("[realtime]\npriority = 100\n", "realtime.priority"),
+            ("[realtime]\ncpus = [4096]\n", "realtime.cpus"),
+            ("[ipc]\nroot_base = \"relative/dir\"\n", "ipc.root_base"),
+        ] {
+            let e = RuntimeConfig::from_toml_str(text, "rt.toml").unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("rt.toml"), "{text}: {e}");
+        }
+        assert!(RuntimeConfig::from_toml_str("[realtime]\nfifo = 1\n", "rt.toml").is_err());
     }
 
     #[test]

@@ -2,7 +2,10 @@
 //! restarts failed children and records the run.
 //!
 //! - [`config`]: `config/runtime.toml` (every key and its default).
-//! - [`runner`]: one supervised mission ([`runner::run`]) and its [`runner::Summary`]; its
+//! - [`report`]: what a run reports ([`report::Summary`], [`report::Outcome`],
+//!   [`report::FaultEvent`], [`report::StageStats`]) and the supervisor's errors
+//!   ([`report::RunError`]); every other module imports them from here (one-way dependencies).
+//! - [`runner`]: one supervised mission ([`runner::run`]) and its [`report::Summary`]; its
 //!   event loop (`run_inner`) is the wait, the drain, the reactions and the clock, each in
 //!   its own private module: `ports` (the run's topics), `children` (the child table:
 //!   spawn, detect, stop), `reactions` (what a stopped child means: start-up error, restart
@@ -34,6 +37,7 @@ mod mission;
 mod ports;
 mod reactions;
 pub mod recorder;
+pub mod report;
 pub mod restart;
 pub mod runner;
 pub mod stats;

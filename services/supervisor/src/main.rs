@@ -69,6 +69,11 @@ struct RunArgs {
     /// Do not draw the figures after the mission.
     #[arg(long)]
     no_figures: bool,
+    /// Real-time scheduling for the supervisor and the services: SCHED_FIFO priorities in
+    /// pipeline order, locked memory (the config's [realtime] section sets priority,
+    /// lock_memory and cpus). What each process got is in the summary; a refusal is a warning.
+    #[arg(long)]
+    realtime: bool,
     /// Inject a fault into a service (repeatable; added to the config's [[faults.inject]];
     /// a restarted service gets those due after the cycle it resumes in). ROLE is sonar,
     /// dynamics, tracker, inference, control or recorder; SPEC is
@@ -107,6 +112,9 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(s) = a.sonar_seed {
         cfg.mission.sonar_seed = s;
+    }
+    if a.realtime {
+        cfg.realtime.enabled = true;
     }
     if let Some(x) = a.time_scale {
         anyhow::ensure!(

@@ -10,7 +10,7 @@ use shared_types::ipc;
 use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
 
 use crate::reactions::FaultLog;
-use crate::runner::{Outcome, StageStats};
+use crate::report::{Outcome, StageStats};
 use crate::stats::Samples;
 use crate::trace::TraceRow;
 

@@ -16,7 +16,7 @@ use shared_types::{
 use crate::children::Children;
 use crate::mission::Mission;
 use crate::recorder::{Msg, Recorder};
-use crate::runner::RunError;
+use crate::report::RunError;
 
 /// The run's topic services and the supervisor's ports on them.
 pub(crate) struct Ports {

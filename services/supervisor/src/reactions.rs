@@ -12,8 +12,8 @@ use std::time::Instant;
 use shared_types::ipc::{RunIpc, role_name};
 
 use crate::children::Children;
+use crate::report::{FaultEvent, RunError, child_error_line};
 use crate::restart::{Decision, Failure};
-use crate::runner::{FaultEvent, RunError, child_error_line};
 
 /// The fault events of a run, for the summary: bounded, so a fault storm cannot grow it
 /// without limit (events past the capacity are counted).

@@ -17,8 +17,14 @@ use shared_types::ipc::{
     self, ENV_HEARTBEAT_MS, ENV_SUPERVISOR_TIMEOUT_MS, RunIpc, Wake, role_name,
 };
 
-use shared_types::ProcessRole;
 use shared_types::ipc::{Fault, FaultKind};
+use shared_types::{ProcessRole, realtime};
+
+pub use crate::config::binary_dir;
+pub use crate::report::{
+    FaultEvent, Outcome, RealtimeEntry, RunError, StageStats, Summary, child_error_line,
+    summary_text,
+};
 
 use crate::children::Children;
 use crate::clock::{Beat, Clock};
@@ -27,7 +33,7 @@ use crate::mission::Mission;
 use crate::ports::Ports;
 use crate::reactions::{self, Verdict};
 use crate::recorder::{Recorder, RecorderFaults};
-use crate::stats::Percentiles;
+use crate::report::file_err;
 use crate::trace::write_trace;
 
 /// Options of one `uuv-supervisor run`.
@@ -52,194 +58,6 @@ pub struct RunOptions {
     pub external: bool,
 }
 
-/// How the mission ended.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
-pub enum Outcome {
-    /// The vehicle reached the target.
-    Reached,
-    /// The hull touched an obstacle.
-    Collision,
-    /// The vehicle left the map.
-    OutOfMap,
-    /// The scenario's time limit passed.
-    Timeout,
-    /// SIGINT / SIGTERM stopped the run.
-    Interrupted,
-    /// A child failed beyond the restart policy.
-    Aborted(String),
-}
-
-impl Outcome {
-    /// Short name (`reached`, `collision`, ...).
-    pub fn name(&self) -> &'static str {
-        match self {
-            Outcome::Reached => "reached",
-            Outcome::Collision => "collision",
-            Outcome::OutOfMap => "out-of-map",
-            Outcome::Timeout => "timeout",
-            Outcome::Interrupted => "interrupted",
-            Outcome::Aborted(_) => "aborted",
-        }
-    }
-}
-
-/// Per-stage latency statistics.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct StageStats {
-    /// Whole cycle, wall clock: clock tick sent -> end-of-cycle status received.
-    pub cycle: Percentiles,
-    /// Sonar decision step (world status + scan).
-    pub sonar: Percentiles,
-    /// Policy decision.
-    pub inference: Percentiles,
-    /// Ten controller updates.
-    pub control: Percentiles,
-    /// Ten 0.1 s integrations.
-    pub dynamics: Percentiles,
-    /// Obstacle tracker update (in parallel with inference, off the cycle's critical path).
-    pub tracker: Percentiles,
-    /// Cycle minus the four critical-path stages' own compute (sonar, inference, control,
-    /// dynamics): what the IPC and scheduling cost.
-    pub overhead: Percentiles,
-}
-
-/// Result of a run.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Summary {
-    /// Outcome.
-    pub outcome: Outcome,
-    /// Run folder.
-    pub run_dir: PathBuf,
-    /// Recording (if any).
-    pub recording: Option<PathBuf>,
-    /// Decision cycles started.
-    pub cycles: u64,
-    /// Path length over the 10 Hz states, metres.
-    pub path_length_m: f64,
-    /// Guidance deadline misses (fail-safe commands).
-    pub deadline_misses: u64,
-    /// Real-time cycles not complete when the next tick was due.
-    pub cycle_overruns: u64,
-    /// Lockstep cycles replayed by the stall watchdog (not after a restart).
-    pub cycle_replays: u64,
-    /// Restarts per child role.
-    pub restarts: Vec<(String, u32)>,
-    /// Latency statistics.
-    pub stages: StageStats,
-    /// Messages written to the recording.
-    pub recorded: u64,
-    /// Messages the recorder dropped (queue full, or the recorder thread gone).
-    pub recorder_dropped: u64,
-    /// Messages the recorder took but that are not in the file (a full disk, its own crash).
-    pub recording_lost: u64,
-    /// Size of the recording, bytes.
-    pub recording_bytes: u64,
-    /// Why the recording ended before the mission (it is then a valid MCAP up to there).
-    pub recording_failure: Option<String>,
-    /// iceoryx2 files of crashed earlier runs removed at start.
-    pub stale_files_removed: u64,
-    /// The crashed earlier runs whose files were removed at start.
-    pub stale_runs_removed: Vec<String>,
-    /// Simulated time at the end, seconds.
-    pub sim_time_s: f64,
-    /// Last vehicle state.
-    pub final_state: [f64; 6],
-    /// Wall-clock duration, seconds.
-    pub wall_s: f64,
-    /// Files of the run left after cleanup (should be empty).
-    pub leftovers: Vec<PathBuf>,
-    /// Faults injected on purpose (`ROLE:SPEC`, from `[faults]` and `--fault`).
-    pub injected: Vec<String>,
-    /// Inputs each child rejected or sanitised (values, frames), summed over its restarts.
-    pub rejected_inputs: Vec<(String, u64)>,
-    /// Every fault the supervisor saw and its reaction, in order of detection.
-    pub faults: Vec<FaultEvent>,
-    /// Fault events beyond the capacity of `faults` (counted, not listed).
-    pub faults_left_out: u64,
-}
-
-/// One fault the supervisor saw and what was done about it.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
-pub struct FaultEvent {
-    /// The decision cycle it was seen in (the child's last completed cycle for rejections).
-    pub cycle: u64,
-    /// The role it concerns (`supervisor` for the clock's own faults).
-    pub role: String,
-    /// What was detected.
-    pub fault: String,
-    /// The reaction.
-    pub reaction: String,
-}
-
-/// Failure of the supervisor itself (not of the mission).
-#[derive(Debug, thiserror::Error)]
-pub enum RunError {
-    /// IPC setup failed.
-    #[error(transparent)]
-    Ipc(#[from] ipc::IpcError),
-    /// A file could not be read or written.
-    #[error("{path}: {detail}")]
-    File {
-        /// File.
-        path: String,
-        /// What went wrong.
-        detail: String,
-    },
-    /// A child binary could not be started.
-    #[error("cannot start {role} ({path}): {detail}")]
-    Spawn {
-        /// Role.
-        role: &'static str,
-        /// Binary.
-        path: String,
-        /// OS error.
-        detail: String,
-    },
-    /// Building the service binaries failed.
-    #[error("building the service binaries failed: {0}")]
-    Build(String),
-    /// iceoryx2's WaitSet failed.
-    #[error("waitset: {0}")]
-    WaitSet(String),
-    /// A child failed before it ever reported ready at its first start: a configuration or
-    /// input error (bad model, scenario, vehicle or config file), not a transient fault, so
-    /// it is not restarted.
-    #[error("{role} failed to start ({failure}): {line} (log: {log})")]
-    StartUp {
-        /// Role.
-        role: &'static str,
-        /// How it ended (exit code, signal, ready timeout).
-        failure: String,
-        /// The child's own error line (the last `error:` line of its log), or a note.
-        line: String,
-        /// The child's log file.
-        log: String,
-    },
-}
-
-/// The last `error: ...` line of a child's log (without the prefix), else the message of
-/// its last panic, else its last non-empty line, else a note that the log is empty.
-pub fn child_error_line(log: &Path) -> String {
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
-    if let Some(l) = lines.iter().rev().find(|l| l.starts_with("error: ")) {
-        return l.trim_start_matches("error: ").to_string();
-    }
-    if let Some(i) = lines.iter().rposition(|l| l.contains("panicked at"))
-        && let Some(msg) = lines.get(i + 1)
-    {
-        return format!("panicked: {msg}");
-    }
-    match lines.last() {
-        Some(l) => (*l).to_string(),
-        None => "it printed nothing".to_string(),
-    }
-}
-
-pub(crate) fn file_err(path: &Path, detail: impl std::fmt::Display) -> RunError {
-    RunError::File { path: path.display().to_string(), detail: detail.to_string() }
-}
-
 /// UTC timestamp `YYYYMMDDTHHMMSSZ` of now (no time-zone database needed).
 pub fn utc_stamp() -> String {
     let secs = std::time::SystemTime::now()
@@ -259,17 +77,6 @@ pub fn utc_stamp() -> String {
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
     format!("{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z", rem / 3600, (rem / 60) % 60, rem % 60)
-}
-
-/// Where the service binaries are.
-pub fn binary_dir(cfg: &RuntimeConfig) -> PathBuf {
-    if let Some(d) = &cfg.binaries.dir {
-        return d.clone();
-    }
-    std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."))
 }
 
 /// Under `cargo run` (the `CARGO` variable is set), builds the service binaries and
@@ -324,22 +131,33 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
     };
     std::fs::create_dir_all(run_dir.join("logs")).map_err(|e| file_err(&run_dir, e))?;
     // External services (systemd) name the run in their environment; the supervisor joins
-    // it. Otherwise every run gets its own prefix and root.
-    let base = &opts.config.ipc.root_base;
+    // it. Otherwise every run gets its own prefix and root under a base only this user can
+    // write (created 0700; a link, a foreign or a group- or world-writable base is refused).
+    let base = opts.config.ipc.root_base.clone().unwrap_or_else(ipc::default_root_base);
     let run = if opts.external {
         RunIpc::from_env()?
     } else {
-        RunIpc::with_root_base(&format!("{}-{}", stamp, std::process::id()), base)?
+        RunIpc::with_root_base(&format!("{}-{}", stamp, std::process::id()), &base)?
     };
+    run.secure_root((!opts.external).then_some(base.as_path()))?;
     let run_id = run.run_id().to_string();
     // A previous run with the same id cannot exist (pid + second), but a crashed earlier
     // supervisor may have left this root: start clean. Runs of crashed earlier supervisors
-    // under the same base (no live process) are removed too.
-    run.remove_leftovers();
-    let stale = if opts.external { Vec::new() } else { RunIpc::remove_stale_runs(base, &run_id) };
+    // under the same base (no live process) are removed too. Neither follows a link.
+    let mut skipped = run.remove_leftovers().skipped;
+    run.secure_root(None)?;
+    let stale = if opts.external {
+        ipc::StaleRuns::default()
+    } else {
+        RunIpc::remove_stale_runs(&base, &run_id)
+    };
+    skipped.extend(stale.skipped.iter().cloned());
     if opts.progress {
-        for (id, n) in &stale {
+        for (id, n) in &stale.cleaned {
             println!("removed {n} stale iceoryx2 files of crashed run {id}");
+        }
+        for s in &skipped {
+            println!("warning: cleanup left alone {s}");
         }
     }
     if opts.progress {
@@ -353,14 +171,16 @@ pub fn run(opts: RunOptions) -> Result<Summary, RunError> {
     }
     let started = Instant::now();
     let result = run_inner(&opts, &run, &run_dir);
-    let leftovers_removed = run.remove_leftovers();
+    let removal = run.remove_leftovers();
     let leftovers = run.leftovers();
-    if leftovers_removed > 0 {
-        tracing::debug!(leftovers_removed, "removed files left by iceoryx2");
+    if removal.files > 0 {
+        tracing::debug!(files = removal.files, "removed files left by iceoryx2");
     }
+    skipped.extend(removal.skipped);
     let mut summary = result?;
-    summary.stale_files_removed = stale.iter().map(|(_, n)| *n as u64).sum();
-    summary.stale_runs_removed = stale.into_iter().map(|(id, _)| id).collect();
+    summary.stale_files_removed = stale.cleaned.iter().map(|(_, n)| *n as u64).sum();
+    summary.stale_runs_removed = stale.cleaned.into_iter().map(|(id, _)| id).collect();
+    summary.cleanup_skipped = skipped.iter().map(|s| s.to_string()).collect();
     summary.wall_s = started.elapsed().as_secs_f64();
     summary.leftovers = leftovers;
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
@@ -467,6 +287,10 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     }
     let _monitor_guard = ws.attach_interval(monitor).map_err(wserr)?;
 
+    // Real-time (opt-in): the supervisor's own thread, after the recorder thread started (so
+    // it keeps normal scheduling: writing the file must not preempt the cycle), before the
+    // children (each gets its own priority by pid when spawned).
+    let own_rt = cfg.realtime.enabled.then(|| supervisor_realtime(cfg));
     children.spawn_all()?;
     let mut announced_ready = false;
     let outcome = loop {
@@ -571,6 +395,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         recording_failure: rec.failure,
         stale_files_removed: 0,
         stale_runs_removed: Vec::new(),
+        cleanup_skipped: Vec::new(),
         sim_time_s: fs.sim_time_s,
         final_state: [fs.x_m, fs.y_m, fs.psi_rad, fs.u_mps, fs.v_mps, fs.r_radps],
         wall_s: 0.0,
@@ -583,86 +408,41 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             .collect(),
         faults_left_out: m.faults.left_out,
         faults: std::mem::take(&mut m.faults.events),
+        realtime: realtime_report(own_rt, &children),
     })
 }
 
-/// The summary as the text `uuv-supervisor run` prints.
-pub fn summary_text(s: &Summary) -> String {
-    use crate::stats::us;
-    let mut t = String::new();
-    let reason = match &s.outcome {
-        Outcome::Aborted(r) => format!(" ({r})"),
-        _ => String::new(),
-    };
-    t += &format!("outcome:          {}{}\n", s.outcome.name(), reason);
-    t += &format!(
-        "cycles:           {} (sim time {:.1} s, wall {:.2} s)\n",
-        s.cycles, s.sim_time_s, s.wall_s
-    );
-    t += &format!("path length:      {:.1} m\n", s.path_length_m);
-    t += &format!(
-        "deadline misses:  {} (cycle overruns {}, stalled cycles replayed {})\n",
-        s.deadline_misses, s.cycle_overruns, s.cycle_replays
-    );
-    let restarts: Vec<String> = s.restarts.iter().map(|(r, n)| format!("{r} {n}")).collect();
-    t += &format!("restarts:         {}\n", restarts.join(", "));
-    t += "latency (us)          p50      p99      max   n\n";
-    for (name, p) in [
-        ("cycle", s.stages.cycle),
-        ("sonar", s.stages.sonar),
-        ("inference", s.stages.inference),
-        ("control x10", s.stages.control),
-        ("dynamics x10", s.stages.dynamics),
-        ("tracker", s.stages.tracker),
-        ("ipc overhead", s.stages.overhead),
-    ] {
-        t += &format!(
-            "  {:<14} {:>8} {:>8} {:>8}   {}\n",
-            name,
-            us(p.p50_ns),
-            us(p.p99_ns),
-            us(p.max_ns),
-            p.count
-        );
+/// Applies `[realtime]` to the calling (supervisor) thread; returns what it got.
+fn supervisor_realtime(cfg: &RuntimeConfig) -> (realtime::Granted, Vec<String>) {
+    let rt = &cfg.realtime;
+    let req = realtime::Request { fifo_priority: Some(rt.priority), cpus: rt.cpus.clone() };
+    // pid 0: the calling thread only (the recorder thread keeps normal scheduling)
+    let mut warnings = realtime::apply(0, &req);
+    if rt.lock_memory
+        && let Err(e) = realtime::lock_own_memory()
+    {
+        warnings.push(e);
     }
-    if !s.injected.is_empty() {
-        t += &format!("injected faults:  {}\n", s.injected.join(" "));
+    for w in &warnings {
+        tracing::warn!("real-time: {w}");
     }
-    let rejected: Vec<String> =
-        s.rejected_inputs.iter().filter(|(_, n)| *n > 0).map(|(r, n)| format!("{r} {n}")).collect();
-    if !rejected.is_empty() {
-        t += &format!("rejected inputs:  {}\n", rejected.join(", "));
+    (realtime::granted(0), warnings)
+}
+
+/// What every process of the set got under `[realtime]` (empty when it is off).
+fn realtime_report(
+    own: Option<(realtime::Granted, Vec<String>)>,
+    children: &Children,
+) -> Vec<RealtimeEntry> {
+    let Some((g, warnings)) = own else { return Vec::new() };
+    let requested = children.cfg.realtime.priority;
+    let mut out = vec![RealtimeEntry::new("supervisor", requested, g, warnings)];
+    for s in &children.slots {
+        let g = s.rt.clone().unwrap_or_default();
+        let asked = children.cfg.realtime.priority_of(s.role);
+        out.push(RealtimeEntry::new(role_name(s.role), asked, g, s.rt_warnings.clone()));
     }
-    const SHOWN: usize = 20;
-    if !s.faults.is_empty() {
-        t += &format!("faults seen:      {}\n", s.faults.len() as u64 + s.faults_left_out);
-        for e in s.faults.iter().take(SHOWN) {
-            t += &format!("  cycle {:4} {:<10} {} -> {}\n", e.cycle, e.role, e.fault, e.reaction);
-        }
-        if s.faults.len() > SHOWN {
-            t += &format!("  ... {} more in summary.json\n", s.faults.len() - SHOWN);
-        }
-    }
-    t += &format!("recording:        {} messages, {} dropped", s.recorded, s.recorder_dropped);
-    if let Some(p) = &s.recording {
-        t += &format!(" -> {}", p.display());
-    }
-    t += "\n";
-    if let Some(why) = &s.recording_failure {
-        t += &format!(
-            "recording ended:  {why}; {} messages lost, file valid up to {} bytes\n",
-            s.recording_lost, s.recording_bytes
-        );
-    }
-    if s.stale_files_removed > 0 {
-        t += &format!(
-            "stale ipc files:  {} removed at start (crashed runs {})\n",
-            s.stale_files_removed,
-            s.stale_runs_removed.join(", ")
-        );
-    }
-    t += &format!("run folder:       {}\n", s.run_dir.display());
-    t
+    out
 }
 
 #[cfg(test)]

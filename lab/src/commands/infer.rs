@@ -1,59 +1,63 @@
-//! `uuv-lab infer`: run the CNN on JSON lines from stdin, one decision per line.
+//! `uuv-lab infer`: run a model file on JSON lines from stdin, one answer per line.
 //!
-//! Input, one JSON object per line (T = the model's history length, 10; oldest first):
-//! `{"sonar_m": [[80 ranges] x T], "target_bearing_rad": a, "target_distance_m": d,
-//!   "feedback": [[yaw_delta_rad, speed_mps] x T]}`.
-//! Output, one line per good input line, in order:
-//! `{"yaw_delta_rad": .., "speed_mps": ..}` (the de-normalised network output, which the
-//! tanh output layer keeps inside the model's command limits).
-//! A bad line (invalid JSON, unknown key, wrong lengths, NaN/infinite or negative values)
-//! gets `error: line N: ...` on stderr and no output; the other lines are still answered.
-//! Blank lines are skipped. The exit status is non-zero if any line was bad.
+//! Two input forms (`docs/model-format.md`, "Running a model: `uuv-lab infer`"; the parsing
+//! and the answer are `uuv_lab::infer_input`):
+//! - the policy form (default): what a policy sees, T = 10 scans oldest first,
+//!   `{"sonar_m": [[80 ranges] x T], "target_bearing_rad": a, "target_distance_m": d,
+//!   "feedback": [[yaw_delta_rad, speed_mps] x T], "poses": [{"x_m", "y_m", "psi_rad"} x T],
+//!   "sim_time_s": [T times]}` (`poses` required by a motion-aware model, format version 2;
+//!   `sim_time_s` optional: one scan per second); answered with `{"yaw_delta_rad",
+//!   "speed_mps"}` (a DQN file: `{"yaw_delta_rad", "q_values"}`), plus with `--emit-inputs`
+//!   the network input (`inputs`, a raw-form line) and the predicted scans;
+//! - the raw form (`--raw`, any model): `{"grid_m": [[W values] x H], "side": [S values]}`,
+//!   the network's input as the architecture says; answered with `{"outputs": [..]}`.
+//!
+//! A bad line (invalid JSON, unknown key, wrong lengths, missing poses, NaN/infinite or
+//! out-of-range values) gets `error: line N: ...` naming the field on stderr and no output;
+//! the other lines are still answered. Blank lines are skipped. The exit status is non-zero
+//! if any line was bad.
 
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
 
 use anyhow::Context;
-use serde::Serialize;
 use uuv_inference::Model;
-use uuv_lab::infer_input::parse_line;
+use uuv_lab::infer_input::Infer;
 
 /// Arguments of `uuv-lab infer`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Input (stdin), one JSON object per line, oldest scan first:\n  \
-    {\"sonar_m\": [[80 ranges] x 10], \"target_bearing_rad\": a, \"target_distance_m\": d, \
-    \"feedback\": [[yaw_delta_rad, speed_mps] x 10]}\n\
-    Output (stdout), one line per good input line: {\"yaw_delta_rad\": .., \"speed_mps\": ..}\n\
-    Bad lines are reported on stderr with their line number; exit status 1 if any.")]
+#[command(after_help = "Input (stdin), one JSON object per line, oldest scan first \
+    (docs/model-format.md, \"Running a model\"):\n  \
+    policy form: {\"sonar_m\": [[80 ranges] x 10], \"target_bearing_rad\": a, \
+    \"target_distance_m\": d, \"feedback\": [[yaw_delta_rad, speed_mps] x 10], \
+    \"poses\": [{\"x_m\": x, \"y_m\": y, \"psi_rad\": psi} x 10], \"sim_time_s\": [10 times]}\n    \
+    (poses: required by a motion-aware model, format version 2, whose tracker runs on the \
+    line's scans; sim_time_s: optional, default one scan per second)\n  \
+    raw form (--raw): {\"grid_m\": [[W values] x H], \"side\": [S values]}\n\
+    Output (stdout), one line per good input line: {\"yaw_delta_rad\": .., \"speed_mps\": ..} \
+    (a DQN file: {\"yaw_delta_rad\": .., \"q_values\": [..]}; --emit-inputs adds \"inputs\", a \
+    raw-form line, and for version 2 \"predicted_horizons_s\" and \"predicted_m\"); with --raw \
+    {\"outputs\": [..]}.\n\
+    Bad lines are reported on stderr with their line number and field; exit status 1 if any.")]
 pub struct Args {
-    /// Model file (safetensors, docs/model-format.md).
+    /// Model file (safetensors, docs/model-format.md), format version 1 or 2.
     #[arg(long, default_value = uuv_inference::DEFAULT_MODEL_PATH)]
     pub model: PathBuf,
-}
-
-/// One output line.
-#[derive(Debug, Serialize)]
-struct Response {
-    yaw_delta_rad: f32,
-    speed_mps: f32,
+    /// Read the network's input as is (`grid_m` [H][W] in metres, `side`), for any model.
+    #[arg(long)]
+    pub raw: bool,
+    /// Add the assembled network input (and a version-2 model's predicted scans) to every
+    /// answer (policy form).
+    #[arg(long, conflicts_with = "raw")]
+    pub emit_inputs: bool,
 }
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let model = Model::load(&args.model)
         .with_context(|| format!("loading model {}", args.model.display()))?;
-    let c = model.network().config();
-    let (h, t) = (c.input_height, c.input_width);
-    anyhow::ensure!(
-        c.side_inputs == 2 + 2 * t && c.outputs == 2,
-        "{}: model side inputs {} / outputs {} are not the policy layout (2 + 2T, 2)",
-        args.model.display(),
-        c.side_inputs,
-        c.outputs
-    );
-    let mut ws = model.workspace();
-    let mut grid = vec![0.0f32; h * t];
-    let mut side = vec![0.0f32; c.side_inputs];
+    let mut infer = Infer::new(model, args.raw, args.emit_inputs)
+        .with_context(|| format!("model {}", args.model.display()))?;
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -65,12 +69,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             continue;
         }
         total += 1;
-        match parse_line(&line, h, t, &mut grid, &mut side) {
-            Ok(()) => {
-                let mut y = [0.0f32; 2];
-                model.forward(&mut ws, &grid, &side, &mut y);
-                let resp = Response { yaw_delta_rad: y[0], speed_mps: y[1] };
-                writeln!(out, "{}", serde_json::to_string(&resp)?).context("writing stdout")?;
+        match infer.answer(&line) {
+            Ok(answer) => {
+                writeln!(out, "{answer}").context("writing stdout")?;
                 out.flush().context("writing stdout")?;
             }
             Err(e) => {

@@ -244,22 +244,30 @@ impl NetworkInput {
     }
 }
 
+/// Whether `model` fits [`CnnPolicy`]: the grid of its [`InputLayout`] (80 x T, or
+/// 80 x (T + K) with K predicted scans), the 2 + 2T side inputs and 2 outputs (yaw change,
+/// speed).
+pub fn check_cnn_model(model: &Model) -> Result<(), PolicyError> {
+    let c = model.network().config();
+    let width = model.inputs().grid_width();
+    if c.input_height != BEAM_COUNT
+        || c.input_width != width
+        || c.side_inputs != SIDE_LEN
+        || c.outputs != 2
+    {
+        return Err(PolicyError::ModelShape(format!(
+            "grid {}x{}, side {}, outputs {}; need {BEAM_COUNT}x{width}, {SIDE_LEN}, 2",
+            c.input_height, c.input_width, c.side_inputs, c.outputs
+        )));
+    }
+    Ok(())
+}
+
 impl CnnPolicy {
     /// Wraps a model whose input is the standard one (80 x T grid, 2 + 2T side, 2 outputs),
     /// or a version-2 model's (80 x (T + K) with K predicted scans, [`crate::prediction`]).
     pub fn new(model: Model) -> Result<Self, PolicyError> {
-        let c = model.network().config();
-        let width = model.inputs().grid_width();
-        if c.input_height != BEAM_COUNT
-            || c.input_width != width
-            || c.side_inputs != SIDE_LEN
-            || c.outputs != 2
-        {
-            return Err(PolicyError::ModelShape(format!(
-                "grid {}x{}, side {}, outputs {}; need {BEAM_COUNT}x{width}, {SIDE_LEN}, 2",
-                c.input_height, c.input_width, c.side_inputs, c.outputs
-            )));
-        }
+        check_cnn_model(&model)?;
         let input = NetworkInput::with_layout(model.inputs()).map_err(PolicyError::ModelShape)?;
         let ws = model.workspace();
         Ok(Self { model, ws, input })

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Installs the Python peers of the tests into the project's own folder `.peers/python`
+# (gitignored; never a dependency of the Rust build): numpy and safetensors, which the
+# numpy reference forward pass of docs/model-format.md needs. `cargo test -p uuv-lab --test
+# infer_reference` runs that script against `uuv-lab infer --raw` on every committed model
+# when they are importable (from here, else from the system), and skips that one check with a
+# printed reason otherwise (its Rust twin always runs). Idempotent; about 30 s on a fresh
+# machine (two wheels from PyPI).
+#
+#   scripts/install-python-peers.sh            # then: cargo test -p uuv-lab --test infer_reference
+set -euo pipefail
+cd "$(dirname "$0")/.."
+target=.peers/python
+if PYTHONPATH=$target python3 -c 'import numpy, safetensors' 2>/dev/null; then
+    echo "python peers already in $target"
+    exit 0
+fi
+mkdir -p "$target"
+python3 -m pip install --quiet --disable-pip-version-check --no-warn-script-location --root-user-action=ignore \
+    --target "$target" numpy==2.4.6 safetensors==0.8.0
+PYTHONPATH=$target python3 -c 'import numpy, safetensors; print("python peers in '"$target"': numpy", numpy.__version__, "safetensors", safetensors.__version__)'

@@ -109,6 +109,12 @@ pub struct MissionRecord {
     /// it could have been foreseen ([`crate::foresight`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub collision: Option<CollisionAnalysis>,
+    /// Lowest surge speed at a decision, m/s (a policy that stopped: below 0.5 m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_speed_mps: Option<f64>,
+    /// Median and 99th percentile of the mission's decision times, nanoseconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decision_ns_p50_p99: Option<[u64; 2]>,
 }
 
 /// Counts sign changes between consecutive commands with `|yaw_delta| > deadband`.
@@ -164,6 +170,8 @@ impl MissionRecord {
             yaw_reversals: count_reversals(yaw_deltas_rad, REVERSAL_DEADBAND_DEG),
             min_clearance_m,
             collision: None,
+            min_speed_mps: None,
+            decision_ns_p50_p99: None,
         }
     }
 }
@@ -746,7 +754,12 @@ pub struct MissionRun {
 fn record_of(case: &EvalCase, obstacles: usize, r: &MissionResult) -> MissionRecord {
     let yaws: Vec<f64> = r.steps.iter().map(|s| s.command.yaw_delta_rad).collect();
     let ns: Vec<u64> = r.steps.iter().map(|s| s.decision_ns).collect();
-    MissionRecord::from_parts(
+    let mut sorted = ns.clone();
+    sorted.sort_unstable();
+    let pct = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+    let timing = (!sorted.is_empty()).then(|| [pct(0.5), pct(0.99)]);
+    let min_speed = r.steps.iter().map(|s| s.state.u).reduce(f64::min);
+    let mut record = MissionRecord::from_parts(
         &case.group,
         &case.scenario.name,
         obstacles,
@@ -757,7 +770,10 @@ fn record_of(case: &EvalCase, obstacles: usize, r: &MissionResult) -> MissionRec
         r.min_clearance_m,
         &yaws,
         &ns,
-    )
+    );
+    record.min_speed_mps = min_speed;
+    record.decision_ns_p50_p99 = timing;
+    record
 }
 
 /// Runs every case in parallel on the current rayon pool, one mission per task, a fresh
@@ -1068,6 +1084,7 @@ pub fn without_wall_clock(report: &EvalReport) -> EvalReport {
     for m in &mut r.missions {
         m.mean_decision_ns = 0.0;
         m.max_decision_ns = 0;
+        m.decision_ns_p50_p99 = None;
     }
     for g in &mut r.groups {
         g.mean_decision_ms = 0.0;

@@ -20,6 +20,9 @@ use uuv_sonar::world::World;
 
 use crate::mission::MissionPolicy;
 
+mod spacetime;
+pub use spacetime::SpacetimeConfig;
+
 /// Tuning of the expert; every field has a documented default (`ExpertConfig::default()`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -76,6 +79,24 @@ pub struct ExpertConfig {
     /// velocities of the obstacles its sensing rule admits) or `tracked` (only what the
     /// scans showed: see [`Perception::Tracked`]).
     pub perception: Perception,
+    /// How the expert plans: `fan` (default: one constant heading and speed held over the
+    /// horizon) or `spacetime` (two-segment heading and speed plans against predicted,
+    /// uncertainty-swept occupancy: [`SpacetimeConfig`], `docs/expert.md`).
+    pub planner: Planner,
+    /// Settings of the `spacetime` planner (the `[spacetime]` table; unused by `fan`).
+    pub spacetime: SpacetimeConfig,
+}
+
+/// The expert's planner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Planner {
+    /// A fan of constant heading setpoints held over the horizon, at cruise speed (the next
+    /// of `speed_fractions` only when none is feasible).
+    #[default]
+    Fan,
+    /// The speed-aware space-time search of [`SpacetimeConfig`].
+    Spacetime,
 }
 
 /// What the expert knows of the obstacles it plans around.
@@ -126,6 +147,8 @@ impl Default for ExpertConfig {
             hysteresis: 1.0,
             assume_static: false,
             perception: Perception::Privileged,
+            planner: Planner::Fan,
+            spacetime: SpacetimeConfig::default(),
         }
     }
 }
@@ -177,6 +200,14 @@ struct Tracked {
     /// Bounding circle (now), for quick rejection.
     center: Point,
     radius: f64,
+    /// Standard deviation of the velocity estimate, m/s (0: known exactly).
+    sigma_v: f64,
+    /// Time since it was last seen, seconds (0: seen now).
+    age_s: f64,
+    /// Range of its centre that keeps its bounding box inside the map, per axis (the
+    /// world reflects moving obstacles there): `[lo_x, lo_y]`, `[hi_x, hi_y]`.
+    lo: Point,
+    hi: Point,
 }
 
 /// Result of one rollout.
@@ -199,6 +230,8 @@ pub struct Expert {
     state: Option<State>,
     /// Heading setpoint of the previous executed command (or the expert's plan behind it).
     prev_heading: Option<f64>,
+    /// Speed command executed last (the space-time planner's speed-change term).
+    prev_speed: Option<f64>,
     /// The last label: (heading at decision, command, planned setpoint).
     last_label: Option<(f64, Command, f64)>,
     /// Last decision each obstacle was seen at (`u64::MAX`: never).
@@ -207,6 +240,8 @@ pub struct Expert {
     tracked: Vec<Tracked>,
     /// [`Perception::Tracked`]: the tracker and what was last seen of each obstacle.
     perceived: Option<Box<Perceived>>,
+    /// The space-time planner's unseen-space field (when `spacetime.w_unseen > 0`).
+    unseen: Option<Box<spacetime::UnseenField>>,
 }
 
 /// State of [`Perception::Tracked`].
@@ -214,8 +249,8 @@ pub struct Expert {
 struct Perceived {
     tracker: uuv_tracker::Tracker,
     /// Per obstacle: decision last seen (`u64::MAX`: never), true centroid then, time then,
-    /// and the velocity estimate then.
-    last: Vec<(u64, Point, f64, Point)>,
+    /// the velocity estimate then and its standard deviation (m/s).
+    last: Vec<(u64, Point, f64, Point, f64)>,
 }
 
 /// A track this close to an obstacle's boundary (or inside it) is that obstacle's,
@@ -232,6 +267,7 @@ impl Expert {
     /// An expert for a vehicle and controller configuration.
     pub fn new(cfg: ExpertConfig, vehicle: &VehicleParams, control: &ControllerConfig) -> Self {
         let cfg_perception = cfg.perception;
+        let use_unseen = cfg.planner == Planner::Spacetime && cfg.spacetime.w_unseen > 0.0;
         let mut rollout_vehicle = vehicle.clone();
         if cfg.rollout_step_s.is_finite() && cfg.rollout_step_s > 0.0 {
             rollout_vehicle.integration_step_s = cfg.rollout_step_s;
@@ -243,10 +279,12 @@ impl Expert {
             cfg,
             state: None,
             prev_heading: None,
+            prev_speed: None,
             last_label: None,
             seen: Vec::new(),
             verts: Vec::with_capacity(1024),
             tracked: Vec::with_capacity(128),
+            unseen: use_unseen.then(Box::default),
             perceived: (cfg_perception == Perception::Tracked).then(|| {
                 Box::new(Perceived {
                     tracker: uuv_tracker::Tracker::new(uuv_tracker::TrackerConfig::default())
@@ -273,6 +311,7 @@ impl Expert {
     pub fn set_previous_command(&mut self, heading_at_decision_rad: f64, command: &Command) {
         // When the executed command is the expert's own last label, its plan (possibly a
         // setpoint beyond the clamp) carries on; otherwise the executed setpoint is the plan.
+        self.prev_speed = Some(command.speed_mps);
         self.prev_heading = match self.last_label.take() {
             Some((psi, c, plan)) if psi == heading_at_decision_rad && c == *command => Some(plan),
             _ => Some(heading_at_decision_rad + command.yaw_delta_rad),
@@ -294,6 +333,17 @@ impl Expert {
         let ctx = Ctx { t0: obs.time_s, target, target_radius, map };
 
         let max_yaw = self.cfg.max_yaw_delta_deg.abs().to_radians();
+        if self.cfg.planner == Planner::Spacetime {
+            if let Some(field) = self.unseen.as_mut() {
+                let pose = ([obs.pose.x_m, obs.pose.y_m], obs.pose.psi_rad);
+                field.update(obs.time_s, pose, obs.ranges_m, map, &self.cfg.spacetime);
+            }
+            let (heading, speed) = self.plan_spacetime(state, &ctx, cruise);
+            let yaw = wrap(heading - state.psi).clamp(-max_yaw, max_yaw);
+            let cmd = Command { yaw_delta_rad: yaw, speed_mps: speed };
+            self.last_label = Some((state.psi, cmd, heading));
+            return cmd;
+        }
         let mut best: Option<Rollout> = None;
         let mut keep: Option<Rollout> = None;
         let fractions = self.cfg.speed_fractions.clone();
@@ -397,7 +447,15 @@ impl Expert {
                     },
                     center,
                     radius,
+                    sigma_v: 0.0,
+                    age_s: 0.0,
+                    lo: [0.0, 0.0],
+                    hi: [0.0, 0.0],
                 });
+                let map = [world.scenario().map.height_m, world.scenario().map.width_m];
+                if let Some(t) = self.tracked.last_mut() {
+                    (t.lo, t.hi) = centre_range(v, center, map);
+                }
             }
         }
     }
@@ -408,8 +466,12 @@ impl Expert {
         let count = world.obstacle_count();
         if per.last.len() != count {
             per.last.clear();
-            per.last.resize(count, (u64::MAX, [0.0, 0.0], 0.0, [0.0, 0.0]));
+            per.last.resize(count, (u64::MAX, [0.0, 0.0], 0.0, [0.0, 0.0], 0.0));
         }
+        let spacetime = self.cfg.planner == Planner::Spacetime;
+        let unknown_sigma = self.cfg.spacetime.unknown_velocity_sigma_mps;
+        let reflect = spacetime && self.cfg.spacetime.reflect_at_map_edges;
+        let map = [world.scenario().map.height_m, world.scenario().map.width_m];
         // A scan the tracker refuses (time not increasing after a reset, non-finite pose)
         // leaves its estimates as they were.
         let _ = per.tracker.update(obs.time_s, obs.pose, obs.ranges_m);
@@ -438,20 +500,25 @@ impl Expert {
                         let q = t.position();
                         let d = geometry::boundary_distance(q, v);
                         let inside = geometry::point_in_polygon(q, v);
-                        (if inside { 0.0 } else { d }, t.velocity())
+                        let sigma = t.velocity_sigma_mps();
+                        (if inside { 0.0 } else { d }, t.velocity(), sigma[0].max(sigma[1]))
                     })
-                    .filter(|(d, _)| *d <= TRACK_ASSOCIATION_M)
+                    .filter(|(d, _, _)| *d <= TRACK_ASSOCIATION_M)
                     .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .map(|(_, v)| v);
+                    .map(|(_, v, s)| (v, s));
                 // Without a track now (deleted and restarting), the estimate of its last
                 // sighting still stands.
-                let (before, _, _, previous) = per.last[i];
+                let (before, _, _, previous, previous_sigma) = per.last[i];
                 let recent = before != u64::MAX
                     && obs.cycle.saturating_sub(before) < self.cfg.memory_decisions.max(1);
-                let velocity = estimate.unwrap_or(if recent { previous } else { [0.0, 0.0] });
-                per.last[i] = (obs.cycle, center, obs.time_s, velocity);
+                let (velocity, sigma) = estimate.unwrap_or(if recent {
+                    (previous, previous_sigma)
+                } else {
+                    ([0.0, 0.0], unknown_sigma)
+                });
+                per.last[i] = (obs.cycle, center, obs.time_s, velocity, sigma);
             }
-            let (seen, c_then, t_then, velocity) = per.last[i];
+            let (seen, c_then, t_then, velocity, sigma_v) = per.last[i];
             if seen == u64::MAX
                 || obs.cycle.saturating_sub(seen) >= self.cfg.memory_decisions.max(1)
             {
@@ -460,18 +527,30 @@ impl Expert {
             let velocity = if self.cfg.assume_static { [0.0, 0.0] } else { velocity };
             // Where it was last seen, moved on by the estimate; the true shape.
             let dt = obs.time_s - t_then;
-            let offset = [
-                c_then[0] + velocity[0] * dt - center[0],
-                c_then[1] + velocity[1] * dt - center[1],
-            ];
+            let (lo, hi) = centre_range(v, center, map);
+            let (mut now, mut velocity) =
+                ([c_then[0] + velocity[0] * dt, c_then[1] + velocity[1] * dt], velocity);
+            if reflect {
+                // The world reflects moving obstacles at the map edges (known to every
+                // policy): the estimate is moved on the same way.
+                for k in 0..2 {
+                    (now[k], velocity[k]) =
+                        spacetime::reflect_axis(c_then[k], velocity[k], dt, lo[k], hi[k]);
+                }
+            }
+            let offset = [now[0] - center[0], now[1] - center[1]];
             let start = self.verts.len();
             self.verts.extend(v.iter().map(|q| [q[0] + offset[0], q[1] + offset[1]]));
             self.tracked.push(Tracked {
                 start,
                 end: self.verts.len(),
                 velocity,
-                center: [center[0] + offset[0], center[1] + offset[1]],
+                center: now,
                 radius,
+                sigma_v,
+                age_s: dt.max(0.0),
+                lo,
+                hi,
             });
         }
     }
@@ -602,6 +681,19 @@ struct Ctx {
     map: [f64; 2],
 }
 
+/// The range of a polygon's centre that keeps its bounding box inside a `[height (x), width
+/// (y)]` map (where the world reflects it).
+fn centre_range(v: &[Point], center: Point, map: [f64; 2]) -> (Point, Point) {
+    let (mut min, mut max) = ([0.0f64; 2], [0.0f64; 2]);
+    for q in v {
+        for k in 0..2 {
+            min[k] = min[k].min(q[k] - center[k]);
+            max[k] = max[k].max(q[k] - center[k]);
+        }
+    }
+    ([-min[0], -min[1]], [map[0] - max[0], map[1] - max[1]])
+}
+
 /// Closest point of a polygon's boundary to `p` and its distance.
 fn closest_point(p: Point, v: &[Point]) -> (f64, Point) {
     let n = v.len();
@@ -632,9 +724,13 @@ impl MissionPolicy for Expert {
     fn reset(&mut self) {
         self.state = None;
         self.prev_heading = None;
+        self.prev_speed = None;
         self.last_label = None;
         self.seen.clear();
         self.controller.reset();
+        if let Some(field) = self.unseen.as_mut() {
+            field.reset();
+        }
         if let Some(per) = self.perceived.as_mut() {
             per.tracker.reset();
             per.last.clear();

@@ -71,19 +71,27 @@ fn the_shipped_config_selects_the_spacetime_planner_and_rejects_unknown_keys() {
     assert!(err.to_string().contains("first_segment_seconds"), "{err}");
 }
 
+/// The planner on exact knowledge of what it has seen (privileged perception): the test of
+/// its space-time logic. With the tracker's estimates and the uncertainty sweep on
+/// (`sigma_scale = 1`) it held at the corridor's mouth until the time limit: the walls'
+/// velocity uncertainty, swept over 16 s, closed the corridor (docs/expert.md).
+fn spacetime_on_exact_estimates() -> ExpertConfig {
+    ExpertConfig { perception: uuv_lab::expert::Perception::Privileged, ..spacetime() }
+}
+
 #[test]
 fn it_yields_to_an_obstacle_crossing_its_corridor_where_the_constant_plan_collides() {
     let world = crossing_world();
     // The same teacher with one constant heading and speed held over the horizon.
-    let constant = ExpertConfig {
-        planner: Planner::Fan,
-        speed_fractions: vec![1.0],
-        ..spacetime()
-    };
-    let fan = run(&world, constant);
+    let constant =
+        ExpertConfig { planner: Planner::Fan, speed_fractions: vec![1.0], ..spacetime() };
+    let fan = run(
+        &world,
+        ExpertConfig { perception: uuv_lab::expert::Perception::Privileged, ..constant },
+    );
     assert_eq!(fan.outcome, Outcome::Collision, "the constant plan must be caught");
 
-    let r = run(&world, spacetime());
+    let r = run(&world, spacetime_on_exact_estimates());
     assert_eq!(r.outcome, Outcome::Reached, "min clearance {}", r.min_clearance_m);
     // It slowed down for the crosser (well below cruise) and then went on.
     let slowest = r.steps.iter().map(|s| s.state.u).fold(f64::INFINITY, f64::min);

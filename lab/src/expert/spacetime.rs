@@ -138,7 +138,8 @@ impl UnseenField {
         st: &SpacetimeConfig,
     ) {
         let cell = st.unseen_cell_m.max(0.5);
-        let (nx, ny) = ((map[0] / cell).ceil().max(1.0) as usize, (map[1] / cell).ceil().max(1.0) as usize);
+        let (nx, ny) =
+            ((map[0] / cell).ceil().max(1.0) as usize, (map[1] / cell).ceil().max(1.0) as usize);
         if self.dist.len() != nx * ny || self.cell != cell {
             *self = UnseenField {
                 cell,
@@ -275,8 +276,7 @@ impl Expert {
                     }
                 };
                 let plan = self.score_plan(s0, heading, speed, ctx, cruise, &st);
-                let is_prev = c == n
-                    && self.prev_speed.is_some_and(|p| (p - speed).abs() < 1e-9);
+                let is_prev = c == n && self.prev_speed.is_some_and(|p| (p - speed).abs() < 1e-9);
                 if is_prev {
                     keep = Some(plan);
                 }
@@ -315,7 +315,8 @@ impl Expert {
         let ticks = (t1 * 10.0).round().max(1.0) as u32;
         let every = cfg.check_every_ticks.max(1);
         let dt_check = every as f64 * 0.1;
-        let mut acc = Acc { soft: 0.0, unseen: 0.0, late: 0.0, violation_s: f64::INFINITY, reached_at: None };
+        let mut acc =
+            Acc { soft: 0.0, unseen: 0.0, late: 0.0, violation_s: f64::INFINITY, reached_at: None };
         for tick in 1..=ticks {
             let thrust = ctrl.update(&s, &sp);
             s = uuv_dynamics::integrate(&self.rollout_vehicle, &s, thrust, 0.1);

@@ -102,6 +102,9 @@ fn eval_json_without_wall_clock(d: &Path) -> serde_json::Value {
     for m in v["missions"].as_array_mut().unwrap() {
         m["mean_decision_ns"] = 0.into();
         m["max_decision_ns"] = 0.into();
+        if let Some(o) = m.as_object_mut() {
+            o.remove("decision_ns_p50_p99");
+        }
     }
     for g in v["groups"].as_array_mut().unwrap() {
         g["mean_decision_ms"] = 0.into();

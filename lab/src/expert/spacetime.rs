@@ -100,7 +100,7 @@ impl Default for SpacetimeConfig {
 /// and the velocity then (the world's reflection, `uuv_sonar::world`).
 pub(super) fn reflect_axis(p0: f64, v: f64, t: f64, lo: f64, hi: f64) -> (f64, f64) {
     let l = hi - lo;
-    if v == 0.0 || !(l > 0.0) || !t.is_finite() {
+    if v == 0.0 || l.is_nan() || l <= 0.0 || !t.is_finite() {
         return (p0 + v * t, v);
     }
     let m = (p0.clamp(lo, hi) + v * t - lo).rem_euclid(2.0 * l);

@@ -1,8 +1,7 @@
 //! The portable convolution path: im2col + faer GEMM, for CPUs and channel counts without a
 //! direct SIMD kernel.
 //!
-//! It runs behind the same interface as the direct kernels of [`super::kernels`]
-//! ([`FwdArgs`], [`DwArgs`], the same padded x-major images and `Standard` weight layout), so
+//! It runs behind the engine's convolution interface ([`super::conv`]: [`FwdArgs`], [`DwArgs`], the same padded x-major images and `Standard` weight layout), so
 //! the engine swaps one for the other per layer. Every product is one faer matrix product
 //! per image (faer picks its own SIMD code at run time: SSE, AVX2, AVX-512 or NEON), on
 //! buffers the caller preallocates ([`FwdArgs::scratch`], [`DwArgs::scratch`]); nothing is
@@ -21,12 +20,27 @@
 //!   padded output gradient copied into a contiguous `co x P` matrix.
 //!
 //! The input gradient is the forward-style product on the padded output gradient with the
-//! flipped weights (see [`super::kernels`]), so it needs no col2im.
+//! flipped weights (see [`super::conv`]), so it needs no col2im.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-use super::kernels::{DwArgs, FwdArgs};
+use super::conv::{DwArgs, DwSel, FwdArgs, FwdSel, WeightLayout};
+
+/// Name of the portable path in kernel summaries.
+pub(super) const PORTABLE_NAME: &str = "im2col+faer";
+
+/// The portable forward-style kernel: im2col + faer GEMM.
+pub(super) const FWD: FwdSel = FwdSel {
+    kernel: fwd,
+    layout: WeightLayout::Standard,
+    name: PORTABLE_NAME,
+    pools_2x1: true,
+    scratch_len,
+};
+
+/// The portable weight-gradient kernel: im2col + faer GEMM.
+pub(super) const DW: DwSel = DwSel { kernel: dw, name: PORTABLE_NAME, scratch_len };
 
 /// Scratch floats of the forward-style product `ci -> co` on an `h x w` image, and of the
 /// weight gradient of the layer `ci -> co`: the im2col matrix and one `co x P` product.

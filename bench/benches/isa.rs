@@ -20,7 +20,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use uuv_bench::peak::fma_peak_gflops;
-use uuv_inference::engine::{self, KernelFamily, NetworkConfig, Workspace};
+use uuv_inference::engine::{self, ConvAlgo, KernelFamily, NetworkConfig, Workspace};
 use uuv_inference::model::Model;
 
 /// Timed batch-1 calls per round, and rounds: each round times every family, then ONNX
@@ -120,12 +120,16 @@ fn main() {
         let (h, w) = (n.config().input_height, n.config().input_width);
         let grid: Vec<f32> = (0..h * w).map(|i| ((i * 37) % 121) as f32).collect();
         let side: Vec<f32> = (0..n.side_len()).map(|i| 0.1 * i as f32 - 0.5).collect();
+        // Every family with the direct convolutions and with the rule of `ConvAlgo::Auto`
+        // (Winograd where it wins), side by side.
+        let runs: Vec<(KernelFamily, ConvAlgo)> =
+            families.iter().flat_map(|&f| [(f, ConvAlgo::Direct), (f, ConvAlgo::Auto)]).collect();
         let mut wss: Vec<Workspace> =
-            families.iter().map(|&f| Workspace::with_kernels(&n, 1, f.into())).collect();
-        let mut times = vec![(Vec::new(), Vec::new()); families.len()];
+            runs.iter().map(|&(f, a)| Workspace::with_options(&n, 1, f.into(), a)).collect();
+        let mut times = vec![(Vec::new(), Vec::new()); runs.len()];
         // Per round: each family's median, then ONNX Runtime's, so that a ratio compares
         // figures taken within seconds of each other (the machine is shared).
-        let mut round_medians = vec![Vec::new(); families.len()];
+        let mut round_medians = vec![Vec::new(); runs.len()];
         let mut ort_rounds: Vec<(f64, f64, String)> = Vec::new();
         let mut ort_err: Option<String> = None;
         let mut out = [0.0f32; 2];
@@ -167,10 +171,48 @@ fn main() {
                 ort_rounds[0].2.clone(),
             )),
         };
+        // Per conv layer, the direct kernels against Winograd forced (the measurement behind
+        // the rule of `ConvAlgo::Auto`), each family, medians of interleaved calls.
+        let mut layer_rows = Vec::new();
+        for &f in &families {
+            let mut pair: Vec<Workspace> = [ConvAlgo::Direct, ConvAlgo::Winograd]
+                .iter()
+                .map(|&a| Workspace::with_options(&n, 1, f.into(), a))
+                .collect();
+            let (p, sc) = (net.model.params(), net.model.scaling());
+            for ws in &mut pair {
+                engine::conv_forward(&n, p, sc, &grid, 1, ws);
+            }
+            for (li, l) in n.conv_layers().iter().enumerate() {
+                let mut t = [Vec::new(), Vec::new()];
+                for _ in 0..CALLS {
+                    for (k, ws) in pair.iter_mut().enumerate() {
+                        let s = Instant::now();
+                        engine::conv_layer_forward(&n, li, 0..1, ws);
+                        t[k].push(s.elapsed().as_secs_f64() * 1e6);
+                    }
+                }
+                let [d, w] = t.map(median_us);
+                let kernel = pair[1].kernel_summary();
+                let wk = kernel.split("; ").nth(li).unwrap_or("").to_string();
+                eprintln!(
+                    "{} {f} conv{} {}->{} on {}x{}: direct {d:.2} us, winograd {w:.2} us ({wk})",
+                    net.name,
+                    li + 1,
+                    l.cin,
+                    l.cout,
+                    l.h,
+                    l.w
+                );
+                layer_rows.push(serde_json::json!({
+                    "family": f.name(), "layer": li + 1, "cin": l.cin, "cout": l.cout,
+                    "h": l.h, "w": l.w, "direct_us": d, "winograd_us": w, "winograd_kernel": wk}));
+            }
+        }
         let mut json_fams = Vec::new();
-        for (fi, &f) in families.iter().enumerate() {
+        for (fi, &(f, algo)) in runs.iter().enumerate() {
             let (fwd, conv) = (median_us(times[fi].0.clone()), median_us(times[fi].1.clone()));
-            let p1 = peaks[fi].1;
+            let p1 = peaks.iter().find(|p| p.0 == f).expect("peak of every family").1;
             let pct = |fl: f64, us: f64| 100.0 * fl / (us * 1e3) / p1;
             // The median over rounds of (this family's round median / ONNX Runtime's).
             let ratio = ort.as_ref().ok().map(|_| {
@@ -181,13 +223,13 @@ fn main() {
                 _ => ("-".into(), "-".into()),
             };
             rows.push(format!(
-                "| {} | {f} | {fwd:.1} | {:.0} % | {conv:.1} | {:.0} % | {ort_us} | {ratio_s} |",
+                "| {} | {f} | {algo} | {fwd:.1} | {:.0} % | {conv:.1} | {:.0} % | {ort_us} | {ratio_s} |",
                 net.name,
                 pct(flops, fwd),
                 pct(conv_flops, conv)
             ));
             json_fams.push(serde_json::json!({
-                "family": f.name(), "forward_us": fwd, "conv_us": conv,
+                "family": f.name(), "conv_algo": algo.name(), "forward_us": fwd, "conv_us": conv,
                 "forward_pct_of_peak": pct(flops, fwd), "conv_pct_of_peak": pct(conv_flops, conv),
                 "round_medians_us": round_medians[fi],
                 "kernels": wss[fi].kernel_summary(),
@@ -197,6 +239,7 @@ fn main() {
         json_nets.push(serde_json::json!({
             "network": net.name, "mflop": flops / 1e6, "conv_mflop": conv_flops / 1e6,
             "families": json_fams,
+            "conv_layers": layer_rows,
             "onnxruntime": ort.as_ref().ok().map(|o| serde_json::json!({
                 "median_us": o.0, "python_call_overhead_us": o.1, "version": o.2,
                 "round_medians_us": ort_rounds.iter().map(|r| r.0).collect::<Vec<_>>()})),
@@ -211,8 +254,8 @@ fn main() {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    md += "| network | kernels | batch-1 forward (us, median) | % of peak | conv layers alone (us) | % of peak | ONNX Runtime, 1 thread (us) | ratio |\n";
-    md += "|---|---|---:|---:|---:|---:|---:|---:|\n";
+    md += "| network | kernels | conv | batch-1 forward (us, median) | % of peak (direct FLOPs) | conv layers alone (us) | % of peak (direct FLOPs) | ONNX Runtime, 1 thread (us) | ratio |\n";
+    md += "|---|---|---|---:|---:|---:|---:|---:|---:|\n";
     md += &rows.join("\n");
     md += "\n";
     println!("\n{md}");

@@ -73,6 +73,11 @@ fn main() -> std::process::ExitCode {
         eprintln!("error: CNN kernel family: {e}");
         return std::process::ExitCode::FAILURE;
     }
+    // Likewise a bad UUV_CNN_CONV.
+    if let Err(e) = uuv_inference::engine::process_conv() {
+        eprintln!("error: CNN convolution algorithm: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Sonar(a) => commands::sonar::run(a),
         Command::Dynamics(a) => commands::dynamics::run(a),

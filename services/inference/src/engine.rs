@@ -38,6 +38,7 @@ mod kernels;
 mod network;
 mod normalization;
 mod select;
+mod winograd;
 mod workspace;
 
 pub use backward::backward;
@@ -52,8 +53,8 @@ pub use network::{
 };
 pub use normalization::{CommandLimits, InputScaling, Normalization};
 pub use select::{
-    KERNELS_ENV, KernelChoice, KernelEnvError, KernelFamily, KernelSelection, KernelSource,
-    parse_kernel_env, process_kernels,
+    CONV_ENV, ConvAlgo, ConvEnvError, KERNELS_ENV, KernelChoice, KernelEnvError, KernelFamily,
+    KernelSelection, KernelSource, parse_conv_env, parse_kernel_env, process_conv, process_kernels,
 };
 pub use workspace::Workspace;
 

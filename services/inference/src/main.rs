@@ -55,12 +55,14 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     let mut policy: Box<dyn Policy> = if a.policy == "cnn" || a.policy == "drl" {
         // UUV_CNN_KERNELS (or this CPU's fastest family); a bad value stops the start here.
         let family = uuv_inference::engine::process_kernels().context("CNN kernel family")?;
+        // UUV_CNN_CONV (direct, winograd or auto); likewise.
+        let conv = uuv_inference::engine::process_conv().context("CNN convolution algorithm")?;
         let model = Model::load(&a.model)
             .with_context(|| format!("loading model {}", a.model.display()))?;
         let in_model = || format!("model {} for --policy {}", a.model.display(), a.policy);
         if a.policy == "cnn" {
             let cnn = CnnPolicy::new(model).with_context(in_model)?;
-            tracing::info!(%family, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
+            tracing::info!(%family, %conv, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
             Box::new(cnn)
         } else {
             let cruise = vehicle()?.cruise_speed_mps;

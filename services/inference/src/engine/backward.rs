@@ -162,6 +162,7 @@ pub fn backward(
                         offset: 0,
                         col_stride: l.h * ci,
                         pool2x1: None,
+                        pool2x2: None,
                         scratch: &mut ws.scratch,
                     },
                 );

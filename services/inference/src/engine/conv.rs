@@ -56,6 +56,12 @@ pub(super) struct FwdArgs<'a> {
     /// 2 yo + 1, and `codes[(x * (h / 2) + yo) * co + o]` which one it was (0 or 2, the
     /// first on ties), as the engine's max pooling does.
     pub pool2x1: Option<&'a mut [u8]>,
+    /// `Some(codes)`: fused 2 x 2 max pooling after bias and ReLU (only for kernels with
+    /// [`FwdSel::pools_2x2`], with a bias, not with `pool2x1`): `out` pixel `(xo, yo)`
+    /// (`xo < w / 2`, `yo < h / 2`) receives the maximum of its window and
+    /// `codes[(xo * (h / 2) + yo) * co + o]` which it was (0 beam 2 yo scan 2 xo, 1 scan
+    /// 2 xo + 1, 2 beam 2 yo + 1 scan 2 xo, 3; the first on ties), as the engine's max pooling.
+    pub pool2x2: Option<&'a mut [u8]>,
     /// Preallocated scratch of a kernel that needs it ([`FwdSel::scratch`] floats, the
     /// portable path); the direct kernels ignore it (may be empty).
     pub scratch: &'a mut [f32],
@@ -97,6 +103,9 @@ pub(super) enum WeightLayout {
     /// tap `kw = d`, output channel `l`, and lane `8 + l` that of tap `kw = d - 1` (zero
     /// where the tap does not exist).
     PairedColumns,
+    /// The Winograd transform of the weights for tile `t` ([`super::winograd`]):
+    /// `[xi][ci][co]`, `U_xi = (G_m g G_n^T)_xi` per channel pair, `t.xis()` positions.
+    Winograd(Tile),
 }
 
 impl WeightLayout {
@@ -105,6 +114,7 @@ impl WeightLayout {
         match self {
             WeightLayout::Standard => 9 * ci * co,
             WeightLayout::PairedColumns => 4 * 3 * ci * 16,
+            WeightLayout::Winograd(t) => t.xis() * ci * co,
         }
     }
 
@@ -131,6 +141,9 @@ impl WeightLayout {
             WeightLayout::PairedColumns => {
                 self.pack_paired(ci, |kw, kh, c, o| src[((o * 3 + kh) * 3 + kw) * ci + c], dst)
             }
+            WeightLayout::Winograd(t) => {
+                pack_winograd(t, ci, co, |kh, kw, c, o| src[((o * 3 + kh) * 3 + kw) * ci + c], dst)
+            }
         }
     }
 
@@ -155,6 +168,13 @@ impl WeightLayout {
             WeightLayout::PairedColumns => self.pack_paired(
                 cout,
                 |kw, kh, o, c| src[((o * 3 + (2 - kh)) * 3 + (2 - kw)) * cin + c],
+                dst,
+            ),
+            WeightLayout::Winograd(t) => pack_winograd(
+                t,
+                cout,
+                cin,
+                |kh, kw, o, c| src[((o * 3 + (2 - kh)) * 3 + (2 - kw)) * cin + c],
                 dst,
             ),
         }
@@ -193,6 +213,8 @@ pub(super) struct FwdSel {
     pub name: &'static str,
     /// Whether it can fuse 2 x 1 max pooling ([`FwdArgs::pool2x1`]).
     pub pools_2x1: bool,
+    /// Whether it can fuse 2 x 2 max pooling ([`FwdArgs::pool2x2`]).
+    pub pools_2x2: bool,
     /// Floats of [`FwdArgs::scratch`] a call on an `h x w` image needs, `(h, w, ci, co)`
     /// ([`no_scratch`] for the direct kernels).
     pub scratch_len: fn(usize, usize, usize, usize) -> usize,
@@ -243,14 +265,22 @@ pub(super) fn check_fwd(a: &FwdArgs<'_>, k: &FwdSel) {
     assert!(a.scratch.len() >= k.scratch(h, w, ci, co), "conv scratch too short");
     assert!(a.input.len() >= ((w + 2) * (h + 2) + SLACK_PIXELS) * ci, "conv input too short");
     assert!(a.weights.len() >= layout.len(ci, co), "conv weights too short");
-    assert!(layout == WeightLayout::Standard || co == 8, "paired columns need 8 channels");
+    assert!(layout != WeightLayout::PairedColumns || co == 8, "paired columns need 8 channels");
+    assert!(a.pool2x2.is_none() || k.pools_2x2, "this kernel does not pool 2 x 2");
+    assert!(a.pool2x1.is_none() || a.pool2x2.is_none(), "one pooling at a time");
     assert!(a.bias.is_none_or(|b| b.len() >= co), "conv bias too short");
-    let rows = if a.pool2x1.is_some() { h / 2 } else { h };
+    let pooled = a.pool2x1.is_some() || a.pool2x2.is_some();
+    let rows = if pooled { h / 2 } else { h };
+    let cols = if a.pool2x2.is_some() { w / 2 } else { w };
+    assert!(rows > 0 && cols > 0, "fused pooling needs 2 rows (and 2 columns for 2 x 2)");
     assert!(a.col_stride >= rows * co, "conv output columns overlap");
-    assert!(a.out.len() >= a.offset + (w - 1) * a.col_stride + rows * co, "conv output too short");
-    if let Some(codes) = &a.pool2x1 {
-        assert!(rows > 0 && a.bias.is_some(), "fused pooling needs 2 rows and a bias");
-        assert!(codes.len() >= w * rows * co, "pooling codes too short");
+    assert!(
+        a.out.len() >= a.offset + (cols - 1) * a.col_stride + rows * co,
+        "conv output too short"
+    );
+    if let Some(codes) = a.pool2x1.as_ref().or(a.pool2x2.as_ref()) {
+        assert!(a.bias.is_some(), "fused pooling needs a bias");
+        assert!(codes.len() >= cols * rows * co, "pooling codes too short");
     }
 }
 
@@ -292,4 +322,84 @@ pub(super) fn run_dw(k: DwSel, mut a: DwArgs<'_>) {
     check_dw(&a, &k);
     // SAFETY: as in `run_fwd`, with `select_dw` and `check_dw`.
     unsafe { (k.kernel)(&mut a) }
+}
+
+/// A Winograd output tile: `m` beams (image rows) x `n` scans (image columns).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub(super) struct Tile {
+    /// Output rows (beams) per tile: 2 or 4.
+    pub m: usize,
+    /// Output columns (scans) per tile: 2 or 4.
+    pub n: usize,
+}
+
+impl Tile {
+    /// F(2 x 2, 3 x 3).
+    pub(super) const F2X2: Tile = Tile { m: 2, n: 2 };
+    /// F(4 x 2, 3 x 3): 4 beams x 2 scans.
+    pub(super) const F4X2: Tile = Tile { m: 4, n: 2 };
+    /// F(4 x 4, 3 x 3).
+    pub(super) const F4X4: Tile = Tile { m: 4, n: 4 };
+
+    /// Transformed values per channel pair (and per tile and channel): `(m + 2)(n + 2)`.
+    pub(super) fn xis(self) -> usize {
+        (self.m + 2) * (self.n + 2)
+    }
+
+    /// Tiles over an `h x w` image: `ceil(h / m) * ceil(w / n)`.
+    pub(super) fn tiles(self, h: usize, w: usize) -> usize {
+        h.div_ceil(self.m) * w.div_ceil(self.n)
+    }
+
+    /// Multiplications of the products per output pixel and channel pair on an `h x w`
+    /// image, counting the outputs of partial tiles that are dropped (direct: 9).
+    pub(super) fn mults_per_output(self, h: usize, w: usize) -> f64 {
+        (self.tiles(h, w) * self.xis()) as f64 / (h * w) as f64
+    }
+}
+
+// The weight transforms `G` of F(2, 3) and F(4, 3) (padded to 6 rows), in f64.
+const G2: [[f64; 3]; 6] =
+    [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0], [0.0; 3], [0.0; 3]];
+const G4: [[f64; 3]; 6] = [
+    [1.0 / 4.0, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+
+fn g(m: usize) -> &'static [[f64; 3]; 6] {
+    if m == 2 { &G2 } else { &G4 }
+}
+
+/// Packs the weights `get(kh, kw, input channel, output channel)` of a `ci -> co` layer into
+/// `dst` (`t.xis() * ci * co` floats, `[xi][ci][co]`): `U = G_m g G_n^T`, in f64.
+pub(super) fn pack_winograd(
+    t: Tile,
+    ci: usize,
+    co: usize,
+    get: impl Fn(usize, usize, usize, usize) -> f32,
+    dst: &mut [f32],
+) {
+    let (gm, gn) = (g(t.m), g(t.n));
+    let (am, an) = (t.m + 2, t.n + 2);
+    let dst = &mut dst[..t.xis() * ci * co];
+    for c in 0..ci {
+        for o in 0..co {
+            let mut tmp = [[0.0f64; 3]; 6];
+            for (i, row) in tmp.iter_mut().enumerate().take(am) {
+                for (kw, v) in row.iter_mut().enumerate() {
+                    *v = (0..3).map(|kh| gm[i][kh] * get(kh, kw, c, o) as f64).sum();
+                }
+            }
+            for i in 0..am {
+                for k in 0..an {
+                    let u: f64 = (0..3).map(|kw| tmp[i][kw] * gn[k][kw]).sum();
+                    dst[((i * an + k) * ci + c) * co + o] = u as f32;
+                }
+            }
+        }
+    }
 }

@@ -10,7 +10,7 @@ use super::cpu::enable_flush_denormals;
 use super::kernels;
 use super::network::{ConvShape, Network, OutputActivation, Pool};
 use super::normalization::InputScaling;
-use super::select::KernelChoice;
+use super::select::{ConvAlgo, KernelChoice, process_conv};
 use super::workspace::{Workspace, pack_forward_weights};
 
 impl Workspace {
@@ -21,9 +21,20 @@ impl Workspace {
         Self::with_kernels(net, capacity, KernelChoice::Auto)
     }
 
-    /// [`Workspace::new`] with an explicit kernel choice.
+    /// [`Workspace::new`] with an explicit kernel choice (and the process's convolution
+    /// algorithm: [`process_conv`]).
     pub fn with_kernels(net: &Network, capacity: usize, choice: KernelChoice) -> Self {
-        let mut ws = Self::allocate(net, capacity, choice);
+        Self::with_options(net, capacity, choice, process_conv().unwrap_or_default())
+    }
+
+    /// [`Workspace::new`] with an explicit kernel choice and convolution algorithm choice.
+    pub fn with_options(
+        net: &Network,
+        capacity: usize,
+        choice: KernelChoice,
+        conv: ConvAlgo,
+    ) -> Self {
+        let mut ws = Self::allocate(net, capacity, choice, conv);
         // Warm-up on zeros (values irrelevant).
         let params = vec![0.0; net.param_count];
         let scaling = InputScaling::identity(net.side_len());
@@ -155,7 +166,7 @@ pub fn conv_layer_forward(
     for s in samples {
         let inp = &input[s * l.in_image() * ci..];
         let img = &mut out_a[s * l.out_image() * co..];
-        let args = |out, offset, col_stride, pool2x1, scratch| FwdArgs {
+        let args = |out, offset, col_stride, pool2x1, pool2x2, scratch| FwdArgs {
             input: inp,
             weights,
             bias: Some(bias),
@@ -167,19 +178,22 @@ pub fn conv_layer_forward(
             offset,
             col_stride,
             pool2x1,
+            pool2x2,
             scratch,
         };
         // Into the interior of the padded output image, `[x + 1][y + 1]`.
         let (interior, col) = ((l.ho + 3) * co, (l.ho + 2) * co);
         if l.pool == Pool::None {
-            run_fwd(k, args(img, interior, col, None, &mut ws.scratch));
+            run_fwd(k, args(img, interior, col, None, None, &mut ws.scratch));
         } else {
             let arg = &mut ws.conv_argmax[li][s * l.out_pixels() * co..][..l.out_pixels() * co];
             if l.pool == Pool::P2x1 && k.pools_2x1 {
-                run_fwd(k, args(img, interior, col, Some(arg), &mut ws.scratch));
+                run_fwd(k, args(img, interior, col, Some(arg), None, &mut ws.scratch));
+            } else if l.pool == Pool::P2x2 && k.pools_2x2 {
+                run_fwd(k, args(img, interior, col, None, Some(arg), &mut ws.scratch));
             } else {
                 let r = &mut ws.conv_r[li];
-                run_fwd(k, args(r, 0, l.h * co, None, &mut ws.scratch));
+                run_fwd(k, args(r, 0, l.h * co, None, None, &mut ws.scratch));
                 max_pool(ws.family, r, l, img, arg);
             }
         }

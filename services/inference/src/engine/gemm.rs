@@ -36,6 +36,7 @@ pub(super) const FWD: FwdSel = FwdSel {
     layout: WeightLayout::Standard,
     name: PORTABLE_NAME,
     pools_2x1: true,
+    pools_2x2: false,
     scratch_len,
 };
 

@@ -117,6 +117,50 @@ pub(super) fn dense_gemv(
     false
 }
 
+/// The products `M_xi = V_xi U_xi` of a Winograd convolution ([`super::winograd`]) for
+/// `xi` in `0..xis`, with the SIMD kernel `isa` allows on this CPU: `v` is `[xi][tp][ci]`, `u`
+/// `[xi][ci][co]`, `mm` `[xi][tp][co]` (row-major blocks). Returns `false` (nothing written)
+/// when there is none (the portable family, a channel count that is not a multiple of 8): the
+/// caller uses faer.
+///
+/// # Safety
+/// `v`, `u` and `mm` hold `xis * tp * ci`, `xis * ci * co` and `xis * tp * co` floats, `tp`
+/// is a multiple of 24; the CPU has the features of `isa` (checked again here only in debug
+/// builds: the caller's kernel was selected for them).
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn winograd_products(
+    isa: Isa,
+    v: &[f32],
+    u: &[f32],
+    mm: &mut [f32],
+    xis: usize,
+    tp: usize,
+    ci: usize,
+    co: usize,
+) -> bool {
+    assert!(
+        v.len() >= xis * tp * ci && u.len() >= xis * ci * co && mm.len() >= xis * tp * co,
+        "winograd product sizes"
+    );
+    assert!(tp.is_multiple_of(24), "winograd tile rows");
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (v, u, m) = (v.as_ptr(), u.as_ptr(), mm.as_mut_ptr());
+        if isa == Isa::Avx512 && x86::has_avx512() && co.is_multiple_of(8) {
+            // SAFETY: features checked; sizes asserted above.
+            unsafe { x86::products_avx512(v, u, m, xis, tp, ci, co) };
+            return true;
+        }
+        if isa != Isa::Portable && x86::has_avx2() && co.is_multiple_of(8) {
+            // SAFETY: features checked; sizes asserted above.
+            unsafe { x86::products_avx2(v, u, m, xis, tp, ci, co) };
+            return true;
+        }
+    }
+    let _ = (isa, v, u, mm, xis, tp, ci, co);
+    false
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
@@ -750,6 +794,7 @@ mod x86 {
             layout: WeightLayout::Standard,
             name: "avx512",
             pools_2x1: true,
+            pools_2x2: false,
             scratch_len: no_scratch,
         };
         let paired = |kernel: FwdKernel| FwdSel {
@@ -757,6 +802,7 @@ mod x86 {
             layout: WeightLayout::PairedColumns,
             name: "avx512-paired",
             pools_2x1: true,
+            pools_2x2: false,
             scratch_len: no_scratch,
         };
         macro_rules! by_co {
@@ -835,6 +881,7 @@ mod x86 {
             layout: WeightLayout::Standard,
             name: "avx2",
             pools_2x1: true,
+            pools_2x2: false,
             scratch_len: no_scratch,
         };
         macro_rules! by_co {
@@ -880,6 +927,108 @@ mod x86 {
             32 => by_co!(32),
             64 => by_co!(64),
             _ => None,
+        }
+    }
+
+    /// The Winograd products for output channels `ob * NV * LANES..` of every position:
+    /// register tiles of `R` tile rows x `NV` vectors, one broadcast of `V` per row and input
+    /// channel, one load of `U` per vector and input channel.
+    ///
+    /// # Safety
+    /// `V`'s features are available; the sizes of [`super::winograd_products`], `co` a
+    /// multiple of `NV * V::LANES`, `tp` a multiple of `R`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn products_body<V: Vector, const NV: usize, const R: usize>(
+        v: *const f32,
+        u: *const f32,
+        m: *mut f32,
+        xis: usize,
+        tp: usize,
+        ci: usize,
+        co: usize,
+    ) {
+        const { assert!(NV <= 4 && R <= 24) };
+        let bw = NV * V::LANES;
+        debug_assert!(co.is_multiple_of(bw) && tp.is_multiple_of(R));
+        // SAFETY: rows t0..t0 + R < tp of V (ci floats each) and of M (co floats), columns
+        // ob..ob + bw <= co of U and M, for xi < xis: inside the caller's sizes.
+        unsafe {
+            for xi in 0..xis {
+                let (vx, ux, mx) = (v.add(xi * tp * ci), u.add(xi * ci * co), m.add(xi * tp * co));
+                for ob in (0..co).step_by(bw) {
+                    for t0 in (0..tp).step_by(R) {
+                        let mut acc = [[V::zero(); NV]; R];
+                        let rows = vx.add(t0 * ci);
+                        for c in 0..ci {
+                            let mut w = [V::zero(); NV];
+                            unroll!(k < NV; 4, {
+                                w[k] = V::load(ux.add(c * co + ob + k * V::LANES));
+                            });
+                            unroll!(r < R; 24, {
+                                let b = V::splat(rows.add(r * ci + c));
+                                unroll!(k < NV; 4, {
+                                    acc[r][k] = V::fmadd(b, w[k], acc[r][k]);
+                                });
+                            });
+                        }
+                        unroll!(r < R; 24, {
+                            unroll!(k < NV; 4, {
+                                V::store(mx.add((t0 + r) * co + ob + k * V::LANES), acc[r][k]);
+                            });
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// # Safety
+    /// AVX2 + FMA are available; see [`super::winograd_products`] (`co` a multiple of 8).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn products_avx2(
+        v: *const f32,
+        u: *const f32,
+        m: *mut f32,
+        xis: usize,
+        tp: usize,
+        ci: usize,
+        co: usize,
+    ) {
+        // 16 registers: 12 accumulators, the vectors of U, one broadcast.
+        // SAFETY: forwarded contract; 24 is a multiple of 6 and 12.
+        unsafe {
+            if co.is_multiple_of(16) {
+                products_body::<Ymm, 2, 6>(v, u, m, xis, tp, ci, co)
+            } else {
+                products_body::<Ymm, 1, 12>(v, u, m, xis, tp, ci, co)
+            }
+        }
+    }
+
+    /// # Safety
+    /// AVX-512 F + VL, AVX2 + FMA are available; see [`super::winograd_products`] (`co` a
+    /// multiple of 8).
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    pub(super) unsafe fn products_avx512(
+        v: *const f32,
+        u: *const f32,
+        m: *mut f32,
+        xis: usize,
+        tp: usize,
+        ci: usize,
+        co: usize,
+    ) {
+        // 32 registers: 24 accumulators, the vectors of U, one broadcast.
+        // SAFETY: forwarded contract; 24 is a multiple of 12 and 24.
+        unsafe {
+            if co.is_multiple_of(32) {
+                products_body::<Zmm, 2, 12>(v, u, m, xis, tp, ci, co)
+            } else if co.is_multiple_of(16) {
+                products_body::<Zmm, 1, 24>(v, u, m, xis, tp, ci, co)
+            } else {
+                products_body::<Ymm, 1, 12>(v, u, m, xis, tp, ci, co)
+            }
         }
     }
 }

@@ -1,10 +1,11 @@
 //! The algorithm choice: which kernel family a process and each workspace run
-//! ([`KernelFamily`], [`KERNELS_ENV`], [`KernelChoice`]).
+//! ([`KernelFamily`], [`KERNELS_ENV`], [`KernelChoice`]) and which convolution algorithm
+//! each conv layer's forward runs ([`ConvAlgo`], [`CONV_ENV`]).
 
 use serde::{Deserialize, Serialize};
 
-use super::conv::Isa;
-use super::kernels;
+use super::conv::{FwdSel, Isa, Tile};
+use super::{kernels, winograd};
 
 /// A family of convolution kernels: the hand-written direct kernels of one instruction set,
 /// or the portable path. Every family computes the same function (tested against the naive
@@ -226,5 +227,111 @@ impl From<KernelFamily> for KernelChoice {
             KernelFamily::Avx2 => KernelChoice::Avx2,
             KernelFamily::Avx512 => KernelChoice::Avx512,
         }
+    }
+}
+
+/// The environment variable that forces the convolution algorithm of every CNN workspace of
+/// a process (`direct`, `winograd` or `auto`); read once, at the first use.
+pub const CONV_ENV: &str = "UUV_CNN_CONV";
+
+/// Which convolution algorithm the forward pass of a conv layer runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ConvAlgo {
+    /// Per layer, the measured rule of [`ConvAlgo::tile_for`]: Winograd where it is faster
+    /// than the direct kernels, the direct kernels elsewhere.
+    #[default]
+    Auto,
+    /// The direct kernels (or im2col + faer on the portable family) on every layer.
+    Direct,
+    /// Winograd on every layer (the tile of the rule, F(2 x 2) where the rule says direct).
+    Winograd,
+}
+
+/// A bad [`CONV_ENV`] value.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{CONV_ENV}={value:?}: expected direct, winograd or auto")]
+pub struct ConvEnvError {
+    /// The value found.
+    pub value: String,
+}
+
+impl ConvAlgo {
+    /// Every algorithm choice.
+    pub const ALL: [ConvAlgo; 3] = [ConvAlgo::Auto, ConvAlgo::Direct, ConvAlgo::Winograd];
+
+    /// The name used in [`CONV_ENV`], logs and benchmark output.
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvAlgo::Auto => "auto",
+            ConvAlgo::Direct => "direct",
+            ConvAlgo::Winograd => "winograd",
+        }
+    }
+
+    /// The Winograd tile the forward of a layer with `ci` input channels on an `h x w` image
+    /// runs under this choice, `None` for the direct path. The rule of [`ConvAlgo::Auto`]
+    /// (measured per layer by `bench/isa.sh`, see ARCHITECTURE.md): the direct path for a
+    /// single input channel (the first layer: its 9 multiplications per output are too few
+    /// for the transforms to pay off), otherwise the tile of F(2 x 2), F(4 x 2) and F(4 x 4)
+    /// with the fewest multiplications per output on this image once the partial tiles are
+    /// counted (the first of them on a tie: smaller transforms).
+    pub(super) fn tile_for(self, ci: usize, h: usize, w: usize) -> Option<Tile> {
+        let best = || {
+            let tiles = [Tile::F2X2, Tile::F4X2, Tile::F4X4];
+            let cost = |t: &Tile| t.mults_per_output(h, w);
+            tiles.into_iter().fold(Tile::F2X2, |b, t| if cost(&t) < cost(&b) { t } else { b })
+        };
+        match self {
+            ConvAlgo::Direct => None,
+            ConvAlgo::Winograd => Some(best()),
+            ConvAlgo::Auto => (ci > 1).then(best),
+        }
+    }
+}
+
+impl std::fmt::Display for ConvAlgo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Parses a [`CONV_ENV`] value (`None`: unset, i.e. `auto`).
+pub fn parse_conv_env(value: Option<&str>) -> Result<ConvAlgo, ConvEnvError> {
+    let v = value.map(str::trim).unwrap_or("");
+    if v.is_empty() {
+        return Ok(ConvAlgo::Auto);
+    }
+    ConvAlgo::ALL
+        .into_iter()
+        .find(|a| v.eq_ignore_ascii_case(a.name()))
+        .ok_or_else(|| ConvEnvError { value: v.to_string() })
+}
+
+/// The convolution algorithm of this process: [`CONV_ENV`] if set (read once, at the first
+/// call), else [`ConvAlgo::Auto`]. Binaries call it at start-up and refuse to start on an
+/// error; a workspace made despite an error runs [`ConvAlgo::Auto`].
+pub fn process_conv() -> Result<ConvAlgo, ConvEnvError> {
+    static ALGO: std::sync::OnceLock<Result<ConvAlgo, ConvEnvError>> = std::sync::OnceLock::new();
+    ALGO.get_or_init(|| {
+        let value = std::env::var_os(CONV_ENV).map(|v| v.to_string_lossy().into_owned());
+        parse_conv_env(value.as_deref())
+    })
+    .clone()
+}
+
+/// The forward kernel of a conv layer `ci -> co` on an `h x w` image: Winograd when `algo`
+/// gives it a tile, else the direct kernel of the family (or the portable path).
+pub(super) fn forward_kernel(
+    ci: usize,
+    co: usize,
+    h: usize,
+    w: usize,
+    family: KernelFamily,
+    algo: ConvAlgo,
+) -> FwdSel {
+    match algo.tile_for(ci, h, w) {
+        Some(t) => winograd::select(t, family.isa()),
+        None => kernels::select_fwd(ci, co, family.isa()),
     }
 }

@@ -180,6 +180,7 @@ fn conv_kernels_match_the_naive_oracle() {
                         offset: 0,
                         col_stride: h * co,
                         pool2x1: None,
+                        pool2x2: None,
                         scratch: &mut scratch,
                     },
                 );
@@ -201,6 +202,7 @@ fn conv_kernels_match_the_naive_oracle() {
                         offset: (h + 3) * co,
                         col_stride: (h + 2) * co,
                         pool2x1: None,
+                        pool2x2: None,
                         scratch: &mut scratch,
                     },
                 );
@@ -246,6 +248,7 @@ fn conv_kernels_match_the_naive_oracle() {
                             offset: (l.ho + 3) * co,
                             col_stride: (l.ho + 2) * co,
                             pool2x1: Some(&mut codes),
+                            pool2x2: None,
                             scratch: &mut scratch,
                         },
                     );
@@ -270,6 +273,7 @@ fn conv_kernels_match_the_naive_oracle() {
                         offset: 0,
                         col_stride: h * ci,
                         pool2x1: None,
+                        pool2x2: None,
                         scratch: &mut scratch,
                     },
                 );
@@ -348,7 +352,7 @@ fn simd_and_portable_networks_match_the_reference_forward_and_each_other() {
     let grid: Vec<f32> = (0..n * net.grid_len()).map(|_| 120.0 * (lcg(&mut seed) + 0.5)).collect();
     let side: Vec<f32> = (0..n * net.side_len()).map(|_| 2.0 * lcg(&mut seed)).collect();
     let d_out: Vec<f32> = (0..n * 2).map(|_| lcg(&mut seed)).collect();
-    let mut portable = Workspace::with_kernels(&net, n, KernelChoice::Portable);
+    let mut portable = Workspace::with_options(&net, n, KernelChoice::Portable, ConvAlgo::Direct);
     let summary = portable.kernel_summary();
     assert!(!summary.contains("avx"), "{summary}");
     assert_eq!(summary.matches(PORTABLE_NAME).count(), 3 * 6 - 1, "{summary}");
@@ -356,20 +360,29 @@ fn simd_and_portable_networks_match_the_reference_forward_and_each_other() {
     let yp = forward(&net, &params, &scaling, &grid, &side, n, &mut portable, ctx).to_vec();
     let mut gp = vec![0.0f32; net.param_count()];
     backward(&net, &params, &d_out, n, &mut portable, true, &mut gp);
-    for isa in [KernelChoice::Avx2, KernelChoice::Avx512, KernelChoice::Auto] {
-        let mut ws = Workspace::with_kernels(&net, n, isa);
-        println!("{isa:?}: {}", ws.kernel_summary());
+    let choices = [KernelChoice::Portable, KernelChoice::Avx2, KernelChoice::Avx512];
+    let runs = choices.into_iter().flat_map(|k| ConvAlgo::ALL.map(|a| (k, a)));
+    for (isa, algo) in runs.chain([(KernelChoice::Auto, process_conv().unwrap())]) {
+        let mut ws = Workspace::with_options(&net, n, isa, algo);
+        println!("{isa:?} {algo}: {}", ws.kernel_summary());
+        let wino = ws.kernel_summary().matches("wino").count();
+        match algo {
+            ConvAlgo::Direct => assert_eq!(wino, 0),
+            ConvAlgo::Winograd => assert_eq!(wino, net.conv_layers().len()),
+            ConvAlgo::Auto => assert!(wino > 0),
+        }
         let y = forward(&net, &params, &scaling, &grid, &side, n, &mut ws, ctx).to_vec();
         let mut g = vec![0.0f32; net.param_count()];
         backward(&net, &params, &d_out, n, &mut ws, true, &mut g);
         let dy = y.iter().zip(&yp).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(dy < 1e-5, "{isa:?}: outputs differ by {dy}");
+        assert!(dy < 1e-5, "{isa:?} {algo}: outputs differ by {dy}");
         for t in net.tensors() {
             let (a, p) = (&g[t.offset..t.offset + t.len()], &gp[t.offset..t.offset + t.len()]);
             let scale = p.iter().fold(0.0f32, |m, v| m.max(v.abs()));
             let d = a.iter().zip(p).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
             assert!(scale > 0.0, "{}: no gradient reaches this tensor", t.name);
-            assert!(d <= 1e-4 * scale, "{isa:?} {}: gradients differ by {d} ({scale})", t.name);
+            let name = &t.name;
+            assert!(d <= 1e-4 * scale, "{isa:?} {algo} {name}: gradients differ by {d} ({scale})");
         }
     }
     let mut auto = Workspace::new(&net, n);
@@ -419,4 +432,144 @@ fn new_parameters_on_the_same_workspace_are_packed_again() {
     assert_ne!(first.0, changed.0, "the changed weights must change the output");
     assert_eq!(changed, fresh, "a reused workspace must give a fresh one's bits");
     assert_eq!(run(&mut reused, &p1), first, "and back");
+}
+
+#[test]
+fn winograd_kernels_match_the_naive_oracle() {
+    use super::conv::Tile;
+    let combos = [(1, 8), (8, 16), (16, 32), (32, 32), (32, 64), (64, 8), (3, 5), (8, 12), (16, 3)];
+    let sizes = [(1, 1), (3, 1), (2, 4), (7, 3), (13, 5), (5, 7), (20, 5), (40, 10)];
+    let mut seed = 11;
+    let families = KernelFamily::supported_families();
+    let mut checked = vec![0usize; families.len()];
+    for &(ci, co) in &combos {
+        for &(h, w) in &sizes {
+            let x = random(ci * h * w, &mut seed);
+            let wt = random(co * ci * 9, &mut seed);
+            let b = random(co, &mut seed);
+            let dy = random(co * h * w, &mut seed);
+            let mut want_y = reference::conv2d_direct(&x, ci, h, w, &wt, &b, co);
+            for v in &mut want_y {
+                *v = v.max(0.0);
+            }
+            let want_dx = reference::conv2d_input_grad(&dy, co, h, w, &wt, ci);
+            let (xp, dyp) = (to_padded(&x, ci, h, w), to_padded(&dy, co, h, w));
+            let mut wp_params = vec![0.0f32; 9 * ci * co];
+            for o in 0..co {
+                for c in 0..ci {
+                    for k in 0..9 {
+                        wp_params[(o * 9 + k) * ci + c] = wt[(o * ci + c) * 9 + k] as f32;
+                    }
+                }
+            }
+            let b32: Vec<f32> = b.iter().map(|&v| v as f32).collect();
+            for (fi, family) in families.iter().enumerate() {
+                for tile in [Tile::F2X2, Tile::F4X2, Tile::F4X4] {
+                    let k = winograd::select(tile, family.isa());
+                    let what = format!("{ci}->{co} on {h}x{w}, {}", k.name);
+                    assert!(kernel_of(k.name, *family) || k.name.starts_with("wino"), "{what}");
+                    let mut scratch = vec![0.0f32; k.scratch(h, w, ci.max(co), ci.max(co))];
+                    let mut wp = vec![0.0; k.layout.len(ci, co)];
+                    k.layout.pack_forward(&wp_params, ci, co, &mut wp);
+                    macro_rules! args {
+                        ($out:expr, $offset:expr, $col_stride:expr, $p1:expr, $p2:expr) => {
+                            FwdArgs {
+                                input: &xp,
+                                weights: &wp,
+                                bias: Some(&b32),
+                                h,
+                                w,
+                                ci,
+                                co,
+                                out: $out,
+                                offset: $offset,
+                                col_stride: $col_stride,
+                                pool2x1: $p1,
+                                pool2x2: $p2,
+                                scratch: &mut scratch,
+                            }
+                        };
+                    }
+                    let mut out = vec![f32::NAN; h * w * co];
+                    run_fwd(k, args!(&mut out, 0, h * co, None, None));
+                    let d = max_abs_diff(&from_xmajor(&out, co, h, w), &want_y);
+                    assert!(d < 1e-4, "forward {what}: max abs diff {d}");
+                    // Fused pooling = the engine's pooling of the unpooled output, bit for bit.
+                    for pool in [Pool::P2x1, Pool::P2x2] {
+                        let (ph, pw) = pool.window();
+                        if h < ph || w < pw {
+                            continue;
+                        }
+                        let l = ConvShape {
+                            cin: ci,
+                            cout: co,
+                            h,
+                            w,
+                            ho: h / ph,
+                            wo: w / pw,
+                            pool,
+                            w_off: 0,
+                            b_off: 0,
+                        };
+                        let mut want = vec![7.0f32; l.out_image() * co];
+                        let mut want_codes = vec![9u8; l.out_pixels() * co];
+                        max_pool(KernelFamily::Portable, &out, &l, &mut want, &mut want_codes);
+                        let mut got = vec![7.0f32; l.out_image() * co];
+                        let mut codes = vec![9u8; l.out_pixels() * co];
+                        let (p1, p2) = if pool == Pool::P2x1 {
+                            (Some(&mut codes[..]), None)
+                        } else {
+                            (None, Some(&mut codes[..]))
+                        };
+                        run_fwd(k, args!(&mut got, (l.ho + 3) * co, (l.ho + 2) * co, p1, p2));
+                        assert_eq!(got, want, "fused {pool:?} pooling {what}");
+                        assert_eq!(codes, want_codes, "fused {pool:?} pooling codes {what}");
+                    }
+                    // Input gradient: flipped weights, no bias, `co -> ci`.
+                    let mut wd = vec![0.0; k.layout.len(co, ci)];
+                    k.layout.pack_input_grad(&wp_params, ci, co, &mut wd);
+                    let mut gx = vec![f32::NAN; h * w * ci];
+                    run_fwd(
+                        k,
+                        FwdArgs {
+                            input: &dyp,
+                            weights: &wd,
+                            bias: None,
+                            h,
+                            w,
+                            ci: co,
+                            co: ci,
+                            out: &mut gx,
+                            offset: 0,
+                            col_stride: h * ci,
+                            pool2x1: None,
+                            pool2x2: None,
+                            scratch: &mut scratch,
+                        },
+                    );
+                    let d = max_abs_diff(&from_xmajor(&gx, ci, h, w), &want_dx);
+                    assert!(d < 1e-4, "input gradient {what}: max abs diff {d}");
+                    checked[fi] += 1;
+                }
+            }
+        }
+    }
+    for (family, n) in families.iter().zip(&checked) {
+        println!("{family}: {n} Winograd kernel runs checked");
+        assert!(*n > 0);
+    }
+}
+
+#[test]
+fn conv_env_values_parse() {
+    for v in [None, Some(""), Some(" auto "), Some("AUTO")] {
+        assert_eq!(parse_conv_env(v), Ok(ConvAlgo::Auto), "{v:?}");
+    }
+    assert_eq!(parse_conv_env(Some("Direct")), Ok(ConvAlgo::Direct));
+    assert_eq!(parse_conv_env(Some("winograd")), Ok(ConvAlgo::Winograd));
+    let e = parse_conv_env(Some("fft")).unwrap_err();
+    assert_eq!(e.to_string(), "UUV_CNN_CONV=\"fft\": expected direct, winograd or auto");
+    // This test run's value (CI may set it) must be valid.
+    let algo = process_conv().unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(Workspace::new(&odd_network().0, 1).conv_algo(), algo);
 }

@@ -5,7 +5,7 @@
 use super::conv::{DwSel, FwdSel, SLACK_PIXELS};
 use super::kernels;
 use super::network::{Network, Pool};
-use super::select::{KernelChoice, KernelFamily};
+use super::select::{ConvAlgo, KernelChoice, KernelFamily, forward_kernel};
 
 /// The kernels of one conv layer, chosen when the workspace is made.
 #[derive(Clone, Copy, Debug)]
@@ -29,6 +29,8 @@ pub struct Workspace {
     pub(super) capacity: usize,
     /// The kernel family (the cap of every layer's kernels and of the elementwise passes).
     pub(super) family: KernelFamily,
+    /// The convolution algorithm choice the forward kernels were selected with.
+    pub(super) conv: ConvAlgo,
     /// Kernels per conv layer.
     pub(super) kernels: Vec<LayerKernels>,
     /// Normalised grids as padded images (one channel), then slack.
@@ -74,7 +76,12 @@ pub struct Workspace {
 
 impl Workspace {
     /// The buffers of [`Workspace::with_kernels`], before its warm-up pass.
-    pub(super) fn allocate(net: &Network, capacity: usize, choice: KernelChoice) -> Self {
+    pub(super) fn allocate(
+        net: &Network,
+        capacity: usize,
+        choice: KernelChoice,
+        conv: ConvAlgo,
+    ) -> Self {
         let family = choice.family();
         let isa = family.isa();
         let capacity = capacity.max(1);
@@ -86,7 +93,7 @@ impl Workspace {
         let (mut conv_dw, mut conv_dz, mut conv_da) = (vec![], vec![], vec![]);
         let mut scratch = 0;
         for (li, l) in net.conv.iter().enumerate() {
-            let fwd = kernels::select_fwd(l.cin, l.cout, isa);
+            let fwd = forward_kernel(l.cin, l.cout, l.h, l.w, family, conv);
             let dx = kernels::select_fwd(l.cout, l.cin, isa);
             let dw = kernels::select_dw(l.cin, l.cout, isa);
             ks.push(LayerKernels { fwd, dx, dw });
@@ -115,6 +122,7 @@ impl Workspace {
         let ws = Self {
             capacity,
             family,
+            conv,
             kernels: ks,
             x0: vec![0.0; n * net.conv[0].in_image() + slack],
             conv_r,
@@ -145,6 +153,12 @@ impl Workspace {
     /// their channel counts have one, the portable path otherwise: [`Self::kernel_summary`]).
     pub fn family(&self) -> KernelFamily {
         self.family
+    }
+
+    /// The convolution algorithm choice of this workspace (its layers' forward kernels:
+    /// [`Self::kernel_summary`]).
+    pub fn conv_algo(&self) -> ConvAlgo {
+        self.conv
     }
 
     /// Which kernels each conv layer runs (forward, input gradient, weight gradient), e.g.

@@ -270,12 +270,14 @@ impl ConvAlgo {
     }
 
     /// The Winograd tile the forward of a layer with `ci` input channels on an `h x w` image
-    /// runs under this choice, `None` for the direct path. The rule of [`ConvAlgo::Auto`]
-    /// (measured per layer by `bench/isa.sh`, see ARCHITECTURE.md): the direct path for a
-    /// single input channel (the first layer: its 9 multiplications per output are too few
-    /// for the transforms to pay off), otherwise the tile of F(2 x 2), F(4 x 2) and F(4 x 4)
-    /// with the fewest multiplications per output on this image once the partial tiles are
-    /// counted (the first of them on a tie: smaller transforms).
+    /// runs under this choice, `None` for the direct path. Winograd's tile: the one of
+    /// F(2 x 2), F(4 x 2) and F(4 x 4) with the fewest multiplications per output on this
+    /// image once the partial tiles are counted (the first of them on a tie). The rule of
+    /// [`ConvAlgo::Auto`], measured per layer by `bench/isa.sh` (ARCHITECTURE.md): today's
+    /// Winograd transforms cost more than the multiplications they save on every layer of
+    /// both shipped architectures (3-28x the direct kernel's time per layer, AVX2 and
+    /// portable, AMD EPYC), so auto runs the direct path everywhere; Winograd is opt-in
+    /// (`UUV_CNN_CONV=winograd`) until its transforms are vectorised.
     pub(super) fn tile_for(self, ci: usize, h: usize, w: usize) -> Option<Tile> {
         let best = || {
             let tiles = [Tile::F2X2, Tile::F4X2, Tile::F4X4];
@@ -285,7 +287,10 @@ impl ConvAlgo {
         match self {
             ConvAlgo::Direct => None,
             ConvAlgo::Winograd => Some(best()),
-            ConvAlgo::Auto => (ci > 1).then(best),
+            ConvAlgo::Auto => {
+                let _ = (ci, best);
+                None
+            }
         }
     }
 }

@@ -369,7 +369,7 @@ fn simd_and_portable_networks_match_the_reference_forward_and_each_other() {
         match algo {
             ConvAlgo::Direct => assert_eq!(wino, 0),
             ConvAlgo::Winograd => assert_eq!(wino, net.conv_layers().len()),
-            ConvAlgo::Auto => assert!(wino > 0),
+            ConvAlgo::Auto => assert_eq!(wino, 0, "auto: the measured rule is direct"),
         }
         let y = forward(&net, &params, &scaling, &grid, &side, n, &mut ws, ctx).to_vec();
         let mut g = vec![0.0f32; net.param_count()];

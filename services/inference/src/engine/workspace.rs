@@ -119,7 +119,7 @@ impl Workspace {
         let din0 = net.dense[0].din;
         let last = net.conv.last().expect("validated: >= 1 conv layer");
         let conv_len = last.b_off + last.cout;
-        let ws = Self {
+        Self {
             capacity,
             family,
             conv,
@@ -140,8 +140,7 @@ impl Workspace {
             dense_dz: net.dense.iter().map(|l| vec![0.0; n * l.dout]).collect(),
             dense_dx: vec![0.0; n * din0],
             scratch: vec![0.0; scratch],
-        };
-        ws
+        }
     }
 
     /// Largest chunk this workspace holds.

@@ -286,14 +286,16 @@ impl<'h> Walk<'h> {
         let (parent, name) = match (path.parent(), path.file_name()) {
             (Some(p), Some(n)) => (if p.as_os_str().is_empty() { Path::new(".") } else { p }, n),
             _ => {
-                return self.skip(path.to_path_buf(), SkipReason::Io("not a removable path".into()));
+                return self
+                    .skip(path.to_path_buf(), SkipReason::Io("not a removable path".into()));
             }
         };
         let fd = match open_dir(CWD, parent.as_os_str(), true) {
             Ok(fd) => fd,
             Err(Errno::NOENT) => return,
             Err(e) => {
-                return self.skip(parent.to_path_buf(), SkipReason::Io(format!("cannot open: {e}")));
+                return self
+                    .skip(parent.to_path_buf(), SkipReason::Io(format!("cannot open: {e}")));
             }
         };
         self.dev = None;

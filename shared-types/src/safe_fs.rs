@@ -144,9 +144,9 @@ pub fn restrict_entries(dir: &Path, selected: &dyn Fn(&OsStr) -> bool) -> usize 
         let Ok(st) = rustix::fs::statat(&fd, cname.as_c_str(), AtFlags::SYMLINK_NOFOLLOW) else {
             continue;
         };
-        let mode = st.st_mode as u32;
+        let mode = st.st_mode;
         if FileType::from_raw_mode(st.st_mode as _) != FileType::RegularFile
-            || st.st_uid as u32 != me
+            || st.st_uid != me
             || mode & 0o077 == 0
         {
             continue;
@@ -338,10 +338,10 @@ impl<'h> Walk<'h> {
         if kind == FileType::Symlink {
             return self.skip(path, SkipReason::Link);
         }
-        if st.st_uid as u32 != self.euid {
-            return self.skip(path, SkipReason::ForeignOwner { uid: st.st_uid as u32 });
+        if st.st_uid != self.euid {
+            return self.skip(path, SkipReason::ForeignOwner { uid: st.st_uid });
         }
-        let dev = st.st_dev as u64;
+        let dev = st.st_dev;
         match self.dev {
             None => self.dev = Some(dev),
             Some(d) if d != dev => return self.skip(path, SkipReason::OtherFileSystem),

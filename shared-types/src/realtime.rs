@@ -32,8 +32,6 @@ pub struct Granted {
     pub cpus: Vec<usize>,
     /// Locked memory (`VmLck` of `/proc/<pid>/status`), KiB.
     pub locked_kib: u64,
-    /// What was refused, one sentence each (empty when everything was granted).
-    pub warnings: Vec<String>,
 }
 
 /// Sets the scheduling policy and CPU set of `pid` (0: the calling thread) as `req` asks;

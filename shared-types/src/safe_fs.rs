@@ -374,7 +374,7 @@ impl<'h> Walk<'h> {
         if depth >= MAX_DEPTH {
             return self.skip(path.to_path_buf(), SkipReason::TooDeep);
         }
-        let fd = match open_dir(parent, OsStr::from_bytes(name.to_bytes()), false) {
+        let fd = match open_dir(parent, name, false) {
             Ok(fd) => fd,
             Err(Errno::NOENT) => return,
             // O_NOFOLLOW met a link, or O_DIRECTORY a file: swapped since the check
@@ -417,9 +417,9 @@ impl<'h> Walk<'h> {
 }
 
 /// Opens a directory relative to `at`; `follow` only for the caller's own starting path.
-fn open_dir<Fd: AsFd>(
+fn open_dir<Fd: AsFd, P: rustix::path::Arg>(
     at: Fd,
-    path: &OsStr,
+    path: P,
     follow: bool,
 ) -> rustix::io::Result<std::os::fd::OwnedFd> {
     let mut flags = OFlags::RDONLY | OFlags::DIRECTORY | OFlags::CLOEXEC;

@@ -146,9 +146,8 @@ impl RealtimeEntry {
         role: &str,
         requested_priority: i32,
         g: shared_types::realtime::Granted,
-        mut warnings: Vec<String>,
+        warnings: Vec<String>,
     ) -> Self {
-        warnings.extend(g.warnings);
         Self {
             role: role.to_string(),
             requested_priority,

@@ -10,13 +10,14 @@
 # bench/results/realtime-<stamp>/table.md.
 #
 # Usage: bench/realtime.sh [REPEATS]   (default 2 missions per case; needs root, or LimitRTPRIO /
-# RLIMIT_RTPRIO and RLIMIT_MEMLOCK raised, for the real-time cases to get SCHED_FIFO)
+# RLIMIT_RTPRIO and RLIMIT_MEMLOCK raised, for the real-time cases to get SCHED_FIFO).
+# UUV_BENCH_NO_BUILD=1 uses the release binaries as they are (no cargo build first).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repeats=${1:-2}
 out=bench/results/realtime-$(date -u +%Y%m%dT%H%M%SZ)
 mkdir -p "$out"
-cargo build --release --workspace --bins -q
+[ "${UUV_BENCH_NO_BUILD:-0}" = 1 ] || cargo build --release --workspace --bins -q
 sup=target/release/uuv-supervisor
 cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
 echo "CPU: $cpu, $(nproc) cores; kernel $(uname -r)" | tee "$out/machine.txt"

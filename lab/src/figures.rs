@@ -765,3 +765,67 @@ pub fn tracks_grid_png(
     present(&root, path)?;
     Ok(())
 }
+
+/// One series of [`soak_png`]: a process role's samples of one resource, `(time s, value)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SoakSeries {
+    /// Process role (`supervisor`, `sonar`, ...): the legend and the colour.
+    pub role: String,
+    /// Panel: 0 resident memory (MiB), 1 file descriptors, 2 threads, 3 `/dev/shm` files.
+    pub panel: usize,
+    /// The samples.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// The resources of a soak (`uuv-supervisor soak`) against wall time, one panel per resource
+/// (resident memory, descriptors, threads, this user's `/dev/shm` files), one colour per
+/// process role; each sample is a dot (a restarted process starts a new run of dots).
+pub fn soak_png(path: &Path, series: &[SoakSeries], caption: &str) -> Result<(), FigureError> {
+    check_output(path)?;
+    register_font()?;
+    let root = BitMapBackend::new(path, (1400, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let (top, rest) = root.split_vertically(40);
+    top.draw(&Text::new(caption.to_string(), (14, 10), (FONT, 20))).map_err(draw_err)?;
+    let panels = rest.split_evenly((2, 2));
+    let titles =
+        ["resident memory (MiB)", "open file descriptors", "threads", "this user's /dev/shm files"];
+    let mut roles: Vec<&str> = series.iter().map(|s| s.role.as_str()).collect();
+    roles.sort();
+    roles.dedup();
+    let t_max = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+    for (k, area) in panels.iter().enumerate() {
+        let mine: Vec<&SoakSeries> = series.iter().filter(|s| s.panel == k).collect();
+        let y_max =
+            mine.iter().flat_map(|s| s.points.iter().map(|p| p.1)).fold(1.0f64, f64::max) * 1.1;
+        let mut chart = ChartBuilder::on(area)
+            .caption(titles[k], (FONT, 16))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_max, 0.0..y_max)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("wall time (s)")
+            .label_style((FONT, 12))
+            .axis_desc_style((FONT, 13))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(draw_err)?;
+        for s in mine {
+            let i = roles.iter().position(|r| *r == s.role).unwrap_or(0);
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(s.points.iter().map(|&p| Circle::new(p, 1, color.filled())))
+                .map_err(draw_err)?
+                .label(s.role.clone())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+        }
+        if k != 3 {
+            legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
+        }
+    }
+    present(&root, path)?;
+    Ok(())
+}

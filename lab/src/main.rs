@@ -46,6 +46,9 @@ enum Command {
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
     Plot(commands::plot::Args),
+    /// Draw the figure of a soak (`uuv-supervisor soak`): memory, descriptors, threads and
+    /// shared-memory files of every process against time.
+    PlotSoak(commands::plot_soak::Args),
     /// Print the CNN kernel families this CPU supports and the one this process runs.
     Kernels(commands::kernels::Args),
 }
@@ -93,6 +96,7 @@ fn main() -> std::process::ExitCode {
         Command::Suite(a) => commands::suite::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
+        Command::PlotSoak(a) => commands::plot_soak::run(a),
         Command::Kernels(a) => commands::kernels::run(a),
     };
     match result {

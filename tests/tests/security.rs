@@ -308,3 +308,49 @@ fn supervisors_of_two_users_run_side_by_side() {
     assert!(!uuv_e2e::run_files(&pa, &ra).is_empty(), "A's files went while B ran");
     stop_long_running(a, &pa, &ra);
 }
+
+#[test]
+fn realtime_refused_by_the_kernel_is_a_warning_and_the_mission_runs() {
+    // A second user without CAP_SYS_NICE and with RLIMIT_RTPRIO 0 cannot get SCHED_FIFO:
+    // the supervisor must say so per process and run the mission with normal scheduling.
+    if shared_types::safe_fs::effective_uid() != 0 {
+        eprintln!("skipped: starting a second user's supervisor needs root");
+        return;
+    }
+    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit writes into the struct we pass.
+    let rc = unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
+    if rc != 0 || lim.rlim_cur != 0 {
+        eprintln!(
+            "skipped: RLIMIT_RTPRIO is {} here, a second user could be granted SCHED_FIFO",
+            lim.rlim_cur
+        );
+        return;
+    }
+    const NOBODY: u32 = 65534;
+    let dir = tempfile::tempdir().expect("tmp");
+    let (kit, kit_runtime) = world_readable_kit(dir.path());
+    let b = kit.join("run-rt");
+    std::fs::create_dir_all(&b).unwrap();
+    std::os::unix::fs::chown(&b, Some(NOBODY), Some(NOBODY)).unwrap();
+    let sc = kit.join("scenario.toml").display().to_string();
+    let cfg = kit_runtime.display().to_string();
+    let sup = Supervisor::start_as(
+        &b,
+        &["--scenario", &sc, "--config", &cfg, "--lockstep", "--realtime"],
+        Some(NOBODY),
+    );
+    let done = sup.finish(Duration::from_secs(180));
+    let err = std::fs::read_to_string(b.join("supervisor.log")).unwrap_or_default();
+    assert!(done.status.success(), "{}\n{err}", done.stdout);
+    assert_eq!(done.outcome(), "Reached", "{}", done.stdout);
+    let summary = done.summary();
+    let entries = summary["realtime"].as_array().expect("realtime entries");
+    assert_eq!(entries.len(), 6, "{entries:?}");
+    for e in entries {
+        assert_eq!(e["policy"], "SCHED_OTHER", "{e}");
+        let w = e["warnings"].as_array().expect("warnings");
+        assert!(w.iter().any(|w| w.as_str().is_some_and(|w| w.contains("SCHED_FIFO"))), "{e}");
+    }
+    assert!(err.contains("real-time") || done.stdout.contains("real-time"), "no refusal printed");
+}

@@ -15,6 +15,9 @@
 //! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queue, drops counted).
 //! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
 //! - [`stats`]: p50 / p99 / max.
+//! - [`soak`]: `uuv-supervisor soak`, missions back to back with injected restarts while every
+//!   process's memory, descriptors, threads and the user's `/dev/shm` files are sampled; each
+//!   recording is counted by [`census`] (nothing lost, nothing duplicated).
 //!
 //! The message flow of one decision cycle `k` (lockstep and real time alike):
 //!
@@ -30,6 +33,7 @@
 //! 1 configuration or startup error.
 #![warn(missing_docs)]
 
+pub mod census;
 mod children;
 mod clock;
 pub mod config;
@@ -40,5 +44,6 @@ pub mod recorder;
 pub mod report;
 pub mod restart;
 pub mod runner;
+pub mod soak;
 pub mod stats;
 pub mod trace;

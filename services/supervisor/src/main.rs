@@ -25,6 +25,59 @@ enum Cmd {
     /// Run one mission with the process set; leaves recording, trace, logs and figures in a
     /// run folder (default runs/<UTC timestamp>/).
     Run(RunArgs),
+    /// Soak the process set: missions back to back (scenarios in turn, one injected restart
+    /// each) until --cycles decision cycles have run, sampling the memory, descriptors and
+    /// threads of every process and this user's /dev/shm files, and counting every
+    /// recording's messages against the cycles (nothing lost, nothing duplicated). Writes
+    /// samples.csv, missions.csv, soak.json, soak.md and soak.png into the soak folder; exits 4
+    /// when a check fails.
+    Soak(SoakArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct SoakArgs {
+    /// Decision cycles to run at least (missions are started until then).
+    #[arg(long, default_value_t = 10_000)]
+    cycles: u64,
+    /// Scenario files, flown in turn (repeatable).
+    #[arg(long, default_values = ["scenarios/static-1.toml", "scenarios/static-2.toml", "scenarios/dynamic.toml"])]
+    scenario: Vec<PathBuf>,
+    /// Model file (default: mission.model of the config).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Policy of uuv-inference (default: mission.policy of the config).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Real-time clock scaled by this factor.
+    #[arg(long, default_value_t = 20.0)]
+    time_scale: f64,
+    /// Do not inject a restart into each mission.
+    #[arg(long)]
+    no_restarts: bool,
+    /// Sampling period, milliseconds.
+    #[arg(long, default_value_t = 100)]
+    sample_ms: u64,
+    /// Samples of a process younger than this are left out of its trend, seconds.
+    #[arg(long, default_value_t = 2.0)]
+    warmup_s: f64,
+    /// Soak folder (default: <mission.runs_dir>/soak-<UTC timestamp>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Keep every mission's recording (default: removed after a clean census).
+    #[arg(long)]
+    keep_recordings: bool,
+    /// Real-time scheduling for the process set (as `run --realtime`).
+    #[arg(long)]
+    realtime: bool,
+    /// Runtime configuration.
+    #[arg(long, default_value = DEFAULT_RUNTIME_PATH)]
+    config: PathBuf,
+    /// Do not build the service binaries with cargo first.
+    #[arg(long)]
+    no_build: bool,
+    /// Do not draw soak.png.
+    #[arg(long)]
+    no_figures: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -88,13 +141,107 @@ struct RunArgs {
     fault: Vec<String>,
 }
 
+/// The runtime configuration of `--config`; the default file may be absent (every key has a
+/// default), any other must exist.
+fn load_config(path: &std::path::Path) -> anyhow::Result<RuntimeConfig> {
+    Ok(if path.exists() || path != std::path::Path::new(DEFAULT_RUNTIME_PATH) {
+        RuntimeConfig::load(path)?
+    } else {
+        RuntimeConfig::default()
+    })
+}
+
+fn check_time_scale(x: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        x.is_finite()
+            && (uuv_supervisor::config::MIN_TIME_SCALE..=uuv_supervisor::config::MAX_SECONDS)
+                .contains(&x),
+        "--time-scale must be a number in [{:e}, {:e}], got {x}",
+        uuv_supervisor::config::MIN_TIME_SCALE,
+        uuv_supervisor::config::MAX_SECONDS
+    );
+    Ok(())
+}
+
+fn check_model(cfg: &RuntimeConfig) -> anyhow::Result<()> {
+    if cfg.mission.policy == "cnn" || cfg.mission.policy == "drl" {
+        anyhow::ensure!(
+            cfg.mission.model.exists(),
+            "model {} not found (train one with uuv-lab train or train-drl, or pass --model / \
+             --policy)",
+            cfg.mission.model.display()
+        );
+    }
+    Ok(())
+}
+
+fn soak(a: SoakArgs) -> anyhow::Result<ExitCode> {
+    let mut cfg = load_config(&a.config)?;
+    if let Some(m) = a.model {
+        cfg.mission.model = m;
+    }
+    if let Some(p) = a.policy {
+        cfg.mission.policy = p;
+    }
+    if a.realtime {
+        cfg.realtime.enabled = true;
+    }
+    check_time_scale(a.time_scale)?;
+    cfg.clock.time_scale = a.time_scale;
+    cfg.clock.mode = ClockModeConfig::Realtime;
+    check_model(&cfg)?;
+    for s in &a.scenario {
+        anyhow::ensure!(s.exists(), "scenario {} not found", s.display());
+    }
+    anyhow::ensure!(a.cycles > 0, "--cycles must be at least 1");
+    anyhow::ensure!(
+        (1..=60_000).contains(&a.sample_ms),
+        "--sample-ms must be in 1..=60000, got {}",
+        a.sample_ms
+    );
+    anyhow::ensure!(
+        a.warmup_s.is_finite() && a.warmup_s >= 0.0,
+        "--warmup-s must be a non-negative number, got {}",
+        a.warmup_s
+    );
+    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
+        tracing::info!("service binaries built with cargo");
+    }
+    let bin_dir = runner::binary_dir(&cfg);
+    let out =
+        a.out.unwrap_or_else(|| cfg.mission.runs_dir.join(format!("soak-{}", runner::utc_stamp())));
+    let opts = uuv_supervisor::soak::SoakOptions {
+        config: cfg,
+        scenarios: a.scenario,
+        min_cycles: a.cycles,
+        restarts: !a.no_restarts,
+        sample_interval: std::time::Duration::from_millis(a.sample_ms),
+        warmup: std::time::Duration::from_secs_f64(a.warmup_s),
+        out: out.clone(),
+        keep_recordings: a.keep_recordings,
+        progress: true,
+    };
+    println!("soak folder {}", out.display());
+    let report = uuv_supervisor::soak::soak(&opts).context("running the soak")?;
+    print!("{}", uuv_supervisor::soak::report_markdown(&report));
+    if !a.no_figures {
+        let lab = bin_dir.join("uuv-lab");
+        let drawn = lab.exists()
+            && std::process::Command::new(&lab)
+                .arg("plot-soak")
+                .arg("--soak")
+                .arg(&out)
+                .status()
+                .is_ok_and(|s| s.success());
+        if !drawn {
+            eprintln!("warning: no soak.png (uuv-lab plot-soak --soak {} failed)", out.display());
+        }
+    }
+    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(4) })
+}
+
 fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
-    let mut cfg =
-        if a.config.exists() || a.config.as_path() != std::path::Path::new(DEFAULT_RUNTIME_PATH) {
-            RuntimeConfig::load(&a.config)?
-        } else {
-            RuntimeConfig::default()
-        };
+    let mut cfg = load_config(&a.config)?;
     if let Some(s) = a.scenario {
         cfg.mission.scenario = s;
     }
@@ -117,14 +264,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         cfg.realtime.enabled = true;
     }
     if let Some(x) = a.time_scale {
-        anyhow::ensure!(
-            x.is_finite()
-                && (uuv_supervisor::config::MIN_TIME_SCALE..=uuv_supervisor::config::MAX_SECONDS)
-                    .contains(&x),
-            "--time-scale must be a number in [{:e}, {:e}], got {x}",
-            uuv_supervisor::config::MIN_TIME_SCALE,
-            uuv_supervisor::config::MAX_SECONDS
-        );
+        check_time_scale(x)?;
         cfg.clock.time_scale = x;
         cfg.clock.mode = ClockModeConfig::Realtime;
     }
@@ -135,14 +275,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         "scenario {} not found",
         cfg.mission.scenario.display()
     );
-    if cfg.mission.policy == "cnn" || cfg.mission.policy == "drl" {
-        anyhow::ensure!(
-            cfg.mission.model.exists(),
-            "model {} not found (train one with uuv-lab train or train-drl, or pass --model / \
-             --policy)",
-            cfg.mission.model.display()
-        );
-    }
+    check_model(&cfg)?;
     let mut faults = cfg.injected_faults(&a.config.display().to_string())?;
     for f in &a.fault {
         faults.push(parse_fault_arg(f)?);
@@ -211,6 +344,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
         Cmd::Run(a) => run(a),
+        Cmd::Soak(a) => soak(a),
     };
     match r {
         Ok(code) => code,

@@ -1,0 +1,877 @@
+//! `uuv-supervisor soak`: missions back to back through the real process set, with a restart
+//! injected into one service per mission, while a sampler thread records the resident memory,
+//! open file descriptors and threads of every process of the set (the supervisor itself and
+//! each child, by pid) and the shared-memory files of this user, every sample interval.
+//!
+//! After each mission its recording is read back and counted ([`crate::census`]): nothing
+//! lost, nothing duplicated. At the end every (process role, resource) series gets a trend: the
+//! within-process least-squares slope (each process's samples centred on their own mean, so a
+//! restart or a new mission's fresh process does not read as a step), after a warm-up per
+//! process, in units per 1000 decision cycles; and the supervisor's own figures and this
+//! user's `/dev/shm` files after each mission, which must not grow from mission to mission.
+//!
+//! Files in the soak folder: `samples.csv` (one row per process per sample), `missions.csv`,
+//! `soak.json` (the [`SoakReport`]), `soak.md` (the tables), and each mission's run folder
+//! under `missions/` (recording removed after its census unless kept).
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::census::{self, Census, RunFacts};
+use crate::config::{RuntimeConfig, parse_fault_arg};
+use crate::report::{Outcome, RunError, file_err};
+use crate::runner::{self, RunOptions};
+
+/// The services a restart is injected into, one per mission in turn.
+const RESTART_ROLES: [&str; 5] = ["sonar", "dynamics", "tracker", "inference", "control"];
+
+/// Options of one soak.
+#[derive(Debug, Clone)]
+pub struct SoakOptions {
+    /// Runtime configuration of every mission (its scenario is replaced in turn).
+    pub config: RuntimeConfig,
+    /// Scenarios, flown in turn.
+    pub scenarios: Vec<PathBuf>,
+    /// Missions are started until this many decision cycles have run.
+    pub min_cycles: u64,
+    /// Inject one `exit` fault per mission (services in turn).
+    pub restarts: bool,
+    /// Sampling period.
+    pub sample_interval: Duration,
+    /// Samples of a process younger than this are left out of its trend (start-up).
+    pub warmup: Duration,
+    /// Soak folder.
+    pub out: PathBuf,
+    /// Keep every mission's recording (otherwise removed after a clean census).
+    pub keep_recordings: bool,
+    /// Print one line per mission.
+    pub progress: bool,
+}
+
+/// One sample of one process.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Sample {
+    /// Seconds since the soak started.
+    pub t_s: f64,
+    /// Mission index (missions run back to back; the supervisor is also sampled between them).
+    pub mission: u32,
+    /// Process id.
+    pub pid: u32,
+    /// `supervisor`, or the service's role (`sonar`, ...).
+    pub role: String,
+    /// Resident memory, KiB (`VmRSS`).
+    pub rss_kib: u64,
+    /// Open file descriptors.
+    pub fds: u64,
+    /// Threads.
+    pub threads: u64,
+    /// This user's files in `/dev/shm` at the sample (the same for every process of a sample).
+    pub shm_files: u64,
+}
+
+/// One mission of the soak.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MissionRow {
+    /// Index from 0.
+    pub index: u32,
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Outcome name.
+    pub outcome: String,
+    /// Decision cycles.
+    pub cycles: u64,
+    /// The injected restart (`ROLE:SPEC`).
+    pub injected: Option<String>,
+    /// Restarts the supervisor made.
+    pub restarts: u32,
+    /// Cycle overruns.
+    pub overruns: u64,
+    /// Inputs rejected by the services.
+    pub rejected_inputs: u64,
+    /// The recording's census.
+    pub census: Census,
+    /// Files of the run left after its cleanup.
+    pub leftovers: usize,
+    /// Wall seconds.
+    pub wall_s: f64,
+    /// After the mission: the supervisor's resident memory (KiB), descriptors and threads,
+    /// and this user's `/dev/shm` files.
+    pub after: [u64; 4],
+    /// After the mission: the supervisor's heap in use (KiB, glibc `mallinfo2`: allocated,
+    /// not freed), which tells a leak (it grows) from fragmentation (resident memory grows,
+    /// this does not); `None` where the C library has no `mallinfo2`.
+    pub heap_kib: Option<u64>,
+}
+
+/// This process's heap bytes in use, KiB (glibc `mallinfo2`: `uordblks + hblkhd`).
+pub fn heap_in_use_kib() -> Option<u64> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallinfo2 only reads the allocator's statistics; it takes no pointers.
+        let m = unsafe { libc::mallinfo2() };
+        Some(((m.uordblks + m.hblkhd) / 1024) as u64)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
+}
+
+/// The trend of one resource of one role.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Trend {
+    /// Role.
+    pub role: String,
+    /// `rss_kib`, `fds`, `threads` or `shm_files`.
+    pub metric: String,
+    /// Processes of the role seen.
+    pub processes: usize,
+    /// Samples used (after warm-up).
+    pub samples: usize,
+    /// Median, minimum and maximum of those samples.
+    pub median: f64,
+    /// Minimum.
+    pub min: f64,
+    /// Maximum.
+    pub max: f64,
+    /// Within-process least-squares slope, units per 1000 decision cycles.
+    pub slope_per_1000_cycles: f64,
+    /// Whether the series is flat: the slope over the whole soak's cycles moves it by less than
+    /// 1 % of its median (and by less than one unit for counts).
+    pub flat: bool,
+}
+
+/// What a soak measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SoakReport {
+    /// Decision cycles run.
+    pub cycles: u64,
+    /// Wall seconds.
+    pub wall_s: f64,
+    /// Wall seconds per decision cycle (the clock's period).
+    pub period_s: f64,
+    /// The missions.
+    pub missions: Vec<MissionRow>,
+    /// One trend per (role, resource).
+    pub trends: Vec<Trend>,
+    /// Messages checked, lost and duplicated over all missions.
+    pub messages: u64,
+    /// Lost messages (lines of the missions' censuses).
+    pub lost: u64,
+    /// Duplicated messages.
+    pub duplicated: u64,
+    /// Whether every check passed: no message lost or duplicated, no leftovers, every trend
+    /// flat (the supervisor's memory between missions included), and the supervisor's
+    /// descriptors, threads and this user's `/dev/shm` files after each mission (from the
+    /// second on) unchanged.
+    pub passed: bool,
+    /// Why not, one line each.
+    pub failures: Vec<String>,
+}
+
+/// Resource figures of one process from `/proc`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProcFigures {
+    /// Resident memory, KiB.
+    pub rss_kib: u64,
+    /// Open file descriptors.
+    pub fds: u64,
+    /// Threads.
+    pub threads: u64,
+}
+
+/// Reads `VmRSS`, `Threads` and the descriptor count of `pid`; `None` when the process is gone.
+pub fn proc_figures(pid: u32) -> Option<ProcFigures> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse::<u64>().ok())
+    };
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
+    Some(ProcFigures { rss_kib: field("VmRSS:")?, fds, threads: field("Threads:")? })
+}
+
+/// The children of `parent` with their command names (`/proc/*/stat`).
+pub fn children_of(parent: u32) -> Vec<(u32, String)> {
+    let Ok(dir) = std::fs::read_dir("/proc") else { return Vec::new() };
+    let mut out = Vec::new();
+    for e in dir.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        // "pid (comm) state ppid ...": the name may hold spaces and parentheses.
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else { continue };
+        let comm = stat[open + 1..close].to_string();
+        let mut rest = stat[close + 1..].split_whitespace();
+        if rest.nth(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent) {
+            out.push((pid, comm));
+        }
+    }
+    out.sort();
+    out
+}
+
+/// This user's entries in `/dev/shm` (iceoryx2's segments live there).
+pub fn own_shm_files() -> u64 {
+    use std::os::unix::fs::MetadataExt;
+    let uid = shared_types::safe_fs::effective_uid();
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else { return 0 };
+    dir.flatten().filter(|e| e.metadata().is_ok_and(|m| m.uid() == uid)).count() as u64
+}
+
+/// The role of a child from its command name (`uuv-sonar` -> `sonar`).
+fn role_of(comm: &str) -> String {
+    comm.strip_prefix("uuv-").unwrap_or(comm).to_string()
+}
+
+/// Samples the supervisor (this process) and its children until told to stop.
+struct Sampler {
+    stop: crossbeam::channel::Sender<()>,
+    thread: std::thread::JoinHandle<Result<(), RunError>>,
+    mission: Arc<AtomicU32>,
+    /// Held while a sample is taken: the sampler's own open `/proc` directories must not be
+    /// counted in the supervisor's descriptors measured after a mission.
+    busy: Arc<std::sync::Mutex<()>>,
+}
+
+impl Sampler {
+    /// Starts sampling into `csv` (`samples.csv`). Rows go to the file as they are taken,
+    /// through a fixed buffer: the sampler's own memory stays constant, so it does not read
+    /// as growth of the supervisor it shares a process with.
+    fn start(interval: Duration, t0: Instant, csv: &Path) -> Result<Self, RunError> {
+        let file = std::fs::File::create(csv).map_err(io_err(csv))?;
+        let mut w = std::io::BufWriter::new(file);
+        writeln!(w, "{SAMPLES_HEADER}").map_err(io_err(csv))?;
+        let (stop, stopped) = crossbeam::channel::bounded::<()>(1);
+        let mission = Arc::new(AtomicU32::new(0));
+        let busy = Arc::new(std::sync::Mutex::new(()));
+        let (m, b, path) = (mission.clone(), busy.clone(), csv.to_path_buf());
+        let thread = std::thread::spawn(move || -> Result<(), RunError> {
+            let me = std::process::id();
+            let mut procs: Vec<(u32, String)> = Vec::with_capacity(16);
+            loop {
+                let guard = b.lock().unwrap_or_else(|e| e.into_inner());
+                let t_s = t0.elapsed().as_secs_f64();
+                let mission = m.load(Ordering::Relaxed);
+                let shm_files = own_shm_files();
+                procs.clear();
+                procs.push((me, "supervisor".to_string()));
+                procs.extend(children_of(me).into_iter().map(|(p, c)| (p, role_of(&c))));
+                for (pid, role) in &procs {
+                    if let Some(f) = proc_figures(*pid) {
+                        writeln!(
+                            w,
+                            "{t_s:.3},{mission},{pid},{role},{},{},{},{shm_files}",
+                            f.rss_kib, f.fds, f.threads
+                        )
+                        .map_err(io_err(&path))?;
+                    }
+                }
+                drop(guard);
+                // Sleeps on the channel: a stop ends the wait at once, nothing polls.
+                match stopped.recv_timeout(interval) {
+                    Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}
+                    _ => return w.flush().map_err(io_err(&path)),
+                }
+            }
+        });
+        Ok(Self { stop, thread, mission, busy })
+    }
+
+    fn finish(self) -> Result<(), RunError> {
+        let _ = self.stop.send(());
+        self.thread
+            .join()
+            .unwrap_or_else(|_| Err(RunError::WaitSet("the soak sampler panicked".into())))
+    }
+}
+
+/// The header of `samples.csv`.
+pub const SAMPLES_HEADER: &str = "t_s,mission,pid,role,rss_kib,fds,threads,shm_files";
+
+/// Reads a soak's `samples.csv`; a malformed row is an error naming the file and line.
+pub fn read_samples(path: &Path) -> Result<Vec<Sample>, RunError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut lines = text.lines();
+    if lines.next() != Some(SAMPLES_HEADER) {
+        return Err(file_err(path, format!("the first line is not {SAMPLES_HEADER:?}")));
+    }
+    let mut out = Vec::new();
+    for (i, l) in lines.enumerate() {
+        let bad = || file_err(path, format!("line {}: {l:?} is not a sample row", i + 2));
+        let f: Vec<&str> = l.split(',').collect();
+        if f.len() != 8 {
+            return Err(bad());
+        }
+        let int = |k: usize| f[k].parse::<u64>().map_err(|_| bad());
+        out.push(Sample {
+            t_s: f[0].parse::<f64>().ok().filter(|t| t.is_finite()).ok_or_else(bad)?,
+            mission: int(1)? as u32,
+            pid: int(2)? as u32,
+            role: f[3].to_string(),
+            rss_kib: int(4)?,
+            fds: int(5)?,
+            threads: int(6)?,
+            shm_files: int(7)?,
+        });
+    }
+    Ok(out)
+}
+
+/// The value of one resource in a sample.
+fn metric(s: &Sample, name: &str) -> f64 {
+    match name {
+        "rss_kib" => s.rss_kib as f64,
+        "fds" => s.fds as f64,
+        "threads" => s.threads as f64,
+        _ => s.shm_files as f64,
+    }
+}
+
+/// The resources a trend is computed for.
+pub const METRICS: [&str; 4] = ["rss_kib", "fds", "threads", "shm_files"];
+
+/// Within-process least-squares slope of `y` over `x` (per second): each group's points are
+/// centred on their own means, so level differences between groups do not count. `None` with
+/// fewer than two distinct times.
+pub fn within_slope(groups: &[Vec<(f64, f64)>]) -> Option<f64> {
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for g in groups.iter().filter(|g| g.len() >= 2) {
+        let n = g.len() as f64;
+        let mx = g.iter().map(|p| p.0).sum::<f64>() / n;
+        let my = g.iter().map(|p| p.1).sum::<f64>() / n;
+        for &(x, y) in g {
+            sxy += (x - mx) * (y - my);
+            sxx += (x - mx) * (x - mx);
+        }
+    }
+    (sxx > 0.0).then(|| sxy / sxx)
+}
+
+/// The trends of every (role, resource) from the samples: warm-up left out per process,
+/// slopes per 1000 cycles at `period_s` wall seconds per cycle, flat over `cycles`.
+pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> Vec<Trend> {
+    let mut born: BTreeMap<u32, f64> = BTreeMap::new();
+    for s in samples {
+        born.entry(s.pid).or_insert(s.t_s);
+    }
+    let mut roles: Vec<&str> = samples.iter().map(|s| s.role.as_str()).collect();
+    roles.sort();
+    roles.dedup();
+    let mut out = Vec::new();
+    for role in roles {
+        for name in METRICS {
+            // The shared-memory count is the user's, not the process's: one series, over the
+            // one process that lives through the whole soak.
+            if name == "shm_files" && role != "supervisor" {
+                continue;
+            }
+            let mut by_pid: BTreeMap<u32, Vec<(f64, f64)>> = BTreeMap::new();
+            for s in samples.iter().filter(|s| s.role == role) {
+                if s.t_s - born[&s.pid] >= warmup_s {
+                    by_pid.entry(s.pid).or_default().push((s.t_s, metric(s, name)));
+                }
+            }
+            let mut values: Vec<f64> = by_pid.values().flatten().map(|p| p.1).collect();
+            if values.is_empty() {
+                continue;
+            }
+            values.sort_by(f64::total_cmp);
+            let median = values[values.len() / 2];
+            let groups: Vec<Vec<(f64, f64)>> = by_pid.values().cloned().collect();
+            let slope = within_slope(&groups).unwrap_or(0.0) * period_s * 1000.0;
+            let drift = slope.abs() * cycles as f64 / 1000.0;
+            let tolerance =
+                if name == "rss_kib" { 0.01 * median } else { 1.0f64.max(0.01 * median) };
+            out.push(Trend {
+                role: role.to_string(),
+                metric: name.to_string(),
+                processes: by_pid.len(),
+                samples: values.len(),
+                median,
+                min: values[0],
+                max: values[values.len() - 1],
+                slope_per_1000_cycles: slope,
+                flat: drift < tolerance,
+            });
+        }
+    }
+    out
+}
+
+/// The supervisor's resident memory and heap in use after each mission from the second on
+/// (the first warms it up), against the cycles run so far: role `supervisor (between
+/// missions)`, same slope unit and flat rule as [`trends`].
+pub fn between_missions(missions: &[MissionRow], cycles: u64) -> Vec<Trend> {
+    let mut out = Vec::new();
+    let mut done = 0u64;
+    let mut at: Vec<(f64, u64, Option<u64>)> = Vec::new();
+    for m in missions {
+        done += m.cycles;
+        if m.index >= 1 {
+            at.push((done as f64, m.after[0], m.heap_kib));
+        }
+    }
+    for (name, values) in [
+        ("rss_kib", at.iter().map(|a| (a.0, a.1 as f64)).collect::<Vec<_>>()),
+        ("heap_kib", at.iter().filter_map(|a| a.2.map(|h| (a.0, h as f64))).collect()),
+    ] {
+        if values.len() < 2 {
+            continue;
+        }
+        let mut ys: Vec<f64> = values.iter().map(|p| p.1).collect();
+        ys.sort_by(f64::total_cmp);
+        let slope = within_slope(std::slice::from_ref(&values)).unwrap_or(0.0) * 1000.0;
+        // Judged against the process's resident memory: a heap that grows by 1 % of it
+        // over the soak is a leak worth finding.
+        let rss_median = {
+            let mut r: Vec<f64> = at.iter().map(|a| a.1 as f64).collect();
+            r.sort_by(f64::total_cmp);
+            r[r.len() / 2]
+        };
+        out.push(Trend {
+            role: "supervisor (between missions)".into(),
+            metric: name.into(),
+            processes: 1,
+            samples: values.len(),
+            median: ys[ys.len() / 2],
+            min: ys[0],
+            max: ys[ys.len() - 1],
+            slope_per_1000_cycles: slope,
+            flat: slope.abs() * cycles as f64 / 1000.0 < 0.01 * rss_median,
+        });
+    }
+    out
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> RunError + '_ {
+    move |e| file_err(path, e)
+}
+
+/// Runs the soak: missions until `min_cycles`, then the report (also written to the folder).
+pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
+    if opts.scenarios.is_empty() {
+        return Err(file_err(&opts.out, "a soak needs at least one scenario"));
+    }
+    let absolute = std::path::absolute(&opts.out).map_err(io_err(&opts.out))?;
+    shared_types::safe_fs::ensure_private_dir(&absolute, "soak folder")
+        .map_err(|e| file_err(&opts.out, e))?;
+    let t0 = Instant::now();
+    let csv = opts.out.join("samples.csv");
+    let sampler = Sampler::start(opts.sample_interval, t0, &csv)?;
+    let mut missions = Vec::new();
+    let mut total = 0u64;
+    let mut failure = None;
+    while total < opts.min_cycles {
+        let i = missions.len() as u32;
+        sampler.mission.store(i, Ordering::Relaxed);
+        match mission(opts, i, &sampler.busy) {
+            Ok(row) => {
+                total += row.cycles;
+                if opts.progress {
+                    println!(
+                        "mission {i:>3} {:<24} {:<10} {:>4} cycles  {:<28} census {} ({} messages)  {total}/{} cycles",
+                        row.scenario.display().to_string(),
+                        row.outcome,
+                        row.cycles,
+                        row.injected.as_deref().unwrap_or("no restart"),
+                        if row.census.clean() { "clean" } else { "FAILED" },
+                        row.census.messages,
+                        opts.min_cycles
+                    );
+                }
+                let stop =
+                    row.cycles == 0 || matches!(row.outcome.as_str(), "interrupted" | "aborted");
+                if stop {
+                    failure = Some(format!(
+                        "mission {i} ended {} after {} cycles",
+                        row.outcome, row.cycles
+                    ));
+                }
+                missions.push(row);
+                if stop {
+                    break;
+                }
+            }
+            Err(e) => {
+                let _ = sampler.finish();
+                return Err(e);
+            }
+        }
+    }
+    sampler.finish()?;
+    let samples = read_samples(&csv)?;
+    let period_s = opts.config.period_wall().as_secs_f64();
+    let mut trends = trends(&samples, opts.warmup.as_secs_f64(), period_s, total);
+    trends.extend(between_missions(&missions, total));
+    let mut report = SoakReport {
+        cycles: total,
+        wall_s: t0.elapsed().as_secs_f64(),
+        period_s,
+        trends,
+        messages: missions.iter().map(|m| m.census.messages).sum(),
+        lost: missions.iter().map(|m| m.census.lost.len() as u64).sum(),
+        duplicated: missions.iter().map(|m| m.census.duplicated.len() as u64).sum(),
+        missions,
+        passed: false,
+        failures: failure.into_iter().collect(),
+    };
+    judge(&mut report);
+    write_report(&opts.out, &report)?;
+    Ok(report)
+}
+
+/// Fills `passed` and `failures` from the missions and trends.
+pub fn judge(r: &mut SoakReport) {
+    for m in &r.missions {
+        for l in m.census.lost.iter().chain(&m.census.duplicated) {
+            r.failures.push(format!("mission {}: {l}", m.index));
+        }
+        if m.leftovers > 0 {
+            r.failures
+                .push(format!("mission {}: {} files left after cleanup", m.index, m.leftovers));
+        }
+    }
+    for t in r.trends.iter().filter(|t| !t.flat) {
+        r.failures.push(format!(
+            "{} {}: slope {:+.3} per 1000 cycles is not flat (median {})",
+            t.role, t.metric, t.slope_per_1000_cycles, t.median
+        ));
+    }
+    // From the second mission on (the first one warms the supervisor up), the supervisor's
+    // descriptors, threads and this user's shared-memory files after each mission are equal
+    // (its memory after each mission is judged by its trend, `between missions`).
+    if let Some(first) = r.missions.get(1).map(|m| m.after) {
+        for m in r.missions.iter().skip(2) {
+            let names = ["descriptors", "threads", "/dev/shm files"];
+            for (k, name) in names.iter().enumerate() {
+                if m.after[k + 1] != first[k + 1] {
+                    r.failures.push(format!(
+                        "after mission {}: the supervisor's {name} {} (after mission 1: {})",
+                        m.index,
+                        m.after[k + 1],
+                        first[k + 1]
+                    ));
+                }
+            }
+        }
+    }
+    r.passed = r.failures.is_empty();
+}
+
+/// One mission of the soak and its census.
+fn mission(
+    opts: &SoakOptions,
+    i: u32,
+    busy: &std::sync::Mutex<()>,
+) -> Result<MissionRow, RunError> {
+    let scenario = opts.scenarios[i as usize % opts.scenarios.len()].clone();
+    let mut config = opts.config.clone();
+    config.mission.scenario = scenario.clone();
+    let mut faults = config.injected_faults("soak").map_err(|e| file_err(&scenario, e))?;
+    let injected = opts.restarts.then(|| {
+        let role = RESTART_ROLES[i as usize % RESTART_ROLES.len()];
+        // Early enough for a short mission (cycles 5..25), different every mission.
+        format!("{role}:exit,at_cycle={}", 5 + (i as u64 * 7) % 20)
+    });
+    if let Some(spec) = &injected {
+        faults.push(parse_fault_arg(spec).map_err(|e| file_err(&opts.out, e))?);
+    }
+    let run_dir = opts.out.join("missions").join(format!("{i:04}"));
+    let summary = runner::run(RunOptions {
+        config,
+        lockstep: false,
+        record: None,
+        run_dir: Some(run_dir.clone()),
+        faults,
+        progress: false,
+        build: false,
+        external: false,
+    })?;
+    let recording = run_dir.join("recording.mcap");
+    let messages = census::read_recording(&recording).map_err(|e| file_err(&recording, e))?;
+    let facts = RunFacts {
+        cycles: summary.cycles,
+        recorded: summary.recorded,
+        dropped: summary.recorder_dropped,
+        lost_in_recorder: summary.recording_lost,
+        fault_cycles: summary.faults.iter().map(|f| f.cycle).collect(),
+    };
+    let census = census::census(&messages, &facts);
+    drop(messages);
+    if census.clean() && !opts.keep_recordings {
+        shared_types::safe_fs::remove_entries(&run_dir, &|n| n == "recording.mcap");
+    }
+    let _quiet = busy.lock().unwrap_or_else(|e| e.into_inner());
+    let f =
+        proc_figures(std::process::id()).unwrap_or(ProcFigures { rss_kib: 0, fds: 0, threads: 0 });
+    let heap_kib = heap_in_use_kib();
+    Ok(MissionRow {
+        index: i,
+        scenario,
+        outcome: summary.outcome.name().to_string(),
+        cycles: summary.cycles,
+        injected,
+        restarts: summary.restarts.iter().map(|(_, n)| n).sum(),
+        overruns: summary.cycle_overruns,
+        rejected_inputs: summary.rejected_inputs.iter().map(|(_, n)| n).sum(),
+        census,
+        leftovers: summary.leftovers.len(),
+        wall_s: summary.wall_s,
+        after: [f.rss_kib, f.fds, f.threads, own_shm_files()],
+        heap_kib,
+    })
+}
+
+/// `soak.md`: the missions' totals, the trends and the verdict.
+pub fn report_markdown(r: &SoakReport) -> String {
+    let mut s = String::new();
+    let reached = r.missions.iter().filter(|m| m.outcome == Outcome::Reached.name()).count();
+    let restarts: u32 = r.missions.iter().map(|m| m.restarts).sum();
+    s.push_str(&format!(
+        "# Soak: {} decision cycles in {} missions, {:.0} s wall ({:.1} ms per cycle)\n\n",
+        r.cycles,
+        r.missions.len(),
+        r.wall_s,
+        r.period_s * 1e3
+    ));
+    s.push_str(&format!(
+        "- missions reached: {reached} of {}; restarts made: {restarts}; cycle overruns: {}\n",
+        r.missions.len(),
+        r.missions.iter().map(|m| m.overruns).sum::<u64>()
+    ));
+    s.push_str(&format!(
+        "- messages counted against the cycles: {}; lost: {}; duplicated: {}\n",
+        r.messages, r.lost, r.duplicated
+    ));
+    s.push_str(&format!("- verdict: {}\n\n", if r.passed { "passed" } else { "FAILED" }));
+    s.push_str("| process | resource | processes | samples | median | min | max | slope per 1000 cycles | flat |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---|\n");
+    for t in &r.trends {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {:+.3} | {} |\n",
+            t.role,
+            t.metric,
+            t.processes,
+            t.samples,
+            t.median,
+            t.min,
+            t.max,
+            t.slope_per_1000_cycles,
+            if t.flat { "yes" } else { "NO" }
+        ));
+    }
+    s.push_str("\n| mission | scenario | outcome | cycles | injected | restarts | overruns | messages | lost | duplicated | supervisor after: RSS KiB / heap KiB / fds / threads | /dev/shm files after |\n");
+    s.push_str("|---:|---|---|---:|---|---:|---:|---:|---:|---:|---|---:|\n");
+    for m in &r.missions {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} / {} | {} |\n",
+            m.index,
+            m.scenario.display(),
+            m.outcome,
+            m.cycles,
+            m.injected.as_deref().unwrap_or("-"),
+            m.restarts,
+            m.overruns,
+            m.census.messages,
+            m.census.lost.len(),
+            m.census.duplicated.len(),
+            m.after[0],
+            m.heap_kib.map(|h| h.to_string()).unwrap_or_else(|| "-".into()),
+            m.after[1],
+            m.after[2],
+            m.after[3]
+        ));
+    }
+    if !r.failures.is_empty() {
+        s.push_str("\n## Failures\n\n");
+        for f in &r.failures {
+            s.push_str(&format!("- {f}\n"));
+        }
+    }
+    s
+}
+
+fn write_report(out: &Path, r: &SoakReport) -> Result<(), RunError> {
+    let p = out.join("missions.csv");
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&p).map_err(io_err(&p))?);
+    writeln!(
+        w,
+        "mission,scenario,outcome,cycles,injected,restarts,overruns,rejected_inputs,messages,lost,duplicated,leftovers,wall_s,supervisor_rss_kib,supervisor_fds,supervisor_threads,shm_files,supervisor_heap_kib"
+    )
+    .map_err(io_err(&p))?;
+    for m in &r.missions {
+        writeln!(
+            w,
+            "{},{},{},{},\"{}\",{},{},{},{},{},{},{},{:.3},{},{},{},{},{}",
+            m.index,
+            m.scenario.display(),
+            m.outcome,
+            m.cycles,
+            m.injected.as_deref().unwrap_or(""),
+            m.restarts,
+            m.overruns,
+            m.rejected_inputs,
+            m.census.messages,
+            m.census.lost.len(),
+            m.census.duplicated.len(),
+            m.leftovers,
+            m.wall_s,
+            m.after[0],
+            m.after[1],
+            m.after[2],
+            m.after[3],
+            m.heap_kib.map(|h| h.to_string()).unwrap_or_default()
+        )
+        .map_err(io_err(&p))?;
+    }
+    w.flush().map_err(io_err(&p))?;
+    let p = out.join("soak.json");
+    std::fs::write(&p, serde_json::to_string_pretty(r).unwrap_or_default()).map_err(io_err(&p))?;
+    let p = out.join("soak.md");
+    std::fs::write(&p, report_markdown(r)).map_err(io_err(&p))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_s: f64, pid: u32, role: &str, rss_kib: u64, fds: u64) -> Sample {
+        Sample { t_s, mission: 0, pid, role: role.into(), rss_kib, fds, threads: 3, shm_files: 7 }
+    }
+
+    #[test]
+    fn within_slope_ignores_level_steps_between_processes() {
+        // Two processes, each flat, at different levels: a pooled fit would see a rise.
+        let g =
+            vec![vec![(0.0, 100.0), (1.0, 100.0), (2.0, 100.0)], vec![(3.0, 900.0), (4.0, 900.0)]];
+        assert_eq!(within_slope(&g), Some(0.0));
+        // Each grows by 2 per second.
+        let g = vec![vec![(0.0, 1.0), (1.0, 3.0)], vec![(5.0, 50.0), (6.0, 52.0), (7.0, 54.0)]];
+        assert!((within_slope(&g).unwrap() - 2.0).abs() < 1e-12);
+        assert_eq!(within_slope(&[vec![(1.0, 2.0)]]), None);
+    }
+
+    #[test]
+    fn a_leak_is_not_flat_and_a_restart_is() {
+        // 0.05 s per cycle. The sonar leaks 10 KiB per second = 0.5 KiB per cycle; the control
+        // restarts at t = 5 with a fresh, smaller process and is otherwise constant.
+        let mut s = Vec::new();
+        for i in 0..100 {
+            let t = i as f64 * 0.1;
+            s.push(sample(t, 1, "sonar", 10_000 + (10.0 * t) as u64, 9));
+            let (pid, rss) = if t < 5.0 { (2, 8000) } else { (3, 6000) };
+            s.push(sample(t, pid, "control", rss, 9));
+        }
+        let tr = trends(&s, 1.0, 0.05, 10_000);
+        let get = |role: &str, m: &str| {
+            tr.iter().find(|t| t.role == role && t.metric == m).unwrap().clone()
+        };
+        let leak = get("sonar", "rss_kib");
+        assert!((leak.slope_per_1000_cycles - 500.0).abs() < 10.0, "{leak:?}");
+        assert!(!leak.flat);
+        let restart = get("control", "rss_kib");
+        assert_eq!(restart.processes, 2);
+        assert_eq!(restart.slope_per_1000_cycles, 0.0);
+        assert!(restart.flat);
+        assert!(get("sonar", "fds").flat);
+        assert!(!tr.iter().any(|t| t.role == "sonar" && t.metric == "shm_files"));
+        // Warm-up: the first second of each process is left out.
+        assert_eq!(leak.samples, 90);
+    }
+
+    #[test]
+    fn samples_round_trip_through_the_csv_and_a_bad_row_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("samples.csv");
+        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.500,2,77,sonar,9000,110,1,80\n")).unwrap();
+        let s = read_samples(&p).unwrap();
+        assert_eq!(
+            s,
+            vec![Sample {
+                t_s: 1.5,
+                mission: 2,
+                pid: 77,
+                role: "sonar".into(),
+                rss_kib: 9000,
+                fds: 110,
+                threads: 1,
+                shm_files: 80
+            }]
+        );
+        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.5,2,77,sonar,NaN,110,1,80\n")).unwrap();
+        let e = read_samples(&p).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("samples.csv"), "{e}");
+    }
+
+    #[test]
+    fn this_process_has_figures_and_a_child_is_found() {
+        let me = proc_figures(std::process::id()).expect("own /proc");
+        assert!(me.rss_kib > 0 && me.fds >= 3 && me.threads >= 1, "{me:?}");
+        let mut child = std::process::Command::new("sleep").arg("5").spawn().unwrap();
+        let kids = children_of(std::process::id());
+        child.kill().ok();
+        child.wait().ok();
+        assert!(kids.iter().any(|(p, c)| *p == child.id() && c == "sleep"), "{kids:?}");
+        assert_eq!(role_of("uuv-inference"), "inference");
+    }
+
+    #[test]
+    fn judge_fails_on_a_lost_message_a_leftover_or_a_growing_supervisor() {
+        let row = |index: u32, after: [u64; 4]| MissionRow {
+            index,
+            scenario: "s.toml".into(),
+            outcome: "reached".into(),
+            cycles: 100,
+            injected: None,
+            restarts: 0,
+            overruns: 0,
+            rejected_inputs: 0,
+            census: Census::default(),
+            leftovers: 0,
+            wall_s: 1.0,
+            after,
+            heap_kib: None,
+        };
+        let mut r = SoakReport {
+            cycles: 300,
+            wall_s: 3.0,
+            period_s: 0.01,
+            missions: vec![
+                row(0, [900, 9, 3, 0]),
+                row(1, [1000, 10, 3, 0]),
+                row(2, [1005, 10, 3, 0]),
+            ],
+            trends: Vec::new(),
+            messages: 0,
+            lost: 0,
+            duplicated: 0,
+            passed: false,
+            failures: Vec::new(),
+        };
+        judge(&mut r);
+        assert!(r.passed, "{:?}", r.failures);
+        // Memory between missions is a trend: 5 KiB in 100 cycles is 50 KiB per 1000, more
+        // than 1 % of ~1000 KiB over 300 cycles.
+        let b = between_missions(&r.missions, 300);
+        assert_eq!(b.len(), 1, "{b:?}"); // no heap figures in these rows
+        assert!((b[0].slope_per_1000_cycles - 50.0).abs() < 1e-9 && !b[0].flat, "{b:?}");
+        r.missions[2].after[1] = 11;
+        r.missions[2].census.lost.push("uuv/guidance cycle 3: 0 of 1 messages".into());
+        r.missions[1].leftovers = 2;
+        r.failures.clear();
+        judge(&mut r);
+        assert!(!r.passed);
+        assert_eq!(r.failures.len(), 3, "{:?}", r.failures);
+        assert!(report_markdown(&r).contains("FAILED"));
+    }
+}

@@ -778,7 +778,7 @@ pub struct SoakSeries {
 }
 
 /// The resources of a soak (`uuv-supervisor soak`) against wall time, one panel per resource
-/// (resident memory, descriptors, threads, this user's `/dev/shm` files), one colour per
+/// (resident memory, descriptors, threads, the runs' `/dev/shm` files), one colour per
 /// process role; each sample is a dot (a restarted process starts a new run of dots).
 pub fn soak_png(path: &Path, series: &[SoakSeries], caption: &str) -> Result<(), FigureError> {
     check_output(path)?;
@@ -789,7 +789,7 @@ pub fn soak_png(path: &Path, series: &[SoakSeries], caption: &str) -> Result<(),
     top.draw(&Text::new(caption.to_string(), (14, 10), (FONT, 20))).map_err(draw_err)?;
     let panels = rest.split_evenly((2, 2));
     let titles =
-        ["resident memory (MiB)", "open file descriptors", "threads", "this user's /dev/shm files"];
+        ["resident memory (MiB)", "open file descriptors", "threads", "the runs' /dev/shm files"];
     let mut roles: Vec<&str> = series.iter().map(|s| s.role.as_str()).collect();
     roles.sort();
     roles.dedup();

@@ -46,6 +46,23 @@ fn lockstep_run_equals_in_process_mission() {
     assert!(close(path, expected.path_length_m), "path {path} vs {}", expected.path_length_m);
     let fx = summary["final_state"][0].as_f64().expect("final x");
     assert!(close(fx, expected.final_state.x), "final x {fx} vs {}", expected.final_state.x);
+    // Speed: the commands are the in-process mission's, the surge speed stays within what
+    // the states showed, and a mission that never slowed has no time stopped.
+    let speed = &summary["speed"];
+    let n = expected.steps.len() as f64;
+    let mean_cmd = expected.steps.iter().map(|s| s.command.speed_mps).sum::<f64>() / n;
+    assert_eq!(speed["decisions"], expected.steps.len() as u64, "{speed}");
+    assert!(
+        close(speed["commanded_mean_mps"].as_f64().unwrap(), mean_cmd),
+        "{speed} vs {mean_cmd}"
+    );
+    let (lo, hi) =
+        (speed["actual_min_mps"].as_f64().unwrap(), speed["actual_max_mps"].as_f64().unwrap());
+    let mean = speed["actual_mean_mps"].as_f64().unwrap();
+    assert!(lo <= mean && mean <= hi && hi < 10.0, "{speed}");
+    if lo >= 0.5 {
+        assert_eq!(speed["stopped_s"], 0.0, "{speed}");
+    }
     assert!(dir.path().join("recording.mcap").is_file());
     // A finished run leaves nothing in shared memory or under its iceoryx2 root.
     assert_eq!(run_files(&prefix, &root), Vec::<std::path::PathBuf>::new());

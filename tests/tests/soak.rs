@@ -13,7 +13,7 @@ fn a_short_soak_samples_every_process_and_loses_no_message_across_restarts() {
     let out = dir.path().join("soak");
     let output = Command::new(bin_dir().join("uuv-supervisor"))
         .current_dir(workspace_root())
-        .args(["soak", "--cycles", "90", "--time-scale", "20", "--sample-ms", "20"])
+        .args(["soak", "--cycles", "90", "--time-scale", "10", "--sample-ms", "20"])
         .args(["--warmup-s", "0.3", "--no-build", "--no-figures"])
         .arg("--scenario")
         .arg(fixture("short.toml"))
@@ -67,7 +67,16 @@ fn a_short_soak_samples_every_process_and_loses_no_message_across_restarts() {
             .cloned()
             .unwrap_or_else(|| panic!("no trend of {role} {metric}"))
     };
-    assert!(trend("sonar", "rss_kib")["processes"].as_u64().unwrap() > missions.len() as u64);
+    // The sonar restarted in mission 0: one more sonar process than missions was sampled.
+    let mut sonar_pids: Vec<&str> = samples
+        .lines()
+        .filter(|l| l.split(',').nth(3) == Some("sonar"))
+        .filter_map(|l| l.split(',').nth(2))
+        .collect();
+    sonar_pids.sort();
+    sonar_pids.dedup();
+    assert!(sonar_pids.len() > missions.len(), "{sonar_pids:?}");
+    assert!(trend("sonar", "rss_kib")["processes"].as_u64().unwrap() >= 1);
     assert_eq!(trend("supervisor", "fds")["processes"], 1);
     // Whatever failed, it was not a message, a leftover or the supervisor's growth: with
     // missions of a few seconds the slopes are what may be noisy on a loaded machine.

@@ -1,6 +1,6 @@
 //! `uuv-lab plot-soak`: the figure of a soak (`uuv-supervisor soak`): reads the soak folder's
 //! `samples.csv` and writes `soak.png` beside it (resident memory, file descriptors, threads
-//! and this user's `/dev/shm` files of every process of the set against time).
+//! and the runs' `/dev/shm` files of every process of the set against time).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -27,7 +27,7 @@ enum Cmd {
     Run(RunArgs),
     /// Soak the process set: missions back to back (scenarios in turn, one injected restart
     /// each) until --cycles decision cycles have run, sampling the memory, descriptors and
-    /// threads of every process and this user's /dev/shm files, and counting every
+    /// threads of every process and its runs' /dev/shm files, and counting every
     /// recording's messages against the cycles (nothing lost, nothing duplicated). Writes
     /// samples.csv, missions.csv, soak.json, soak.md and soak.png into the soak folder; exits 4
     /// when a check fails.

@@ -10,7 +10,7 @@ use shared_types::ipc;
 use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
 
 use crate::reactions::FaultLog;
-use crate::report::{Outcome, StageStats};
+use crate::report::{Outcome, STOPPED_BELOW_MPS, SpeedStats, StageStats};
 use crate::stats::Samples;
 use crate::trace::TraceRow;
 
@@ -323,6 +323,49 @@ impl Mission {
     }
 }
 impl Mission {
+    /// Commanded speed over the trace's decisions and actual surge speed over the states up to
+    /// `end_time_s` (the mission's cut), with the time spent below [`STOPPED_BELOW_MPS`].
+    pub(crate) fn speed(&self, end_time_s: f64) -> SpeedStats {
+        let mut v = SpeedStats::default();
+        let cmds = self.rows.iter().map(|r| r.speed_mps).filter(|s| s.is_finite());
+        let (mut sum, mut min) = (0.0, f64::INFINITY);
+        for c in cmds {
+            v.decisions += 1;
+            sum += c;
+            min = min.min(c);
+            v.commanded_stops += u64::from(c < STOPPED_BELOW_MPS);
+        }
+        if v.decisions > 0 {
+            v.commanded_mean_mps = sum / v.decisions as f64;
+            v.commanded_min_mps = min;
+        }
+        let states: Vec<&VehicleState> = self
+            .track
+            .iter()
+            .map(|(s, _)| s)
+            .filter(|s| s.sim_time_s <= end_time_s + 1e-9 && s.u_mps.is_finite())
+            .collect();
+        if let Some(first) = states.first() {
+            let (mut sum, mut lo, mut hi) = (0.0, f64::INFINITY, f64::NEG_INFINITY);
+            for s in &states {
+                sum += s.u_mps;
+                lo = lo.min(s.u_mps);
+                hi = hi.max(s.u_mps);
+            }
+            v.actual_mean_mps = sum / states.len() as f64;
+            v.actual_min_mps = lo;
+            v.actual_max_mps = hi;
+            let mut prev = first;
+            for s in states.iter().skip(1) {
+                if prev.u_mps < STOPPED_BELOW_MPS {
+                    v.stopped_s += (s.sim_time_s - prev.sim_time_s).max(0.0);
+                }
+                prev = s;
+            }
+        }
+        v
+    }
+
     /// The state the mission ended at and the path length up to it: the last recorded state
     /// at or before the end time (a timeout ends at the next decision time), so the few ticks
     /// the services integrate before the stop tick reaches them do not count.
@@ -354,6 +397,27 @@ mod tests {
 
     fn report(role: ProcessRole, pid: u32, rejected_inputs: u64) -> HealthReport {
         HealthReport { role: role as u32, pid, rejected_inputs, ..Default::default() }
+    }
+
+    #[test]
+    fn speed_counts_commands_states_up_to_the_cut_and_time_stopped() {
+        let mut m = Mission::new(100.0, 10, false);
+        for (k, cmd) in [4.0, 0.0, 2.0].into_iter().enumerate() {
+            m.rows.push(TraceRow { cycle: k as u64, speed_mps: cmd, ..TraceRow::default() });
+        }
+        // 10 Hz states: 4 m/s, then 0.2 m/s (stopped) for 1 s, then 3 m/s; and one after the cut.
+        let us = [4.0; 5].into_iter().chain([0.2; 10]).chain([3.0; 5]).chain([9.0]);
+        for (i, u) in us.enumerate() {
+            let s =
+                VehicleState { sim_time_s: i as f64 * 0.1, u_mps: u, ..VehicleState::default() };
+            m.track.push((s, 0.0));
+        }
+        let v = m.speed(1.95);
+        assert_eq!((v.decisions, v.commanded_stops), (3, 1));
+        assert!((v.commanded_mean_mps - 2.0).abs() < 1e-12 && v.commanded_min_mps == 0.0);
+        assert_eq!((v.actual_min_mps, v.actual_max_mps), (0.2, 4.0));
+        assert!((v.actual_mean_mps - (20.0 + 2.0 + 15.0) / 20.0).abs() < 1e-12, "{v:?}");
+        assert!((v.stopped_s - 1.0).abs() < 1e-9, "{v:?}");
     }
 
     #[test]

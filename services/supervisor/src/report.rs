@@ -60,6 +60,31 @@ pub struct StageStats {
     pub overhead: Percentiles,
 }
 
+/// Below this surge speed the vehicle counts as stopped (the lab's evaluation uses the same
+/// threshold for "missions that stopped").
+pub const STOPPED_BELOW_MPS: f64 = 0.5;
+
+/// Speed over the mission: what the guidance commanded and what the vehicle did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct SpeedStats {
+    /// Decisions with a commanded speed (fail-safe ones included).
+    pub decisions: u64,
+    /// Mean commanded speed over the decisions, m/s.
+    pub commanded_mean_mps: f64,
+    /// Lowest commanded speed, m/s.
+    pub commanded_min_mps: f64,
+    /// Decisions that commanded a stop (below [`STOPPED_BELOW_MPS`]).
+    pub commanded_stops: u64,
+    /// Mean surge speed over the 10 Hz states up to the mission's end, m/s.
+    pub actual_mean_mps: f64,
+    /// Lowest surge speed, m/s.
+    pub actual_min_mps: f64,
+    /// Highest surge speed, m/s.
+    pub actual_max_mps: f64,
+    /// Simulated time spent below [`STOPPED_BELOW_MPS`], seconds.
+    pub stopped_s: f64,
+}
+
 /// Result of a run.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Summary {
@@ -73,6 +98,8 @@ pub struct Summary {
     pub cycles: u64,
     /// Path length over the 10 Hz states, metres.
     pub path_length_m: f64,
+    /// Commanded and actual speed, time stopped.
+    pub speed: SpeedStats,
     /// Guidance deadline misses (fail-safe commands).
     pub deadline_misses: u64,
     /// Real-time cycles not complete when the next tick was due.
@@ -256,6 +283,17 @@ pub fn summary_text(s: &Summary) -> String {
         s.cycles, s.sim_time_s, s.wall_s
     );
     t += &format!("path length:      {:.1} m\n", s.path_length_m);
+    let v = &s.speed;
+    t += &format!(
+        "speed (m/s):      commanded mean {:.2} min {:.2} ({} stop commands), actual mean {:.2} min {:.2} max {:.2}, stopped {:.1} s\n",
+        v.commanded_mean_mps,
+        v.commanded_min_mps,
+        v.commanded_stops,
+        v.actual_mean_mps,
+        v.actual_min_mps,
+        v.actual_max_mps,
+        v.stopped_s
+    );
     t += &format!(
         "deadline misses:  {} (cycle overruns {}, stalled cycles replayed {})\n",
         s.deadline_misses, s.cycle_overruns, s.cycle_replays

@@ -373,12 +373,14 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     let trace_path = run_dir.join("trace.csv");
     write_trace(&trace_path, &m.rows).map_err(|e| file_err(&trace_path, e))?;
     let (fs, path_length_m) = m.final_cut(&outcome);
+    let speed = m.speed(fs.sim_time_s);
     Ok(Summary {
         outcome,
         run_dir: run_dir.to_path_buf(),
         recording,
         cycles: if m.started { m.cycle + 1 } else { 0 },
         path_length_m,
+        speed,
         deadline_misses: m.misses,
         cycle_overruns: m.overruns,
         cycle_replays: m.replays,

@@ -1,14 +1,15 @@
 //! `uuv-supervisor soak`: missions back to back through the real process set, with a restart
 //! injected into one service per mission, while a sampler thread records the resident memory,
 //! open file descriptors and threads of every process of the set (the supervisor itself and
-//! each child, by pid) and the shared-memory files of this user, every sample interval.
+//! each child, by pid) and the shared-memory files of its runs, every sample interval.
 //!
 //! After each mission its recording is read back and counted ([`crate::census`]): nothing
 //! lost, nothing duplicated. At the end every (process role, resource) series gets a trend: the
-//! within-process least-squares slope (each process's samples centred on their own mean, so a
-//! restart or a new mission's fresh process does not read as a step), after a warm-up per
-//! process, in units per 1000 decision cycles; and the supervisor's own figures and this
-//! user's `/dev/shm` files after each mission, which must not grow from mission to mission.
+//! least-squares slope within each process in each mission (its samples centred on their own
+//! mean, so a restart or a new mission's fresh process does not read as a step), without its
+//! warm-up and cool-down, in units per 1000 decision cycles; and the supervisor's memory after
+//! each mission as a trend of its own, its descriptors and threads and its runs' `/dev/shm`
+//! files after each mission, which must not change from mission to mission.
 //!
 //! Files in the soak folder: `samples.csv` (one row per process per sample), `missions.csv`,
 //! `soak.json` (the [`SoakReport`]), `soak.md` (the tables), and each mission's run folder
@@ -69,7 +70,8 @@ pub struct Sample {
     pub fds: u64,
     /// Threads.
     pub threads: u64,
-    /// This user's files in `/dev/shm` at the sample (the same for every process of a sample).
+    /// The `/dev/shm` files of this supervisor's runs at the sample (the same for every
+    /// process of a sample).
     pub shm_files: u64,
 }
 
@@ -99,7 +101,7 @@ pub struct MissionRow {
     /// Wall seconds.
     pub wall_s: f64,
     /// After the mission: the supervisor's resident memory (KiB), descriptors and threads,
-    /// and this user's `/dev/shm` files.
+    /// and its runs' `/dev/shm` files.
     pub after: [u64; 4],
     /// After the mission: the supervisor's heap in use (KiB, glibc `mallinfo2`: allocated,
     /// not freed), which tells a leak (it grows) from fragmentation (resident memory grows,
@@ -166,7 +168,7 @@ pub struct SoakReport {
     pub duplicated: u64,
     /// Whether every check passed: no message lost or duplicated, no leftovers, every trend
     /// flat (the supervisor's memory between missions included), and the supervisor's
-    /// descriptors, threads and this user's `/dev/shm` files after each mission (from the
+    /// descriptors, threads and its runs' `/dev/shm` files after each mission (from the
     /// second on) unchanged.
     pub passed: bool,
     /// Why not, one line each.
@@ -219,12 +221,17 @@ pub fn children_of(parent: u32) -> Vec<(u32, String)> {
     out
 }
 
-/// This user's entries in `/dev/shm` (iceoryx2's segments live there).
-pub fn own_shm_files() -> u64 {
-    use std::os::unix::fs::MetadataExt;
-    let uid = shared_types::safe_fs::effective_uid();
+/// The files in `/dev/shm` of the runs of supervisor `pid` (iceoryx2's segments there are
+/// named `uuv<run id>_...`, and a run id ends in `-<supervisor pid>`): other runs of the same
+/// user (tests, another supervisor) are not counted.
+pub fn run_shm_files(pid: u32) -> u64 {
     let Ok(dir) = std::fs::read_dir("/dev/shm") else { return 0 };
-    dir.flatten().filter(|e| e.metadata().is_ok_and(|m| m.uid() == uid)).count() as u64
+    let tag = format!("-{pid}_");
+    dir.flatten()
+        .filter(|e| {
+            e.file_name().to_str().is_some_and(|n| n.starts_with("uuv") && n.contains(&tag))
+        })
+        .count() as u64
 }
 
 /// The role of a child from its command name (`uuv-sonar` -> `sonar`).
@@ -261,7 +268,7 @@ impl Sampler {
                 let guard = b.lock().unwrap_or_else(|e| e.into_inner());
                 let t_s = t0.elapsed().as_secs_f64();
                 let mission = m.load(Ordering::Relaxed);
-                let shm_files = own_shm_files();
+                let shm_files = run_shm_files(me);
                 procs.clear();
                 procs.push((me, "supervisor".to_string()));
                 procs.extend(children_of(me).into_iter().map(|(p, c)| (p, role_of(&c))));
@@ -356,12 +363,21 @@ pub fn within_slope(groups: &[Vec<(f64, f64)>]) -> Option<f64> {
     (sxx > 0.0).then(|| sxy / sxx)
 }
 
-/// The trends of every (role, resource) from the samples: warm-up left out per process,
-/// slopes per 1000 cycles at `period_s` wall seconds per cycle, flat over `cycles`.
+/// Samples of a process (in one mission) closer than this to its last sample are left out of
+/// its trend: the stop at a mission's end closes the services' ports and frees their memory.
+pub const COOL_DOWN_S: f64 = 1.0;
+
+/// The trends of every (role, resource) from the samples: the unit is one process in one
+/// mission (the supervisor lives through the whole soak but starts every mission afresh; its
+/// growth from mission to mission is [`between_missions`]), its first `warmup_s` and last
+/// [`COOL_DOWN_S`] left out; slopes per 1000 cycles at `period_s` wall seconds per cycle,
+/// flat over `cycles`.
 pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> Vec<Trend> {
-    let mut born: BTreeMap<u32, f64> = BTreeMap::new();
+    let mut span: BTreeMap<(u32, u32), (f64, f64)> = BTreeMap::new();
     for s in samples {
-        born.entry(s.pid).or_insert(s.t_s);
+        let e = span.entry((s.pid, s.mission)).or_insert((s.t_s, s.t_s));
+        e.0 = e.0.min(s.t_s);
+        e.1 = e.1.max(s.t_s);
     }
     let mut roles: Vec<&str> = samples.iter().map(|s| s.role.as_str()).collect();
     roles.sort();
@@ -369,32 +385,35 @@ pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> 
     let mut out = Vec::new();
     for role in roles {
         for name in METRICS {
-            // The shared-memory count is the user's, not the process's: one series, over the
+            // The shared-memory count is the run's, not the process's: one series, over the
             // one process that lives through the whole soak.
             if name == "shm_files" && role != "supervisor" {
                 continue;
             }
-            let mut by_pid: BTreeMap<u32, Vec<(f64, f64)>> = BTreeMap::new();
+            let mut by_unit: BTreeMap<(u32, u32), Vec<(f64, f64)>> = BTreeMap::new();
             for s in samples.iter().filter(|s| s.role == role) {
-                if s.t_s - born[&s.pid] >= warmup_s {
-                    by_pid.entry(s.pid).or_default().push((s.t_s, metric(s, name)));
+                let (first, last) = span[&(s.pid, s.mission)];
+                if s.t_s - first >= warmup_s && last - s.t_s >= COOL_DOWN_S {
+                    by_unit.entry((s.pid, s.mission)).or_default().push((s.t_s, metric(s, name)));
                 }
             }
-            let mut values: Vec<f64> = by_pid.values().flatten().map(|p| p.1).collect();
+            let mut values: Vec<f64> = by_unit.values().flatten().map(|p| p.1).collect();
             if values.is_empty() {
                 continue;
             }
             values.sort_by(f64::total_cmp);
             let median = values[values.len() / 2];
-            let groups: Vec<Vec<(f64, f64)>> = by_pid.values().cloned().collect();
+            let groups: Vec<Vec<(f64, f64)>> = by_unit.values().cloned().collect();
             let slope = within_slope(&groups).unwrap_or(0.0) * period_s * 1000.0;
             let drift = slope.abs() * cycles as f64 / 1000.0;
             let tolerance =
                 if name == "rss_kib" { 0.01 * median } else { 1.0f64.max(0.01 * median) };
+            let mut pids: Vec<u32> = by_unit.keys().map(|k| k.0).collect();
+            pids.dedup();
             out.push(Trend {
                 role: role.to_string(),
                 metric: name.to_string(),
-                processes: by_pid.len(),
+                processes: pids.len(),
                 samples: values.len(),
                 median,
                 min: values[0],
@@ -547,7 +566,7 @@ pub fn judge(r: &mut SoakReport) {
         ));
     }
     // From the second mission on (the first one warms the supervisor up), the supervisor's
-    // descriptors, threads and this user's shared-memory files after each mission are equal
+    // descriptors, threads and its runs' shared-memory files after each mission are equal
     // (its memory after each mission is judged by its trend, `between missions`).
     if let Some(first) = r.missions.get(1).map(|m| m.after) {
         for m in r.missions.iter().skip(2) {
@@ -626,7 +645,7 @@ fn mission(
         census,
         leftovers: summary.leftovers.len(),
         wall_s: summary.wall_s,
-        after: [f.rss_kib, f.fds, f.threads, own_shm_files()],
+        after: [f.rss_kib, f.fds, f.threads, run_shm_files(std::process::id())],
         heap_kib,
     })
 }
@@ -785,8 +804,8 @@ mod tests {
         assert!(restart.flat);
         assert!(get("sonar", "fds").flat);
         assert!(!tr.iter().any(|t| t.role == "sonar" && t.metric == "shm_files"));
-        // Warm-up: the first second of each process is left out.
-        assert_eq!(leak.samples, 90);
+        // Warm-up and cool-down: the first second and the last of each process are left out.
+        assert_eq!(leak.samples, 80);
     }
 
     #[test]

@@ -252,3 +252,41 @@ fn bad_input_fails_cleanly_naming_the_culprit() {
     let e = fails(&run(&["train", "--data", "x", "--out", d, "--resume", "--batch", "8"]));
     assert!(e.contains("--resume"), "{e}");
 }
+
+/// Each policy loads its own model when `--model` is not given: `drl` the DQN of
+/// `models/drl.safetensors` (the CNN's file does not fit a Q-network policy), `cnn`
+/// `models/default.safetensors`; the report names the file.
+#[test]
+fn each_policy_defaults_to_its_own_model() {
+    for (policy, model) in
+        [("drl", "models/drl.safetensors"), ("cnn", "models/default.safetensors")]
+    {
+        let dir = out_dir(&format!("default_model_{policy}"));
+        let d = dir.to_str().unwrap();
+        let out =
+            run(&["eval", "--obstacles", "30", "--maps", "1", "--policy", policy, "--out", d]);
+        assert!(out.status.success(), "{policy}: {}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap())
+                .unwrap();
+        assert_eq!(json["model"], model, "{policy}");
+        assert_eq!(json["missions"].as_array().unwrap().len(), 1);
+    }
+    // The CNN's default given to the DQN is refused, naming the file.
+    let dir = out_dir("default_model_mismatch");
+    let out = run(&[
+        "eval",
+        "--obstacles",
+        "30",
+        "--maps",
+        "1",
+        "--policy",
+        "drl",
+        "--model",
+        "models/default.safetensors",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let e = fails(&out);
+    assert!(e.contains("models/default.safetensors") && e.contains("--policy drl"), "{e}");
+}

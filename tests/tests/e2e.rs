@@ -165,6 +165,28 @@ fn lockstep_run_equals_in_process_mission_for_vfh_apf_and_drl() {
     assert_same_trace(&done.run_dir, &expected);
 }
 
+/// `--policy drl` without `--model` runs the DQN's own default, `models/drl.safetensors`
+/// (not the CNN's `models/default.safetensors`, which a Q-network policy refuses): the
+/// lockstep run equals the in-process mission of that file.
+#[test]
+fn policy_drl_without_a_model_runs_the_dqn_default() {
+    let scenario = fixture("short.toml");
+    let root = uuv_e2e::workspace_root();
+    let expected =
+        in_process_drl(&scenario, &root.join(uuv_inference::policy::dqn::DRL_MODEL_PATH));
+    assert!(expected.steps.len() > 3, "fixture too short: {:?}", expected.outcome);
+    let dir = tempfile::tempdir().expect("tmp");
+    let (sc, cfg) = (s(&scenario), s(&fixture("runtime-lockstep.toml")));
+    let sup = Supervisor::start(
+        dir.path(),
+        &["--scenario", &sc, "--policy", "drl", "--config", &cfg, "--lockstep"],
+    );
+    let done = sup.finish(Duration::from_secs(90));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    assert_eq!(done.outcome(), outcome_name(expected.outcome), "drl: {}", done.stdout);
+    assert_same_trace(&done.run_dir, &expected);
+}
+
 #[test]
 fn killed_child_and_repeated_frame_leave_the_mission_bit_for_bit() {
     let dir = tempfile::tempdir().expect("tmp");

@@ -1,6 +1,6 @@
 //! Arguments several subcommands share: the vehicle, controller and expert configuration.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use uuv_control::ControllerConfig;
@@ -42,4 +42,12 @@ impl SetupArgs {
         let expert = ExpertConfig::load_or_default(self.expert_config.as_deref())?;
         Ok(Setup { vehicle, control, expert })
     }
+}
+
+/// The model file of `policy`: `given` (`--model`), else the policy's own default
+/// ([`uuv_inference::default_model_path`]: `drl` -> models/drl.safetensors, `cnn` ->
+/// models/default.safetensors); `None` for a policy without a model.
+pub fn model_path(policy: &str, given: Option<&Path>) -> Option<PathBuf> {
+    uuv_inference::default_model_path(policy)
+        .map(|d| given.map_or_else(|| PathBuf::from(d), Path::to_path_buf))
 }

@@ -42,12 +42,12 @@ pub struct Args {
     /// `vfh`, `apf`; the classical planners with their built-in parameters); at most 5.
     #[arg(long, value_delimiter = ',', default_value = "cnn,vfh,apf,gap")]
     pub policies: Vec<String>,
-    /// Model file for `cnn` in `--policies`.
-    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
-    pub model: PathBuf,
-    /// Model file for `drl` in `--policies`.
-    #[arg(long, default_value = uuv_inference::policy::dqn::DRL_MODEL_PATH)]
-    pub drl_model: PathBuf,
+    /// Model file for `cnn` in `--policies` (default models/default.safetensors).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Model file for `drl` in `--policies` (default models/drl.safetensors).
+    #[arg(long)]
+    pub drl_model: Option<PathBuf>,
     /// Vehicle, controller and expert configuration (for `--scenario`).
     #[command(flatten)]
     pub setup: super::common::SetupArgs,
@@ -98,9 +98,16 @@ fn fly(args: &Args, spec: &str) -> anyhow::Result<()> {
         .policies
         .iter()
         .map(|name| {
+            // Each policy's own default model unless given.
             let model = if name == "drl" { &args.drl_model } else { &args.model };
             let p = super::mission::make_policy(
-                name, model, &expert, &vehicle, &control, cruise, None,
+                name,
+                model.as_deref(),
+                &expert,
+                &vehicle,
+                &control,
+                cruise,
+                None,
             )?;
             Ok((name.clone(), p))
         })

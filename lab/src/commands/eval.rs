@@ -68,9 +68,10 @@ pub struct Args {
     /// default: its built-in parameters.
     #[arg(long)]
     pub policy_params: Option<PathBuf>,
-    /// Model file for `--policy cnn` or `drl` (e.g. models/drl.safetensors).
-    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
-    pub model: PathBuf,
+    /// Model file for `--policy cnn` or `drl`; default: the policy's own model
+    /// (`cnn`: models/default.safetensors, `drl`: models/drl.safetensors).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Output folder (created if missing); default `target/eval/<policy>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -95,19 +96,18 @@ pub struct Args {
 
 pub type Factory = Box<dyn Fn() -> Box<dyn MissionPolicy> + Sync>;
 
-fn factory(args: &Args, setup: &Setup) -> anyhow::Result<Factory> {
-    policy_factory(&args.policy, &args.model, args.policy_params.as_deref(), setup)
-}
-
-/// A fresh policy per mission: `policy` is `cnn` or `drl` (the model file `model`), `expert`, or a
-/// classical planner's name (with its parameter file `policy_params`); checked once here.
+/// A fresh policy per mission: `policy` is `cnn` or `drl` (the model file `model`, default the
+/// policy's own: [`super::common::model_path`]), `expert`, or a classical planner's name (with
+/// its parameter file `policy_params`); checked once here.
 pub fn policy_factory(
     policy: &str,
-    model: &std::path::Path,
+    model: Option<&std::path::Path>,
     policy_params: Option<&std::path::Path>,
     setup: &Setup,
 ) -> anyhow::Result<Factory> {
     let cruise = setup.vehicle.cruise_speed_mps;
+    let model_file = super::common::model_path(policy, model);
+    let model = model_file.as_deref().unwrap_or(std::path::Path::new(""));
     Ok(match policy {
         "cnn" => {
             let m =
@@ -176,7 +176,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eval::statistical_cases_on(seeds, &args.obstacles, args.maps, args.first_map, &moving)?
         }
     };
-    let make = factory(&args, &setup)?;
+    let model = super::common::model_path(&args.policy, args.model.as_deref());
+    let make =
+        policy_factory(&args.policy, model.as_deref(), args.policy_params.as_deref(), &setup)?;
     let out = args.out.clone().unwrap_or_else(|| {
         let d = PathBuf::from("target/eval").join(&args.policy);
         match shard {
@@ -195,7 +197,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let meta = ReportMeta {
         policy: args.policy.clone(),
-        model: matches!(args.policy.as_str(), "cnn" | "drl").then(|| args.model.clone()),
+        model: model.clone(),
         source: match &args.scenarios {
             Some(d) => format!("scenario folder {}", d.display()),
             None => format!(
@@ -235,11 +237,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(shard) = shard {
         // The CNN's model file, or a classical planner's parameter file: shards run with
         // different parameters must not merge.
-        let model_bytes = if matches!(args.policy.as_str(), "cnn" | "drl") {
-            Some(
-                std::fs::read(&args.model)
-                    .with_context(|| format!("reading model {}", args.model.display()))?,
-            )
+        let model_bytes = if let Some(m) = &model {
+            Some(std::fs::read(m).with_context(|| format!("reading model {}", m.display()))?)
         } else if let Some(p) = &args.policy_params {
             Some(
                 std::fs::read(p)

@@ -43,9 +43,10 @@ pub struct Args {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Model file for `--policy cnn` or `drl`.
-    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
-    pub model: PathBuf,
+    /// Model file for `--policy cnn` or `drl`; default: the policy's own model (`cnn`:
+    /// models/default.safetensors, `drl`: models/drl.safetensors).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Vehicle, controller and expert configuration.
     #[command(flatten)]
     pub setup: super::common::SetupArgs,
@@ -98,16 +99,19 @@ pub fn load_scenario(spec: &str, hull_radius_m: f64) -> anyhow::Result<Scenario>
     Ok(s)
 }
 
-/// Builds the policy named `name`.
+/// Builds the policy named `name` (`cnn` and `drl` from `model`, default the policy's own:
+/// [`super::common::model_path`]).
 pub fn make_policy(
     name: &str,
-    model: &Path,
+    model: Option<&Path>,
     expert: &ExpertConfig,
     vehicle: &VehicleParams,
     control: &ControllerConfig,
     cruise_speed_mps: f64,
     policy_params: Option<&Path>,
 ) -> anyhow::Result<Box<dyn MissionPolicy>> {
+    let model_file = super::common::model_path(name, model);
+    let model = model_file.as_deref().unwrap_or(Path::new(""));
     Ok(match name {
         "expert" => Box::new(Expert::new(expert.clone(), vehicle, control)),
         "cnn" => {
@@ -142,7 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut policy = make_policy(
         &args.policy,
-        &args.model,
+        args.model.as_deref(),
         &expert,
         &vehicle,
         &control,

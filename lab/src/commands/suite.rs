@@ -16,13 +16,14 @@ use uuv_sonar::fls::SonarConfig;
 /// (docs/evaluation.md, "The evaluation suite").
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// `cnn` or `drl` (with --model), `expert`, or a classical planner (`vfh`, `apf`, `gap`,
-    /// `straight`).
+    /// `cnn` or `drl` (the model of --model), `expert`, or a classical planner (`vfh`, `apf`,
+    /// `gap`, `straight`).
     #[arg(long, required_unless_present = "replot", default_value = "")]
     pub policy: String,
-    /// Model file of the CNN.
-    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
-    pub model: PathBuf,
+    /// Model file of `cnn` or `drl`; default: the policy's own model (`cnn`:
+    /// models/default.safetensors, `drl`: models/drl.safetensors).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Parameter file of a classical planner.
     #[arg(long)]
     pub policy_params: Option<PathBuf>,
@@ -70,9 +71,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let setup = args.setup.load()?;
+    let model = super::common::model_path(&args.policy, args.model.as_deref());
     let make = super::eval::policy_factory(
         &args.policy,
-        &args.model,
+        model.as_deref(),
         args.policy_params.as_deref(),
         &setup,
     )?;
@@ -124,7 +126,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let report = SuiteReport {
         policy: args.policy.clone(),
-        model: matches!(args.policy.as_str(), "cnn" | "drl").then(|| args.model.clone()),
+        model,
         config: cfg,
         threads: pool.current_num_threads(),
         sections,

@@ -33,5 +33,5 @@ pub mod reference;
 pub mod train;
 
 pub use engine::{NetworkConfig, enable_flush_denormals};
-pub use model::{DEFAULT_MODEL_PATH, Model, ModelError};
+pub use model::{DEFAULT_MODEL_PATH, Model, ModelError, default_model_path};
 pub use train::{TrainOptions, Trainer};

@@ -24,9 +24,11 @@ struct Args {
     /// Scenario file (target position).
     #[arg(long)]
     scenario: std::path::PathBuf,
-    /// Model file (policies cnn and drl).
-    #[arg(long, default_value = uuv_inference::model::DEFAULT_MODEL_PATH)]
-    model: std::path::PathBuf,
+    /// Model file (policies cnn and drl); default: the policy's own model
+    /// (`uuv_inference::default_model_path`: cnn models/default.safetensors, drl
+    /// models/drl.safetensors).
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
     /// Policy: cnn, drl (the double-DQN baseline; speed = the vehicle's cruise speed), or a
     /// classical policy (straight, gap, vfh, apf).
     #[arg(long, default_value = "cnn")]
@@ -57,9 +59,14 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         let family = uuv_inference::engine::process_kernels().context("CNN kernel family")?;
         // UUV_CNN_CONV (direct, winograd or auto); likewise.
         let conv = uuv_inference::engine::process_conv().context("CNN convolution algorithm")?;
-        let model = Model::load(&a.model)
-            .with_context(|| format!("loading model {}", a.model.display()))?;
-        let in_model = || format!("model {} for --policy {}", a.model.display(), a.policy);
+        let path = a
+            .model
+            .clone()
+            .or_else(|| uuv_inference::default_model_path(&a.policy).map(Into::into))
+            .with_context(|| format!("--policy {} has no default model: pass --model", a.policy))?;
+        let model =
+            Model::load(&path).with_context(|| format!("loading model {}", path.display()))?;
+        let in_model = || format!("model {} for --policy {}", path.display(), a.policy);
         if a.policy == "cnn" {
             let cnn = CnnPolicy::new(model).with_context(in_model)?;
             tracing::info!(%family, %conv, kernels = %cnn.kernel_summary(), "CNN convolution kernels");

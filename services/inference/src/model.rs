@@ -16,8 +16,27 @@ use crate::engine::{self, ConfigError, InputScaling, Network, NetworkConfig, Wor
 pub use crate::engine::{CommandLimits, Normalization};
 use crate::prediction::InputLayout;
 
-/// Where the shipped model lives, relative to the repository root.
+/// Where the default CNN lives, relative to the repository root: a link to the model that is
+/// best over the evaluation suite (`uuv-lab rank-suites`, docs/evaluation.md).
 pub const DEFAULT_MODEL_PATH: &str = "models/default.safetensors";
+
+/// The model file a policy loads when none is given: [`crate::policy::dqn::DRL_MODEL_PATH`]
+/// for `drl` (the double DQN's Q-network), [`DEFAULT_MODEL_PATH`] for `cnn`; `None` for a
+/// policy without a model (`expert`, the classical planners).
+///
+/// ```
+/// use uuv_inference::{DEFAULT_MODEL_PATH, default_model_path};
+/// assert_eq!(default_model_path("cnn"), Some(DEFAULT_MODEL_PATH));
+/// assert_eq!(default_model_path("drl"), Some("models/drl.safetensors"));
+/// assert_eq!(default_model_path("vfh"), None);
+/// ```
+pub fn default_model_path(policy: &str) -> Option<&'static str> {
+    match policy {
+        "cnn" => Some(DEFAULT_MODEL_PATH),
+        "drl" => Some(crate::policy::dqn::DRL_MODEL_PATH),
+        _ => None,
+    }
+}
 /// Value of the `format` metadata key.
 pub const FORMAT_NAME: &str = "uuv-cnn";
 /// The newest file format version this build reads and writes (`format_version` metadata

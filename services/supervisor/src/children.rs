@@ -143,7 +143,10 @@ impl Children {
                 }
             }
             ProcessRole::Inference => {
-                a.extend(["--model".into(), s(&m.model), "--policy".into(), m.policy.clone()]);
+                if let Some(model) = m.model_path() {
+                    a.extend(["--model".into(), s(&model)]);
+                }
+                a.extend(["--policy".into(), m.policy.clone()]);
                 // The classical policies take cruise speed, hull and turning radius from it.
                 a.extend(["--vehicle".into(), s(&m.vehicle)]);
                 if let Some(p) = &m.policy_params {

@@ -8,7 +8,7 @@
 //! | `binaries.sonar` / `dynamics` / `inference` / `control` | `uuv-<role>` | file names |
 //! | `binaries.build_with_cargo` | `true` | under `cargo run`, build the service binaries first |
 //! | `mission.scenario` | `scenarios/static-1.toml` | scenario file |
-//! | `mission.model` | `models/default.safetensors` | CNN model |
+//! | `mission.model` | the policy's own model: `models/default.safetensors` for `cnn`, `models/drl.safetensors` for `drl` (`uuv_inference::default_model_path`) | model file of `cnn` / `drl` |
 //! | `mission.vehicle` | `config/vehicles/npsauv.toml` | vehicle parameters |
 //! | `mission.control` | `config/control.toml` | controller gains |
 //! | `mission.policy` | `cnn` | `uuv-inference --policy` value (`cnn`, `drl`, `straight`, `gap`, `vfh`, `apf`) |
@@ -153,8 +153,8 @@ impl Default for Binaries {
 pub struct MissionFiles {
     /// Scenario file.
     pub scenario: PathBuf,
-    /// Model file.
-    pub model: PathBuf,
+    /// Model file; `None`: the policy's own ([`MissionFiles::model_path`]).
+    pub model: Option<PathBuf>,
     /// Vehicle parameters.
     pub vehicle: PathBuf,
     /// Controller configuration.
@@ -176,7 +176,7 @@ impl Default for MissionFiles {
     fn default() -> Self {
         Self {
             scenario: "scenarios/static-1.toml".into(),
-            model: "models/default.safetensors".into(),
+            model: None,
             vehicle: "config/vehicles/npsauv.toml".into(),
             control: "config/control.toml".into(),
             policy: "cnn".into(),
@@ -185,6 +185,16 @@ impl Default for MissionFiles {
             tracker: None,
             runs_dir: "runs".into(),
         }
+    }
+}
+
+impl MissionFiles {
+    /// The model file `uuv-inference` loads: `model`, else the policy's own
+    /// ([`uuv_inference::default_model_path`]: `cnn` -> `models/default.safetensors`, `drl` ->
+    /// `models/drl.safetensors`); `None` for a policy without a model (the classical ones).
+    pub fn model_path(&self) -> Option<PathBuf> {
+        uuv_inference::default_model_path(&self.policy)
+            .map(|d| self.model.clone().unwrap_or_else(|| d.into()))
     }
 }
 
@@ -669,6 +679,24 @@ mod tests {
         let cfg = RuntimeConfig::load(Path::new(path)).expect("config/runtime.toml");
         assert_eq!(cfg.restart.policy, RestartPolicy::OnFailure);
         assert!(cfg.clock.time_scale >= 1.0);
+    }
+
+    #[test]
+    fn the_model_follows_the_policy_unless_given() {
+        let cfg = |text: &str| RuntimeConfig::from_toml_str(text, "rt.toml").unwrap().mission;
+        let m = cfg("");
+        assert_eq!(m.model, None);
+        assert_eq!(m.model_path(), Some(PathBuf::from(uuv_inference::DEFAULT_MODEL_PATH)));
+        let m = cfg("[mission]\npolicy = \"drl\"\n");
+        assert_eq!(m.model_path(), Some(PathBuf::from("models/drl.safetensors")));
+        let m = cfg("[mission]\npolicy = \"drl\"\nmodel = \"models/drl-moving.safetensors\"\n");
+        assert_eq!(m.model_path(), Some(PathBuf::from("models/drl-moving.safetensors")));
+        // A classical planner loads no model, given or not.
+        assert_eq!(cfg("[mission]\npolicy = \"vfh\"\n").model_path(), None);
+        // The shipped configuration names no model, so `--policy drl` gets the DQN's.
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/runtime.toml");
+        let shipped = RuntimeConfig::load(Path::new(path)).unwrap().mission;
+        assert_eq!(shipped.model, None, "config/runtime.toml: leave mission.model to the policy");
     }
 
     #[test]

@@ -32,7 +32,8 @@ struct RunArgs {
     /// Scenario file (default: mission.scenario of the config).
     #[arg(long)]
     scenario: Option<PathBuf>,
-    /// Model file (default: mission.model of the config).
+    /// Model file (default: mission.model of the config, else the policy's own:
+    /// models/default.safetensors for cnn, models/drl.safetensors for drl).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Policy of uuv-inference: cnn, drl or a classical policy (straight, gap, vfh, apf).
@@ -99,7 +100,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         cfg.mission.scenario = s;
     }
     if let Some(m) = a.model {
-        cfg.mission.model = m;
+        cfg.mission.model = Some(m);
     }
     if let Some(p) = a.policy {
         cfg.mission.policy = p;
@@ -135,12 +136,12 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         "scenario {} not found",
         cfg.mission.scenario.display()
     );
-    if cfg.mission.policy == "cnn" || cfg.mission.policy == "drl" {
+    if let Some(model) = cfg.mission.model_path() {
         anyhow::ensure!(
-            cfg.mission.model.exists(),
+            model.exists(),
             "model {} not found (train one with uuv-lab train or train-drl, or pass --model / \
              --policy)",
-            cfg.mission.model.display()
+            model.display()
         );
     }
     let mut faults = cfg.injected_faults(&a.config.display().to_string())?;

@@ -8,6 +8,7 @@ pub mod figures;
 pub mod foresight;
 pub mod infer_input;
 pub mod mission;
+pub mod ranking;
 pub mod seeds;
 pub mod shard;
 pub mod suite;

@@ -42,6 +42,9 @@ enum Command {
     /// Run the whole evaluation suite of a policy (Table 1, rotated, dynamic speeds, sonar
     /// noise, designed scenarios) into one report (JSON, Markdown, PNG)
     Suite(commands::suite::Args),
+    /// Rank the evaluation suites per policy by their mean success over all groups; `--check`:
+    /// every default model is its policy's best.
+    RankSuites(commands::rank_suites::Args),
     /// Draw the success per group of several evaluations as one figure.
     Compare(commands::compare::Args),
     /// Draw the track and yaw figures of a runtime recording (MCAP).
@@ -91,6 +94,7 @@ fn main() -> std::process::ExitCode {
         Command::Merge(a) => commands::merge::run(a),
         Command::Sweep(a) => commands::sweep::run(a),
         Command::Suite(a) => commands::suite::run(a),
+        Command::RankSuites(a) => commands::rank_suites::run(a),
         Command::Compare(a) => commands::compare::run(a),
         Command::Plot(a) => commands::plot::run(a),
         Command::Kernels(a) => commands::kernels::run(a),

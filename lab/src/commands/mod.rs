@@ -11,6 +11,7 @@ pub mod kernels;
 pub mod merge;
 pub mod mission;
 pub mod plot;
+pub mod rank_suites;
 pub mod scenario;
 pub mod sonar;
 pub mod suite;

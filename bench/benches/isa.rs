@@ -2,7 +2,8 @@
 //!
 //! On the machine it runs on: measures the f32 FMA peak of each kernel family this CPU
 //! supports (`uuv_bench::peak`), then the batch-1 forward (and its conv layers alone) of the
-//! default network (the weights of `models/default.safetensors`) and of the paper-sized
+//! default network architecture (8/16/16/32 on the paper's 80 x 10 input: the weights of the
+//! static-trained `models/static.safetensors`) and of the paper-sized
 //! network (16/32/32/64, fc 6400 -> 128; seeded random weights written to
 //! `target/bench-isa/paper-sized.safetensors`) with every supported family, then ONNX
 //! Runtime (1 thread) on the same two files through `bench/onnx/compare.py --json`, in
@@ -93,14 +94,14 @@ fn main() {
     }
     let dir = root().join("target/bench-isa");
     std::fs::create_dir_all(&dir).expect("target/bench-isa");
-    let default_file = root().join("models/default.safetensors");
+    let default_file = root().join("models/static.safetensors");
     let paper_file = dir.join("paper-sized.safetensors");
     let paper = Model::random(NetworkConfig::paper_sized(), 1).expect("paper-sized network");
     paper.save(&paper_file).expect("writing the paper-sized model");
     let nets = [
         Net {
             name: "default 8/16/16/32",
-            model: Model::load(&default_file).expect("models/default.safetensors"),
+            model: Model::load(&default_file).expect("models/static.safetensors"),
             file: default_file,
         },
         Net { name: "paper-sized 16/32/32/64", model: paper, file: paper_file },

@@ -8,8 +8,10 @@
 //!
 //! `decide/<model>` is the whole decision of `CnnPolicy` on the same 60 observations (reset,
 //! then 60 `decide` calls, per decision through the same throughput): for
-//! `models/default.safetensors` the paper's input, for `models/motion.safetensors` the
-//! tracker, the predicted scans and the 80 x 14 network: the target's "tracker + CNN".
+//! `models/static.safetensors` (static-trained) the paper's input, for
+//! `models/default.safetensors` (the default: motion-aware, a link to
+//! `motion-paper-scale.safetensors`) the tracker, the predicted scans and the 80 x 14 network:
+//! the target's "tracker + CNN".
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -68,7 +70,7 @@ fn decide(c: &mut Criterion) {
     g.throughput(Throughput::Elements(SCANS as u64));
     let run = scans(3);
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    for name in ["default", "motion"] {
+    for name in ["static", "default"] {
         let path = root.join(format!("models/{name}.safetensors"));
         let model = Model::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let mut policy = CnnPolicy::new(model).expect("policy input");

@@ -5,13 +5,17 @@
 //!
 //! The services log a probe at each end (`shared_types::ipc::LATENCY_TARGET`, enabled here
 //! with `RUST_LOG=uuv_latency=debug`: wall-clock ns, comparable across the processes); this
-//! program runs `uuv-supervisor` twice on an open-water mission with the CNN of
-//! `models/default.safetensors`, pairs the probes by cycle and draws both histograms.
+//! program runs `uuv-supervisor` twice on an open-water mission with the CNN of `--model`
+//! (default `models/default.safetensors`, the runtime's default: the motion-aware model, whose
+//! decision includes the tracker and the predicted scans; the figures measured before issue 26
+//! were of the static-trained model, now `models/static.safetensors`), pairs the probes by
+//! cycle and draws both histograms.
 //!
 //! ```sh
 //! cargo build --workspace --bins
 //! cargo run -p uuv-bench --example decision_latency -- \
-//!     [--cycles 120] [--time-scale 4] [--hog N] [--out docs/figures/decision-latency.png]
+//!     [--cycles 120] [--time-scale 4] [--hog N] [--model models/default.safetensors] \
+//!     [--out docs/figures/decision-latency.png]
 //! ```
 //! `--hog N`: busy threads of the loaded run (default: one per core).
 
@@ -46,7 +50,14 @@ fn probes(log: &Path, point: &str) -> Vec<(u64, u64)> {
 
 /// One real-time run; returns the decision latencies (us) of its cycles and the run's
 /// deadline misses (`summary.json`).
-fn run(root: &Path, work: &Path, tag: &str, cycles: u64, scale: f64) -> (Vec<f64>, u64) {
+fn run(
+    root: &Path,
+    work: &Path,
+    tag: &str,
+    cycles: u64,
+    scale: f64,
+    model: &Path,
+) -> (Vec<f64>, u64) {
     let bin = std::env::current_exe().expect("exe");
     // target/<profile>/examples/decision_latency -> target/<profile>
     let bins = bin.parent().and_then(Path::parent).expect("profile dir");
@@ -61,7 +72,9 @@ fn run(root: &Path, work: &Path, tag: &str, cycles: u64, scale: f64) -> (Vec<f64
         .env("RUST_LOG", "info,uuv_latency=debug")
         .args(["run", "--no-build", "--no-figures", "--scenario"])
         .arg(&scenario)
-        .args(["--model", "models/default.safetensors", "--time-scale", &scale.to_string()])
+        .arg("--model")
+        .arg(model)
+        .args(["--time-scale", &scale.to_string()])
         .arg("--run-dir")
         .arg(&run_dir)
         .stdout(std::process::Stdio::null())
@@ -95,10 +108,11 @@ fn main() {
     let hog_threads: usize = arg(&args, "--hog", cores);
     let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let out: PathBuf = arg(&args, "--out", root.join("docs/figures/decision-latency.png"));
+    let model: PathBuf = arg(&args, "--model", PathBuf::from(uuv_inference::DEFAULT_MODEL_PATH));
     let work = std::env::temp_dir().join(format!("uuv-latency-{}", std::process::id()));
     std::fs::create_dir_all(&work).expect("work dir");
 
-    let (idle, idle_misses) = run(&root, &work, "idle", cycles, scale);
+    let (idle, idle_misses) = run(&root, &work, "idle", cycles, scale, &model);
     let stop = Arc::new(AtomicBool::new(false));
     let hogs: Vec<_> = (0..hog_threads)
         .map(|_| {
@@ -111,7 +125,7 @@ fn main() {
             })
         })
         .collect();
-    let (loaded, loaded_misses) = run(&root, &work, "hog", cycles, scale);
+    let (loaded, loaded_misses) = run(&root, &work, "hog", cycles, scale, &model);
     stop.store(true, Ordering::Relaxed);
     for h in hogs {
         let _ = h.join();

@@ -7,7 +7,9 @@ against the numpy reference of docs/model-format.md, and times single-threaded b
 inference (median and p99 over many runs).
 
 Usage (needs `pip install numpy safetensors onnx onnxruntime`):
-    python3 bench/onnx/compare.py models/default.safetensors [--runs 5000] [--json]
+    python3 bench/onnx/compare.py models/static.safetensors [--runs 5000] [--json]
+(a format-version-1 file, the paper's 80 x 10 input: the static-trained model; the default,
+models/default.safetensors, is motion-aware, version 2, and its tracker has no ONNX graph)
 `--json` also prints one JSON line (median, p99, the Python call overhead measured on an
 Identity graph with the same inputs, ONNX Runtime's version) for `bench/isa.sh`, which runs
 this next to the engine's per-ISA figures in one invocation.

@@ -245,9 +245,10 @@ fn policy_form_answers_what_the_runtime_policy_decides() {
 }
 
 /// `uuv-lab infer` with no flags loads `models/default.safetensors` of the working folder,
-/// whatever its format version: the committed default, and a motion-aware (version 2) file
-/// in that place, each answer a line carrying poses (which every model accepts), exactly as
-/// `--model` on the same file; a version-2 default asks for the poses by name.
+/// whatever its format version: the committed default (a link to a motion-aware, version-2
+/// file), and the static-trained (version 1) file in that place, each answer a line carrying
+/// poses (which every model accepts), exactly as `--model` on the same file; a version-2
+/// default asks for the poses by name.
 #[test]
 fn no_flags_runs_the_default_model_whatever_its_version() {
     let (_, line) = example_line();
@@ -258,20 +259,21 @@ fn no_flags_runs_the_default_model_whatever_its_version() {
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
     };
     let default = repo().join(uuv_inference::DEFAULT_MODEL_PATH);
-    assert_eq!(answer(&repo()), infer_ok(&default, &[], &input)[0]);
+    assert!(!Model::load(&default).unwrap().inputs().is_standard());
+    let a = answer(&repo());
+    assert_eq!(a, infer_ok(&default, &[], &input)[0]);
+    assert!(a["yaw_delta_rad"].is_number() && a["speed_mps"].is_number(), "{a}");
 
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path().join("models")).unwrap();
-    let motion = repo().join("models/motion-paper-scale.safetensors");
-    assert!(!Model::load(&motion).unwrap().inputs().is_standard());
-    std::fs::copy(&motion, dir.path().join(uuv_inference::DEFAULT_MODEL_PATH)).unwrap();
-    let a = answer(dir.path());
-    assert_eq!(a, infer_ok(&motion, &[], &input)[0]);
-    assert!(a["yaw_delta_rad"].is_number() && a["speed_mps"].is_number(), "{a}");
+    let static_model = repo().join("models/static.safetensors");
+    assert!(Model::load(&static_model).unwrap().inputs().is_standard());
+    std::fs::copy(&static_model, dir.path().join(uuv_inference::DEFAULT_MODEL_PATH)).unwrap();
+    assert_eq!(answer(dir.path()), infer_ok(&static_model, &[], &input)[0]);
 
     let mut no_poses: serde_json::Value = serde_json::from_str(&line).unwrap();
     no_poses.as_object_mut().unwrap().remove("poses");
-    let out = run_lab_in(dir.path(), &["infer"], &format!("{no_poses}\n"));
+    let out = run_lab_in(&repo(), &["infer"], &format!("{no_poses}\n"));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("line 1: `poses` is missing"), "{stderr}");

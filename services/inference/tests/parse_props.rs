@@ -6,7 +6,11 @@
 use proptest::prelude::*;
 use uuv_inference::{Model, ModelError};
 
-const SHIPPED: &[u8] = include_bytes!("../../../models/default.safetensors");
+/// The static-trained model (format version 1, the paper's 80 x 10 input): the shapes and
+/// metadata edited below are its.
+const SHIPPED: &[u8] = include_bytes!("../../../models/static.safetensors");
+/// The default model, through its link (`models/default.safetensors`).
+const DEFAULT: &[u8] = include_bytes!("../../../models/default.safetensors");
 
 fn check(bytes: &[u8]) -> Option<String> {
     match Model::from_bytes(bytes, "m.safetensors") {
@@ -237,4 +241,20 @@ fn wrong_shapes_are_errors_naming_the_tensor() {
         Err(ModelError::UnsupportedVersion { .. })
     ));
     assert!(check(SHIPPED).is_none(), "the shipped model loads");
+}
+
+/// The default model (a link to the suite's best, a motion-aware version-2 file) loads, and
+/// its truncations and header edits are errors as for the static file.
+#[test]
+fn the_default_model_loads_and_its_edits_are_errors() {
+    let m = Model::from_bytes(DEFAULT, "default").expect("the default model loads");
+    assert!(!m.inputs().is_standard(), "the default reads predicted scans (version 2)");
+    let (h, data) = split(DEFAULT);
+    assert_eq!(h["__metadata__"]["format_version"], "2");
+    for n in [0, 7, 8, 100, DEFAULT.len() - data.len(), DEFAULT.len() - 1] {
+        assert!(check(&DEFAULT[..n]).is_some(), "prefix of {n} bytes accepted");
+    }
+    let mut h2 = h.clone();
+    h2["__metadata__"]["inputs"] = "{\"predicted_horizons_s\": [-4.0]}".into();
+    assert!(check(&join(&h2, data)).is_some(), "a layout that does not fit the grid accepted");
 }

@@ -27,7 +27,8 @@ fn grids(n: usize, len: usize, seed: &mut u64) -> Vec<f32> {
 #[test]
 fn winograd_matches_the_reference_forward_on_the_shipped_architectures() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let mut models: Vec<(String, Model)> = ["default", "motion"]
+    // The static-trained model (80 x 10) and the default (motion-aware, 80 x 14).
+    let mut models: Vec<(String, Model)> = ["static", "default"]
         .iter()
         .map(|m| {
             let path = root.join(format!("models/{m}.safetensors"));

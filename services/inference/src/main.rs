@@ -66,6 +66,9 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
             .with_context(|| format!("--policy {} has no default model: pass --model", a.policy))?;
         let model =
             Model::load(&path).with_context(|| format!("loading model {}", path.display()))?;
+        // Which file (the default is a link) and whether it reads predicted scans.
+        let (motion_aware, width) = (!model.inputs().is_standard(), model.inputs().grid_width());
+        tracing::info!(model = %path.display(), motion_aware, grid_width = width, "model loaded");
         let in_model = || format!("model {} for --policy {}", path.display(), a.policy);
         if a.policy == "cnn" {
             let cnn = CnnPolicy::new(model).with_context(in_model)?;

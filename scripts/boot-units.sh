@@ -80,6 +80,7 @@ install -D -m 644 config/runtime.toml "$root/etc/uuv/runtime.toml"
 install -D -m 644 config/control.toml "$root/etc/uuv/control.toml"
 install -D -m 644 config/vehicles/npsauv.toml "$root/etc/uuv/vehicle.toml"
 install -D -m 644 scenarios/static-1.toml "$root/etc/uuv/scenario.toml"
+# The default model (a link to the suite's best: install copies the file it points to).
 install -D -m 644 models/default.safetensors "$root/etc/uuv/model.safetensors"
 install -D -m 644 deploy/systemd/runtime.env "$root/etc/uuv/runtime.env"
 install -D -m 644 deploy/systemd/uuv.sysusers "$root/etc/sysusers.d/uuv.conf"

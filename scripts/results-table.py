@@ -9,7 +9,7 @@ out = ["# Measured results", "",
 "mission, two missions at a time on this 2-core machine.", "",
 "Commands (release build, from the repository root):", "", "```sh"]
 # Result folder -> (policy, extra arguments).
-RUNS = {"cnn": ("cnn", ""), "cnn-paper-scale": ("cnn", " --model models/paper-scale.safetensors"),
+RUNS = {"cnn": ("cnn", " --model models/static.safetensors"), "cnn-paper-scale": ("cnn", " --model models/paper-scale.safetensors"),
         "expert": ("expert", ""), "vfh": ("vfh", ""), "apf": ("apf", ""), "gap": ("gap", ""),
         "straight": ("straight", ""), "drl": ("drl", " --model models/drl.safetensors"),
         "drl-moving": ("drl", " --model models/drl-moving.safetensors")}
@@ -24,7 +24,7 @@ out += ["```", "",
 for n in (30, 50, 80):
     s, t, c = P[n]
     out.append(f"| paper (Table 1) | {n} | {s} % | {t} ms | {c} m | | | | | | | |")
-names = {"cnn": "CNN (models/default.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "vfh": "classical: VFH+ (config/policies/vfh.toml)", "apf": "classical: potential field (config/policies/apf.toml)", "gap": "classical: gap follower", "straight": "classical: straight to target", "drl": "DRL: double DQN (models/drl.safetensors)", "drl-moving": "DRL: double DQN, moving mix (models/drl-moving.safetensors)"}
+names = {"cnn": "CNN, static-trained (models/static.safetensors)", "cnn-paper-scale": "CNN, paper scale (models/paper-scale.safetensors)", "expert": "expert (privileged planner)", "vfh": "classical: VFH+ (config/policies/vfh.toml)", "apf": "classical: potential field (config/policies/apf.toml)", "gap": "classical: gap follower", "straight": "classical: straight to target", "drl": "DRL: double DQN (models/drl.safetensors)", "drl-moving": "DRL: double DQN, moving mix (models/drl-moving.safetensors)"}
 for p in RUNS:
     r = json.load(open(f"results/{p}/results.json"))
     for g in r["groups"]:
@@ -36,7 +36,7 @@ for p in ["cnn", "cnn-paper-scale", "expert"]:
     r = json.load(open(f"results/{p}-scenarios/results.json"))
     for m in r["missions"]:
         out.append(f'| {p} | {m["scenario"]} | {m["outcome"]} | {m["path_length_m"]:.1f} m | {m["duration_s"]:.0f} s | {m["min_clearance_m"]:.1f} m | {m["mean_decision_ns"]/1e6:.4f} ms |')
-DYN = [("cnn", "CNN (models/default.safetensors, static-trained)", ""),
+DYN = [("cnn", "CNN (models/static.safetensors, static-trained)", " --model models/static.safetensors"),
        ("cnn-paper-scale", "CNN, paper scale (models/paper-scale.safetensors, static-trained)", " --model models/paper-scale.safetensors"),
        ("cnn-motion", "CNN, motion-aware (models/motion.safetensors: predicted scans, trained on moving worlds)", " --model models/motion.safetensors"),
        ("expert", "expert (knows every velocity; near obstacles at any bearing)", ""),
@@ -88,10 +88,10 @@ out += ["", "Figures: `cnn/results.png` (success and path cost next to the paper
 "missions' tracks), `cnn-scenarios/tracks.png`, and the same for the other policies. `compare/static-1.png`,",
 "`compare/static-2.png` and `compare/dynamic.png`: the CNN, VFH+, the potential field, the gap follower and the",
 "expert flown on each designed scenario, every track over the map and every yaw-change curve (the paper's",
-"Figures 5 and 6), from `uuv-lab compare --scenario scenarios/S.toml --policies cnn,vfh,apf,gap,expert --png",
-"results/compare/S.png`. VFH+ and the potential field were tuned on learning maps only (`docs/baselines.md`).", ""]
-SUITES = [("default", "CNN, models/default.safetensors"), ("paper-scale", "CNN, models/paper-scale.safetensors"),
-          ("motion", "CNN, models/motion.safetensors"), ("motion-paper-scale", "CNN, models/motion-paper-scale.safetensors"),
+"Figures 5 and 6), from `uuv-lab compare --scenario scenarios/S.toml --policies cnn,vfh,apf,gap,expert --model",
+"models/static.safetensors --png results/compare/S.png` (the static-trained CNN). VFH+ and the potential field were tuned on learning maps only (`docs/baselines.md`).", ""]
+SUITES = [("static", "CNN, models/static.safetensors (static-trained)"), ("paper-scale", "CNN, models/paper-scale.safetensors"),
+          ("motion", "CNN, models/motion.safetensors"), ("motion-paper-scale", "CNN, models/motion-paper-scale.safetensors (the default: models/default.safetensors)"),
           ("drl", "double DQN, models/drl.safetensors"), ("drl-moving", "double DQN, models/drl-moving.safetensors")]
 out += ["Evaluation suites (docs/evaluation.md, \"The evaluation suite\"): every shipped model through `uuv-lab suite`",
 "(Table 1, rotated rectangles, the dynamic speeds, the Table 1 maps through the noisy sonar, the designed scenarios;",
@@ -121,5 +121,12 @@ for m, name in SUITES:
         row.append(f'{g["success_pct"]:.1f} %')
     out.append(f"| {name} | " + " | ".join(row) + " |")
 out += ["", "Success per group; the scenarios column is the share of `static-1`, `static-2` and `dynamic` reached. Full",
-"tables (decision time, path cost, yaw, clearance, collision analysis) in each `suite.md`.", ""]
+"tables (decision time, path cost, yaw, clearance, collision analysis) in each `suite.md`.", "",
+"Which model is the default (docs/evaluation.md, \"Which model is the default\"): per policy, the best mean success",
+"over all the suite's groups. `uuv-lab rank-suites` writes the ranking to `suite/ranking.md`; `uuv-lab rank-suites",
+"--check` (a test in CI) fails unless `models/default.safetensors` has the bytes of the best `cnn` suite's model",
+"and `models/drl.safetensors` those of the best `drl` suite's.", "",
+"The `cnn`, `cnn-scenarios`, `dynamic/cnn` and `compare` folders and `suite/static` were made with the static-trained",
+"model while it was `models/default.safetensors`; it is now `models/static.safetensors`, the same bytes, and their",
+"reports and the commands above name it so.", ""]
 open("results/README.md", "w").write("\n".join(out))

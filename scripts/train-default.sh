@@ -4,8 +4,14 @@
 # the final training run, then copies the model, its loss log, its figure and its provenance
 # into models/.
 #
-#   scripts/train-default.sh            # models/default.*: session scale, ~10 min on 2 cores
-#                                       # (docs/training.md)
+# It never chooses the default: models/default.safetensors is a link to the model that is best
+# over the evaluation suite, chosen by `uuv-lab rank-suites` (docs/evaluation.md, "Which model
+# is the default"); after training, run the model's suite (results/README.md), then
+# `uuv-lab rank-suites`, and point the link at the best model if it changed
+# (`uuv-lab rank-suites --check` fails until it does). This script never writes through the link.
+#
+#   scripts/train-default.sh            # models/static.*: the static-trained CNN at session
+#                                       # scale, ~10 min on 2 cores (docs/training.md)
 #   scripts/train-default.sh --paper    # models/paper-scale.*: the paper's scale, 1,000,000
 #                                       # samples, batch 5000, 10,000 iterations (~40 min here)
 #   scripts/train-default.sh --dynamic  # a study, not the shipped model: the same pipeline on
@@ -21,13 +27,13 @@
 #                                       # paper's scale (7966 s on the shared 2-core machine)
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
-# same trainer thread count). Work files go to $WORK (default target/train-default or
-# target/train-dynamic).
+# same trainer thread count). Work files go to $WORK (default target/train-$NAME, e.g.
+# target/train-static or target/train-dynamic).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 SCALE=session
-NAME=default
+NAME=static
 MAPS=(--obstacles 30)
 for arg in "$@"; do
   case "$arg" in
@@ -40,7 +46,7 @@ for arg in "$@"; do
     *) echo "usage: $0 [--paper] [--dynamic | --motion]" >&2; exit 2 ;;
   esac
 done
-if [[ $SCALE == paper && $NAME == default ]]; then
+if [[ $SCALE == paper && $NAME == static ]]; then
   NAME=paper-scale
 elif [[ $SCALE == paper ]]; then
   NAME=$NAME-paper-scale
@@ -54,6 +60,12 @@ else
   R0=120000; R1=100000; R2=100000; R3=100000   # 420,000 samples in total
   STUDENT_IT=1000; STUDENT_BATCH=256
   FINAL_IT=4000; FINAL_BATCH=512
+fi
+# models/default.* is the suite's choice (a link): never overwrite it, nor what it points to.
+if [[ $NAME == default || -L models/$NAME.safetensors ]]; then
+  echo "$0: refusing to write models/$NAME.* (models/default.safetensors is a link chosen by" \
+    "uuv-lab rank-suites; cp would write through a link)" >&2
+  exit 2
 fi
 SEED=0
 WORK=${WORK:-target/train-$NAME}

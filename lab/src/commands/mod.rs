@@ -12,6 +12,7 @@ pub mod merge;
 pub mod mission;
 pub mod plot;
 pub mod plot_soak;
+pub mod rank_suites;
 pub mod scenario;
 pub mod sonar;
 pub mod suite;

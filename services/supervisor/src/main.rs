@@ -42,7 +42,7 @@ struct SoakArgs {
     /// Scenario files, flown in turn (repeatable).
     #[arg(long, default_values = ["scenarios/static-1.toml", "scenarios/static-2.toml", "scenarios/dynamic.toml"])]
     scenario: Vec<PathBuf>,
-    /// Model file (default: mission.model of the config).
+    /// Model file (default: mission.model of the config, else the policy's own).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Policy of uuv-inference (default: mission.policy of the config).
@@ -85,7 +85,8 @@ struct RunArgs {
     /// Scenario file (default: mission.scenario of the config).
     #[arg(long)]
     scenario: Option<PathBuf>,
-    /// Model file (default: mission.model of the config).
+    /// Model file (default: mission.model of the config, else the policy's own:
+    /// models/default.safetensors for cnn, models/drl.safetensors for drl).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Policy of uuv-inference: cnn, drl or a classical policy (straight, gap, vfh, apf).
@@ -164,12 +165,12 @@ fn check_time_scale(x: f64) -> anyhow::Result<()> {
 }
 
 fn check_model(cfg: &RuntimeConfig) -> anyhow::Result<()> {
-    if cfg.mission.policy == "cnn" || cfg.mission.policy == "drl" {
+    if let Some(model) = cfg.mission.model_path() {
         anyhow::ensure!(
-            cfg.mission.model.exists(),
+            model.exists(),
             "model {} not found (train one with uuv-lab train or train-drl, or pass --model / \
              --policy)",
-            cfg.mission.model.display()
+            model.display()
         );
     }
     Ok(())
@@ -178,7 +179,7 @@ fn check_model(cfg: &RuntimeConfig) -> anyhow::Result<()> {
 fn soak(a: SoakArgs) -> anyhow::Result<ExitCode> {
     let mut cfg = load_config(&a.config)?;
     if let Some(m) = a.model {
-        cfg.mission.model = m;
+        cfg.mission.model = Some(m);
     }
     if let Some(p) = a.policy {
         cfg.mission.policy = p;
@@ -246,7 +247,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         cfg.mission.scenario = s;
     }
     if let Some(m) = a.model {
-        cfg.mission.model = m;
+        cfg.mission.model = Some(m);
     }
     if let Some(p) = a.policy {
         cfg.mission.policy = p;

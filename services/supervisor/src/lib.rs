@@ -9,7 +9,12 @@
 //!   or abort), `clock` (ticks, lockstep replays, real-time overruns) and `mission` (the
 //!   bookkeeping behind the trace and the summary).
 //! - [`restart`]: the restart decision (policy, window, doubling backoff).
-//! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queue, drops counted).
+//! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queues, drops
+//!   counted), and the queues of the live view beside it.
+//! - [`channels`]: the channels of a recording (raw `uuv/...` and Foxglove's well-known
+//!   schemas) and the one encoder the recorder and the live view share.
+//! - [`live`]: the live view (`--live`): the channels over the Foxglove WebSocket protocol.
+//! - [`replay`]: a recording played back through the live view.
 //! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
 //! - [`stats`]: p50 / p99 / max.
 //!
@@ -27,13 +32,16 @@
 //! 1 configuration or startup error.
 #![warn(missing_docs)]
 
+pub mod channels;
 mod children;
 mod clock;
 pub mod config;
+pub mod live;
 mod mission;
 mod ports;
 mod reactions;
 pub mod recorder;
+pub mod replay;
 pub mod restart;
 pub mod runner;
 pub mod stats;

@@ -25,6 +25,36 @@ enum Cmd {
     /// Run one mission with the process set; leaves recording, trace, logs and figures in a
     /// run folder (default runs/<UTC timestamp>/).
     Run(RunArgs),
+    /// Play a recording back through the live view (Foxglove WebSocket), paced by its
+    /// simulated time: the run shown again without re-simulating.
+    Replay(ReplayArgs),
+}
+
+/// The address of `--live`: IP:PORT (port 0: any free port, printed).
+fn parse_live_addr(s: &str) -> Result<std::net::SocketAddr, String> {
+    s.parse().map_err(|e| {
+        format!(
+            "{s:?} is not an IP:PORT address (e.g. {}): {e}",
+            uuv_supervisor::live::DEFAULT_ADDR
+        )
+    })
+}
+
+#[derive(Debug, clap::Args)]
+struct ReplayArgs {
+    /// The recording (an MCAP file of `uuv-supervisor run`).
+    recording: PathBuf,
+    /// Address of the live view (default 127.0.0.1:8765, loopback only; the flag itself is
+    /// optional: a replay always serves it).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = uuv_supervisor::live::DEFAULT_ADDR, value_parser = parse_live_addr)]
+    live: Option<std::net::SocketAddr>,
+    /// Simulated seconds per wall second (default 1: as recorded; 10: ten times faster).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Start at once instead of waiting (up to 10 minutes) for a client to subscribe.
+    #[arg(long)]
+    no_wait: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -81,6 +111,16 @@ struct RunArgs {
     /// Detection and reaction per fault: docs/faults.md.
     #[arg(long, value_name = "ROLE:SPEC")]
     fault: Vec<String>,
+    /// Serve the live view over the Foxglove WebSocket protocol during the run, on ADDR
+    /// (default 127.0.0.1:8765, loopback only; port 0: any free port). Open it in Foxglove
+    /// with "Open connection" and the layout deploy/foxglove/uuv-layout.json (docs/live.md).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = uuv_supervisor::live::DEFAULT_ADDR, value_parser = parse_live_addr)]
+    live: Option<std::net::SocketAddr>,
+    /// With --live: before starting the services, wait up to SECS seconds for a client to
+    /// subscribe, so it sees the run from its first cycle.
+    #[arg(long, value_name = "SECS", requires = "live")]
+    live_wait: Option<f64>,
 }
 
 fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
@@ -142,6 +182,13 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
         tracing::info!("service binaries built with cargo");
     }
+    let live_wait = match a.live_wait {
+        Some(s) if s.is_finite() && (0.0..=86_400.0).contains(&s) => {
+            Some(std::time::Duration::from_secs_f64(s))
+        }
+        Some(s) => anyhow::bail!("--live-wait must be a number of seconds in [0, 86400], got {s}"),
+        None => None,
+    };
     let bin_dir = runner::binary_dir(&cfg);
     let opts = RunOptions {
         config: cfg,
@@ -152,6 +199,8 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         progress: true,
         build: !a.no_build,
         external: a.external_services,
+        live: a.live,
+        live_wait,
     };
     let summary = runner::run(opts).context("running the mission")?;
     print!("{}", runner::summary_text(&summary));
@@ -192,6 +241,37 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
+fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
+    use uuv_supervisor::live::{DEFAULT_ADDR, LiveServer};
+    use uuv_supervisor::replay::{ReplayOptions, replay};
+    anyhow::ensure!(
+        a.speed.is_finite() && a.speed > 0.0,
+        "--speed must be a positive finite number, got {}",
+        a.speed
+    );
+    anyhow::ensure!(a.recording.is_file(), "recording {} not found", a.recording.display());
+    let addr = match a.live {
+        Some(x) => x,
+        None => parse_live_addr(DEFAULT_ADDR).map_err(anyhow::Error::msg)?,
+    };
+    let mut server = LiveServer::start(addr).context("starting the live view")?;
+    println!("live view: ws://{} (Foxglove: Open connection)", server.local_addr());
+    let wait = (!a.no_wait).then(|| std::time::Duration::from_secs(600));
+    if wait.is_some() {
+        println!("waiting for a client to subscribe (--no-wait starts at once)");
+    }
+    let opts = ReplayOptions { speed: a.speed, wait_for_client: wait };
+    let r = replay(&a.recording, &mut server, &opts)
+        .with_context(|| format!("replaying {}", a.recording.display()))?;
+    println!(
+        "replayed {} messages on {} channels: {:.1} s simulated in {:.1} s",
+        r.messages, r.channels, r.sim_s, r.wall_s
+    );
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    server.stop();
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -203,6 +283,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
         Cmd::Run(a) => run(a),
+        Cmd::Replay(a) => replay(a),
     };
     match r {
         Ok(code) => code,

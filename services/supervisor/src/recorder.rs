@@ -2,8 +2,13 @@
 //! `try_send`s a copy of each fixed-size message (no allocation, never blocks); when a
 //! queue is full the message is dropped and counted. The obstacle tracks (6.7 kB each, one
 //! per cycle) have their own short queue ([`TRACKS_QUEUE`]) so the main queue's slots stay
-//! small. The thread encodes JSON with a JSON schema per topic, so Foxglove can open and plot
-//! the file.
+//! small; supervisor events (faults, restarts, start and end) have a third
+//! ([`LOG_QUEUE`]). The thread encodes each bus message with [`crate::channels::Encoder`]:
+//! its raw JSON channel (`uuv/...`) and its Foxglove channels (`foxglove.LaserScan`, poses,
+//! transforms, scenes, `foxglove.Log`, `/command`, `/latency`), so Foxglove opens the file
+//! as pictures. The live view ([`Recorder::attach_live`]) gets the same messages through
+//! queues and a thread of its own: a slow or absent live view never costs the file or the
+//! cycle anything but a `try_send`.
 //!
 //! The file is written in whole batches of messages ([`BATCH_BYTES`], unchunked MCAP records),
 //! so the file always ends at a message boundary. A failed write (a full disk, `ENOSPC`, real
@@ -18,21 +23,24 @@ use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::thread::JoinHandle;
 
-use crossbeam::channel::{Receiver, Sender, TrySendError, bounded, never, select};
-use serde_json::json;
+use crossbeam::channel::{Receiver, Sender, bounded, never, select};
 use shared_types::{
     Actuation, ClockTick, Guidance, HealthReport, ObstacleTracks, SonarFrame, VehicleState,
     WorldStatus,
 };
 
+use crate::channels::{CHANNELS, Encoded, Encoder, Level, LogEvent};
+use crate::live::LiveServer;
+use crate::runner::FaultEvent;
+
 /// Slots of the obstacle-tracks queue (one message per cycle; 1.7 MB).
 pub const TRACKS_QUEUE: usize = 256;
 
-/// Channel index of the obstacle tracks in [`TOPICS`].
-const TRACKS_CHANNEL: usize = 7;
+/// Slots of the supervisor-event queue (`/supervisor/log`).
+pub const LOG_QUEUE: usize = 1024;
 
 /// One recorded message.
 // A sonar frame is 360 bytes and the others < 80: the queue holds fixed-size copies on
@@ -84,10 +92,13 @@ pub struct RecorderFaults {
 /// How a recording ended.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RecordingReport {
-    /// Messages in the file.
+    /// Messages in the file (every channel: a bus message gives one raw message and its
+    /// Foxglove ones).
     pub written: u64,
-    /// Messages the recorder thread took but that are not in the file (after a failed write
-    /// or its own crash).
+    /// Bus messages (and supervisor events) whose messages are all in the file.
+    pub sources_written: u64,
+    /// Bus messages (and supervisor events) the recorder thread took but whose messages are
+    /// not in the file (after a failed write or its own crash).
     pub lost: u64,
     /// Size of the file, bytes.
     pub bytes: u64,
@@ -97,19 +108,111 @@ pub struct RecordingReport {
     pub failed_at_cycle: Option<u64>,
 }
 
-/// Cycle-side handle of the recorder.
-#[derive(Debug)]
-pub struct Recorder {
+/// The queues from the cycle thread to one consumer thread (the file's or the live view's):
+/// bounded, written with `try_send` only.
+#[derive(Debug, Default)]
+struct Queues {
     tx: Option<Sender<Record>>,
     tracks_tx: Option<Sender<(u64, ObstacleTracks)>>,
+    log_tx: Option<Sender<LogEvent>>,
+}
+
+/// The consumer's side of [`Queues`].
+pub(crate) struct Receivers {
+    rx: Receiver<Record>,
+    tracks_rx: Receiver<(u64, ObstacleTracks)>,
+    log_rx: Receiver<LogEvent>,
+}
+
+impl Queues {
+    fn new(capacity: usize) -> (Self, Receivers) {
+        let (tx, rx) = bounded(capacity);
+        let (tracks_tx, tracks_rx) = bounded(TRACKS_QUEUE);
+        let (log_tx, log_rx) = bounded(LOG_QUEUE);
+        (
+            Self { tx: Some(tx), tracks_tx: Some(tracks_tx), log_tx: Some(log_tx) },
+            Receivers { rx, tracks_rx, log_rx },
+        )
+    }
+
+    /// Whether the message was queued (false: full or closed).
+    fn send(&self, rec: Record) -> bool {
+        self.tx.as_ref().is_some_and(|tx| tx.try_send(rec).is_ok())
+    }
+
+    fn send_tracks(&self, t: (u64, ObstacleTracks)) -> bool {
+        self.tracks_tx.as_ref().is_some_and(|tx| tx.try_send(t).is_ok())
+    }
+
+    fn send_log(&self, e: LogEvent) -> bool {
+        self.log_tx.as_ref().is_some_and(|tx| tx.try_send(e).is_ok())
+    }
+
+    fn close(&mut self) {
+        *self = Self::default();
+    }
+}
+
+/// What a consumer thread takes from its [`Receivers`].
+pub(crate) enum Taken {
+    /// A bus message.
+    Record(Record),
+    /// Obstacle tracks with their receive time.
+    Tracks(u64, ObstacleTracks),
+    /// A supervisor event.
+    Log(LogEvent),
+}
+
+impl Receivers {
+    /// Calls `f` on everything queued until every queue is closed (a closed queue is replaced
+    /// by `never`); stops early with `f`'s error.
+    pub(crate) fn pump(self, mut f: impl FnMut(Taken) -> Result<(), String>) -> Result<(), String> {
+        let Receivers { mut rx, mut tracks_rx, mut log_rx } = self;
+        let mut open = [true; 3];
+        while open.iter().any(|o| *o) {
+            select! {
+                recv(rx) -> m => match m {
+                    Ok(r) => f(Taken::Record(r))?,
+                    Err(_) => { open[0] = false; rx = never(); }
+                },
+                recv(tracks_rx) -> m => match m {
+                    Ok((t, tr)) => f(Taken::Tracks(t, tr))?,
+                    Err(_) => { open[1] = false; tracks_rx = never(); }
+                },
+                recv(log_rx) -> m => match m {
+                    Ok(e) => f(Taken::Log(e))?,
+                    Err(_) => { open[2] = false; log_rx = never(); }
+                },
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The live view's thread and its queues.
+#[derive(Debug)]
+struct LiveTap {
+    queues: Queues,
+    dropped_counter: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// Cycle-side handle of the recorder (and of the live view, when one is attached).
+#[derive(Debug)]
+pub struct Recorder {
+    file: Queues,
+    live: Option<LiveTap>,
     dropped: Arc<AtomicU64>,
     offered: Arc<AtomicU64>,
+    /// Fault events already sent to `/supervisor/log`.
+    logged: AtomicUsize,
     thread: Option<JoinHandle<RecordingReport>>,
     report: Option<RecordingReport>,
     path: PathBuf,
 }
 
-/// Topic names in the recording.
+/// Topic names of the raw channels in the recording (the first channels of
+/// [`CHANNELS`]; the Foxglove channels follow).
 pub const TOPICS: [&str; 8] = [
     "uuv/clock",
     "uuv/vehicle_state",
@@ -121,17 +224,26 @@ pub const TOPICS: [&str; 8] = [
     "uuv/obstacle_tracks",
 ];
 
-fn now_ns() -> u64 {
+/// Wall clock, ns since the Unix epoch.
+pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0)
 }
 
+/// The `toml` entry of the `scenario` metadata record, if any.
+fn scenario_of(
+    metadata: &[(String, std::collections::BTreeMap<String, String>)],
+) -> Option<String> {
+    metadata.iter().find(|(n, _)| n == "scenario").and_then(|(_, m)| m.get("toml").cloned())
+}
+
 impl Recorder {
     /// Starts the recorder thread writing `path`, with a queue of `capacity` messages;
     /// `metadata` records (name, key-values) go first (the supervisor stores the scenario
-    /// text under `scenario`, so `uuv-lab plot` can draw the map).
+    /// text under `scenario`, so `uuv-lab plot` can draw the map and the encoder the true
+    /// obstacles and the target).
     pub fn start(
         path: &Path,
         capacity: usize,
@@ -140,45 +252,101 @@ impl Recorder {
     ) -> Result<Self, String> {
         let file =
             File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
-        let (tx, rx) = bounded(capacity);
-        let (tracks_tx, tracks_rx) = bounded(TRACKS_QUEUE);
+        let (queues, receivers) = Queues::new(capacity);
         let thread = std::thread::Builder::new()
             .name("uuv-recorder".into())
-            .spawn(move || record_thread(file, rx, tracks_rx, metadata, faults))
+            .spawn(move || record_thread(file, receivers, metadata, faults))
             .map_err(|e| format!("cannot start the recorder thread: {e}"))?;
         Ok(Self {
-            tx: Some(tx),
-            tracks_tx: Some(tracks_tx),
+            file: queues,
+            live: None,
             dropped: Arc::default(),
             offered: Arc::default(),
+            logged: AtomicUsize::new(0),
             thread: Some(thread),
             report: None,
             path: path.to_path_buf(),
         })
     }
 
+    /// Feeds the live view too: a thread of its own, with queues of its own (`capacity`
+    /// messages), encodes every message the recorder is given (the same channels as the
+    /// file) and publishes it on `server`. Full live queues drop (counted apart:
+    /// [`Recorder::live_dropped`]); the server itself drops what a slow client cannot take.
+    pub fn attach_live(
+        &mut self,
+        server: LiveServer,
+        capacity: usize,
+        scenario_toml: Option<String>,
+    ) -> Result<(), String> {
+        let (queues, receivers) = Queues::new(capacity);
+        let thread = std::thread::Builder::new()
+            .name("uuv-live".into())
+            .spawn(move || crate::live::feed_thread(server, receivers, scenario_toml))
+            .map_err(|e| format!("cannot start the live-view thread: {e}"))?;
+        self.live = Some(LiveTap { queues, dropped_counter: Arc::default(), thread: Some(thread) });
+        Ok(())
+    }
+
     /// Queues an obstacle-tracks message (its own queue); never blocks. A full queue drops
     /// it (counted with the others).
     pub fn record_tracks(&self, tracks: &ObstacleTracks) {
         self.offered.fetch_add(1, Ordering::Relaxed);
-        if let Some(tx) = &self.tracks_tx
-            && tx.try_send((now_ns(), *tracks)).is_err()
-        {
+        let t = now_ns();
+        if !self.file.send_tracks((t, *tracks)) {
             self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(l) = &self.live
+            && !l.queues.send_tracks((t, *tracks))
+        {
+            l.dropped_counter.fetch_add(1, Ordering::Relaxed);
         }
     }
 
     /// Queues a message; never blocks. A full queue drops it (counted).
     pub fn record(&self, msg: Msg) {
         self.offered.fetch_add(1, Ordering::Relaxed);
-        if let Some(tx) = &self.tx {
-            match tx.try_send(Record { log_time_ns: now_ns(), msg }) {
-                Ok(()) => {}
-                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                    self.dropped.fetch_add(1, Ordering::Relaxed);
-                }
-            }
+        let rec = Record { log_time_ns: now_ns(), msg };
+        if !self.file.send(rec) {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
         }
+        if let Some(l) = &self.live
+            && !l.queues.send(rec)
+        {
+            l.dropped_counter.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Queues a supervisor event for `/supervisor/log`; never blocks (a full queue drops it,
+    /// counted). Events are rare (faults, restarts, start and end), so the message may
+    /// allocate.
+    pub fn log(&self, cycle: u64, level: Level, name: &str, message: String) {
+        self.offered.fetch_add(1, Ordering::Relaxed);
+        let e = LogEvent { log_time_ns: now_ns(), cycle, level, name: name.to_string(), message };
+        if let Some(l) = &self.live
+            && !l.queues.send_log(e.clone())
+        {
+            l.dropped_counter.fetch_add(1, Ordering::Relaxed);
+        }
+        if !self.file.send_log(e) {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Sends the fault events not sent yet (the run's fault log, in order) to
+    /// `/supervisor/log`: a restart or a handled fault as a warning, a start-up error or an
+    /// abort as an error.
+    pub fn log_faults(&self, events: &[FaultEvent]) {
+        let from = self.logged.load(Ordering::Relaxed);
+        for e in events.iter().skip(from) {
+            let level = if e.reaction.contains("abort") || e.reaction.contains("start-up error") {
+                Level::Error
+            } else {
+                Level::Warning
+            };
+            self.log(e.cycle, level, &e.role, format!("{} -> {}", e.fault, e.reaction));
+        }
+        self.logged.store(events.len().max(from), Ordering::Relaxed);
     }
 
     /// Messages dropped so far (queue full, or the recorder thread gone).
@@ -186,16 +354,29 @@ impl Recorder {
         self.dropped.load(Ordering::Relaxed)
     }
 
+    /// Messages the live view's queues dropped (full), if a live view is attached.
+    pub fn live_dropped(&self) -> Option<u64> {
+        self.live.as_ref().map(|l| l.dropped_counter.load(Ordering::Relaxed))
+    }
+
     /// Messages handed to the recorder so far (written, dropped or lost).
     pub fn offered(&self) -> u64 {
         self.offered.load(Ordering::Relaxed)
     }
 
-    /// Closes the queue, waits for the thread to write everything and close the file; returns
-    /// how the recording ended (a second call returns the same).
+    /// Closes the queues, waits for the thread to write everything and close the file (and
+    /// for the live view to publish what it was given and stop); returns how the recording
+    /// ended (a second call returns the same).
     pub fn finish(&mut self) -> RecordingReport {
-        self.tx = None;
-        self.tracks_tx = None;
+        self.file.close();
+        if let Some(l) = self.live.as_mut() {
+            l.queues.close();
+            if let Some(t) = l.thread.take()
+                && t.join().is_err()
+            {
+                tracing::warn!("live-view thread panicked");
+            }
+        }
         if let Some(t) = self.thread.take() {
             // The thread catches its own panics; a join error cannot carry a report.
             let r = t.join().unwrap_or_else(|_| RecordingReport {
@@ -219,223 +400,6 @@ impl Drop for Recorder {
     }
 }
 
-fn schema(title: &str, fields: &[(&str, &str)]) -> Vec<u8> {
-    let mut props = serde_json::Map::new();
-    for (name, ty) in fields {
-        let v = match *ty {
-            "ranges" => json!({"type": "array", "items": {"type": "number"}}),
-            "tracks" => json!({"type": "array", "items": {"type": "object", "properties": {
-                "id": {"type": "integer"}, "status": {"type": "integer"},
-                "x_m": {"type": "number"}, "y_m": {"type": "number"},
-                "vx_mps": {"type": "number"}, "vy_mps": {"type": "number"},
-                "speed_mps": {"type": "number"},
-                "covariance": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-                "age_s": {"type": "number"}, "time_since_update_s": {"type": "number"},
-                "hits": {"type": "integer"}, "misses": {"type": "integer"},
-                "extent_m": {"type": "number"}, "radius_m": {"type": "number"}}}}),
-            _ => json!({ "type": ty }),
-        };
-        props.insert((*name).to_string(), v);
-    }
-    serde_json::to_vec(&json!({"title": title, "type": "object", "properties": props}))
-        .unwrap_or_default()
-}
-
-fn schemas() -> [(&'static str, Vec<u8>); 8] {
-    let i = "integer";
-    let n = "number";
-    let b = "boolean";
-    [
-        (
-            "uuv.ClockTick",
-            schema(
-                "ClockTick",
-                &[("cycle", i), ("sim_time_s", n), ("budget_ns", i), ("mode", i), ("stop", b)],
-            ),
-        ),
-        (
-            "uuv.VehicleState",
-            schema(
-                "VehicleState",
-                &[
-                    ("cycle", i),
-                    ("tick", i),
-                    ("sim_time_s", n),
-                    ("x_m", n),
-                    ("y_m", n),
-                    ("psi_rad", n),
-                    ("psi_deg", n),
-                    ("u_mps", n),
-                    ("v_mps", n),
-                    ("r_radps", n),
-                ],
-            ),
-        ),
-        (
-            "uuv.SonarFrame",
-            schema(
-                "SonarFrame",
-                &[
-                    ("cycle", i),
-                    ("sim_time_s", n),
-                    ("x_m", n),
-                    ("y_m", n),
-                    ("psi_rad", n),
-                    ("min_range_m", n),
-                    ("ranges_m", "ranges"),
-                ],
-            ),
-        ),
-        (
-            "uuv.Guidance",
-            schema(
-                "Guidance",
-                &[
-                    ("cycle", i),
-                    ("sim_time_s", n),
-                    ("yaw_delta_rad", n),
-                    ("yaw_delta_deg", n),
-                    ("speed_mps", n),
-                    ("compute_ns", i),
-                    ("policy", i),
-                    ("fail_safe", b),
-                ],
-            ),
-        ),
-        (
-            "uuv.Actuation",
-            schema(
-                "Actuation",
-                &[
-                    ("cycle", i),
-                    ("tick", i),
-                    ("sim_time_s", n),
-                    ("tau_u_n", n),
-                    ("tau_r_nm", n),
-                    ("fail_safe", b),
-                ],
-            ),
-        ),
-        (
-            "uuv.WorldStatus",
-            schema(
-                "WorldStatus",
-                &[
-                    ("cycle", i),
-                    ("sim_time_s", n),
-                    ("clearance_m", n),
-                    ("target_distance_m", n),
-                    ("collision", b),
-                    ("out_of_map", b),
-                    ("target_reached", b),
-                ],
-            ),
-        ),
-        (
-            "uuv.HealthReport",
-            schema(
-                "HealthReport",
-                &[
-                    ("role", i),
-                    ("state", i),
-                    ("pid", i),
-                    ("seq", i),
-                    ("cycle", i),
-                    ("last_step_ns", i),
-                    ("rejected_inputs", i),
-                    ("deadline_misses", i),
-                ],
-            ),
-        ),
-        (
-            "uuv.ObstacleTracks",
-            schema(
-                "ObstacleTracks",
-                &[
-                    ("cycle", i),
-                    ("scan", i),
-                    ("sim_time_s", n),
-                    ("x_m", n),
-                    ("y_m", n),
-                    ("psi_rad", n),
-                    ("count", i),
-                    ("rejected_beams", i),
-                    ("rejected_beams_total", i),
-                    ("clusters", i),
-                    ("dropped_clusters", i),
-                    ("tracks", "tracks"),
-                ],
-            ),
-        ),
-    ]
-}
-
-/// JSON of an obstacle-tracks message (the `count` valid tracks), with its simulated time.
-pub fn encode_tracks(m: &ObstacleTracks) -> (f64, serde_json::Value) {
-    let tracks: Vec<serde_json::Value> = m
-        .tracks()
-        .iter()
-        .map(|t| {
-            json!({"id": t.id, "status": t.status, "x_m": t.x_m, "y_m": t.y_m,
-                "vx_mps": t.vx_mps, "vy_mps": t.vy_mps, "speed_mps": t.speed_mps(),
-                "covariance": t.covariance, "age_s": t.age_s,
-                "time_since_update_s": t.time_since_update_s, "hits": t.hits,
-                "misses": t.misses, "extent_m": t.extent_m, "radius_m": t.radius_m})
-        })
-        .collect();
-    (
-        m.time_s,
-        json!({"cycle": m.cycle, "scan": m.scan, "sim_time_s": m.time_s, "x_m": m.pose.x_m,
-            "y_m": m.pose.y_m, "psi_rad": m.pose.psi_rad, "count": m.count,
-            "rejected_beams": m.rejected_beams, "rejected_beams_total": m.rejected_beams_total,
-            "clusters": m.clusters, "dropped_clusters": m.dropped_clusters, "tracks": tracks}),
-    )
-}
-
-/// JSON of one message and its channel index in [`TOPICS`], plus its simulated time.
-pub fn encode(msg: &Msg) -> (usize, f64, serde_json::Value) {
-    match msg {
-        Msg::Clock(m) => (
-            0,
-            m.sim_time_s,
-            json!({"cycle": m.cycle, "sim_time_s": m.sim_time_s, "budget_ns": m.budget_ns, "mode": m.mode, "stop": m.stop != 0}),
-        ),
-        Msg::State(m) => (
-            1,
-            m.sim_time_s,
-            json!({"cycle": m.cycle, "tick": m.tick, "sim_time_s": m.sim_time_s, "x_m": m.x_m, "y_m": m.y_m, "psi_rad": m.psi_rad, "psi_deg": m.psi_rad.to_degrees(), "u_mps": m.u_mps, "v_mps": m.v_mps, "r_radps": m.r_radps}),
-        ),
-        Msg::Sonar(m) => {
-            let min = m.ranges_m.iter().copied().fold(f32::INFINITY, f32::min);
-            (
-                2,
-                m.sim_time_s,
-                json!({"cycle": m.cycle, "sim_time_s": m.sim_time_s, "x_m": m.pose.x_m, "y_m": m.pose.y_m, "psi_rad": m.pose.psi_rad, "min_range_m": min, "ranges_m": m.ranges_m.to_vec()}),
-            )
-        }
-        Msg::Guidance(m) => (
-            3,
-            m.sim_time_s,
-            json!({"cycle": m.cycle, "sim_time_s": m.sim_time_s, "yaw_delta_rad": m.yaw_delta_rad, "yaw_delta_deg": m.yaw_delta_rad.to_degrees(), "speed_mps": m.speed_mps, "compute_ns": m.compute_ns, "policy": m.policy, "fail_safe": m.fail_safe != 0}),
-        ),
-        Msg::Actuation(m) => (
-            4,
-            m.sim_time_s,
-            json!({"cycle": m.cycle, "tick": m.tick, "sim_time_s": m.sim_time_s, "tau_u_n": m.tau_u_n, "tau_r_nm": m.tau_r_nm, "fail_safe": m.fail_safe != 0}),
-        ),
-        Msg::World(m) => (
-            5,
-            m.sim_time_s,
-            json!({"cycle": m.cycle, "sim_time_s": m.sim_time_s, "clearance_m": m.clearance_m, "target_distance_m": m.target_distance_m, "collision": m.collision != 0, "out_of_map": m.out_of_map != 0, "target_reached": m.target_reached != 0}),
-        ),
-        Msg::Health(m) => (
-            6,
-            0.0,
-            json!({"role": m.role, "state": m.state, "pid": m.pid, "seq": m.seq, "cycle": m.cycle, "last_step_ns": m.last_step_ns, "rejected_inputs": m.rejected_inputs, "deadline_misses": m.deadline_misses}),
-        ),
-    }
-}
-
 /// The recording's file, written in whole batches of messages: the `Write` side (the MCAP
 /// writer's) only collects bytes; [`Batches::records_done`] writes a batch once it is
 /// [`BATCH_BYTES`] long, so the file ends at a message boundary whatever happens.
@@ -444,6 +408,8 @@ struct Batches {
     file: File,
     pending: Vec<u8>,
     pending_msgs: u64,
+    /// Bus messages (and events) whose messages are all in `pending`.
+    pending_sources: u64,
     /// Bytes in the file, all of whole batches.
     good: u64,
     /// Logical stream position (what the MCAP writer has written).
@@ -451,6 +417,7 @@ struct Batches {
     /// Injected disk limit.
     limit: Option<u64>,
     written: u64,
+    sources_written: u64,
     lost: u64,
     failure: Option<String>,
 }
@@ -461,18 +428,22 @@ impl Batches {
             file,
             pending: Vec::with_capacity(2 * BATCH_BYTES),
             pending_msgs: 0,
+            pending_sources: 0,
             good: 0,
             pos: 0,
             limit,
             written: 0,
+            sources_written: 0,
             lost: 0,
             failure: None,
         }
     }
 
-    /// `msgs` whole messages (0: other records) are in the batch: write it once it is full.
-    fn records_done(&mut self, msgs: u64) {
+    /// `msgs` whole messages (0: other records), all those of `sources` bus messages, are in
+    /// the batch: write it once it is full.
+    fn records_done(&mut self, msgs: u64, sources: u64) {
         self.pending_msgs += msgs;
+        self.pending_sources += sources;
         if self.pending.len() >= BATCH_BYTES {
             self.write_batch();
         }
@@ -493,7 +464,9 @@ impl Batches {
                 Ok(()) => {
                     self.good += len;
                     self.written += self.pending_msgs;
+                    self.sources_written += self.pending_sources;
                     self.pending_msgs = 0;
+                    self.pending_sources = 0;
                 }
                 Err(e) => {
                     tracing::error!(error = %e, bytes = self.good, "recording: write failed, recording ends");
@@ -501,16 +474,18 @@ impl Batches {
                 }
             }
         }
-        self.lost += self.pending_msgs;
+        self.lost += self.pending_sources;
         self.pending_msgs = 0;
+        self.pending_sources = 0;
         self.pending.clear();
     }
 
     /// After a failure: the file cut back to its last whole batch and closed as a valid MCAP
     /// without a summary section (data end, footer, magic).
     fn seal(&mut self) {
-        self.lost += self.pending_msgs;
+        self.lost += self.pending_sources;
         self.pending_msgs = 0;
+        self.pending_sources = 0;
         self.pending.clear();
         let mut tail = Vec::with_capacity(TAIL_BYTES as usize);
         // DataEnd (opcode 0x0F): data_section_crc 0 (not computed).
@@ -566,12 +541,11 @@ impl Seek for BatchSink {
     }
 }
 
-/// The recorder thread: writes until both queues close; a panic (injected or not) or a
+/// The recorder thread: writes until every queue closes; a panic (injected or not) or a
 /// failed write ends the recording cleanly ([`Batches::seal`]).
 fn record_thread(
     file: File,
-    rx: Receiver<Record>,
-    tracks_rx: Receiver<(u64, ObstacleTracks)>,
+    receivers: Receivers,
     metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
     faults: RecorderFaults,
 ) -> RecordingReport {
@@ -579,14 +553,23 @@ fn record_thread(
     let sink = BatchSink(batches.clone());
     let mut cycle = None;
     let cycle_ref = &mut cycle;
-    let (rx2, tracks_rx2) = (rx.clone(), tracks_rx.clone());
+    let left = Receivers {
+        rx: receivers.rx.clone(),
+        tracks_rx: receivers.tracks_rx.clone(),
+        log_rx: receivers.log_rx.clone(),
+    };
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        write_loop(sink, &batches, rx2, tracks_rx2, metadata, faults, cycle_ref)
+        write_loop(sink, &batches, receivers, metadata, faults, cycle_ref)
     }));
     let mut b = batches.borrow_mut();
     if run.is_err() {
         // Whatever is queued or still comes until the end is lost, and counted.
-        b.lost += rx.iter().count() as u64 + tracks_rx.iter().count() as u64;
+        let mut n = 0;
+        let _ = left.pump(|_| {
+            n += 1;
+            Ok(())
+        });
+        b.lost += n;
     }
     match run {
         Ok(Ok(())) if b.failure.is_none() => {}
@@ -608,6 +591,7 @@ fn record_thread(
     }
     RecordingReport {
         written: b.written,
+        sources_written: b.sources_written,
         lost: b.lost,
         bytes: b.good,
         failed_at_cycle: b.failure.as_ref().and(cycle),
@@ -618,78 +602,87 @@ fn record_thread(
 fn write_loop(
     sink: BatchSink,
     batches: &Rc<RefCell<Batches>>,
-    rx: Receiver<Record>,
-    tracks_rx: Receiver<(u64, ObstacleTracks)>,
+    receivers: Receivers,
     metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
     faults: RecorderFaults,
     cycle: &mut Option<u64>,
 ) -> Result<(), String> {
+    let mut encoder = Encoder::new(scenario_of(&metadata).as_deref());
     let opts = mcap::WriteOptions::new().use_chunks(false);
     let mut w = mcap::Writer::with_options(sink, opts).map_err(|e| e.to_string())?;
     for (name, metadata) in metadata {
         w.write_metadata(&mcap::records::Metadata { name, metadata }).map_err(|e| e.to_string())?;
     }
-    let mut channels = [0u16; 8];
-    for (i, (name, data)) in schemas().iter().enumerate() {
-        let sid = w.add_schema(name, "jsonschema", data).map_err(|e| e.to_string())?;
-        channels[i] = w
-            .add_channel(sid, TOPICS[i], "json", &Default::default())
-            .map_err(|e| e.to_string())?;
+    let mut channels = [0u16; CHANNELS.len()];
+    let mut schema_ids = std::collections::BTreeMap::new();
+    for (i, c) in CHANNELS.iter().enumerate() {
+        let sid = match schema_ids.get(c.schema_name) {
+            Some(id) => *id,
+            None => {
+                let id = w
+                    .add_schema(c.schema_name, "jsonschema", &c.schema_bytes())
+                    .map_err(|e| e.to_string())?;
+                schema_ids.insert(c.schema_name, id);
+                id
+            }
+        };
+        channels[i] =
+            w.add_channel(sid, c.topic, "json", &Default::default()).map_err(|e| e.to_string())?;
     }
-    batches.borrow_mut().records_done(0);
-    let mut seq = [0u32; 8];
+    batches.borrow_mut().records_done(0, 0);
+    let mut seq = [0u32; CHANNELS.len()];
     let mut buf = Vec::with_capacity(4096);
-    let mut write = |i: usize, log_time: u64, sim: f64, value: serde_json::Value| {
+    let mut out: Vec<Encoded> = Vec::with_capacity(64);
+    // Writes the messages of one bus message (or event), all or none.
+    let mut write = |out: &[Encoded], log_time: u64, sources: u64| {
         if batches.borrow().failure.is_some() {
-            batches.borrow_mut().lost += 1;
+            batches.borrow_mut().lost += sources;
             return Ok(());
         }
-        buf.clear();
-        serde_json::to_writer(&mut buf, &value).map_err(|e| e.to_string())?;
-        seq[i] += 1;
-        let header = mcap::records::MessageHeader {
-            channel_id: channels[i],
-            sequence: seq[i],
-            log_time,
-            publish_time: if sim.is_finite() && sim >= 0.0 { (sim * 1e9) as u64 } else { 0 },
-        };
-        w.write_to_known_channel(&header, &buf).map_err(|e| e.to_string())?;
-        batches.borrow_mut().records_done(1);
+        for e in out {
+            buf.clear();
+            serde_json::to_writer(&mut buf, &e.value).map_err(|e| e.to_string())?;
+            seq[e.channel] += 1;
+            let header = mcap::records::MessageHeader {
+                channel_id: channels[e.channel],
+                sequence: seq[e.channel],
+                log_time,
+                publish_time: e.publish_time_ns,
+            };
+            w.write_to_known_channel(&header, &buf).map_err(|e| e.to_string())?;
+        }
+        batches.borrow_mut().records_done(out.len() as u64, sources);
         Ok::<(), String>(())
     };
-    // Both queues until both are closed (a closed one is replaced by `never`).
-    let (mut rx, mut tracks_rx) = (rx, tracks_rx);
-    let (mut open, mut tracks_open) = (true, true);
-    while open || tracks_open {
-        select! {
-            recv(rx) -> rec => match rec {
-                Ok(rec) => {
-                    if let Msg::Clock(t) = &rec.msg {
-                        *cycle = Some(t.cycle);
-                        if faults.panic_at_cycle == Some(t.cycle) && t.stop == 0 {
-                            batches.borrow_mut().lost += 1; // this tick
-                            panic!("fault injection: recorder panic at cycle {}", t.cycle);
-                        }
+    receivers.pump(|taken| {
+        out.clear();
+        match taken {
+            Taken::Record(rec) => {
+                if let Msg::Clock(t) = &rec.msg {
+                    *cycle = Some(t.cycle);
+                    if faults.panic_at_cycle == Some(t.cycle) && t.stop == 0 {
+                        batches.borrow_mut().lost += 1; // this tick
+                        panic!("fault injection: recorder panic at cycle {}", t.cycle);
                     }
-                    let (i, sim, value) = encode(&rec.msg);
-                    write(i, rec.log_time_ns, sim, value)?;
                 }
-                Err(_) => {
-                    open = false;
-                    rx = never();
-                }
-            },
-            recv(tracks_rx) -> rec => match rec {
-                Ok((log_time, t)) => {
-                    let (sim, value) = encode_tracks(&t);
-                    write(TRACKS_CHANNEL, log_time, sim, value)?;
-                }
-                Err(_) => {
-                    tracks_open = false;
-                    tracks_rx = never();
-                }
-            },
+                encoder.encode(&rec.msg, rec.log_time_ns, &mut out);
+                write(&out, rec.log_time_ns, 1)
+            }
+            Taken::Tracks(log_time, t) => {
+                encoder.encode_tracks(&t, &mut out);
+                write(&out, log_time, 1)
+            }
+            Taken::Log(e) => {
+                encoder.encode_log(&e, &mut out);
+                write(&out, e.log_time_ns, 1)
+            }
         }
+    })?;
+    // The latency rows held back, as part of no bus message.
+    out.clear();
+    encoder.flush(&mut out);
+    if !out.is_empty() {
+        write(&out, now_ns(), 0)?;
     }
     let mut b = batches.borrow_mut();
     if b.failure.is_none() {
@@ -705,6 +698,21 @@ fn write_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every message of a recording: topic, schema name and JSON.
+    fn messages(bytes: &[u8]) -> Vec<(String, String, serde_json::Value)> {
+        mcap::MessageStream::new(bytes)
+            .expect("stream")
+            .map(|m| {
+                let m = m.expect("message");
+                assert_eq!(m.channel.message_encoding, "json");
+                let s = m.channel.schema.as_ref().expect("schema");
+                assert_eq!(s.encoding, "jsonschema");
+                let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+                (m.channel.topic.clone(), s.name.clone(), v)
+            })
+            .collect()
+    }
 
     #[test]
     fn recording_has_every_message_with_schemas() {
@@ -727,30 +735,81 @@ mod tests {
         tracks.tracks[0].id = 7;
         tracks.tracks[0].vx_mps = 4.0;
         r.record_tracks(&tracks);
+        r.log(3, Level::Warning, "inference", "no guidance -> fail-safe".into());
         let report = r.finish();
-        assert_eq!((report.written, report.lost, report.failure), (4, 0, None));
+        assert_eq!((report.sources_written, report.lost, report.failure.clone()), (5, 0, None));
         let bytes = std::fs::read(&p).expect("read");
-        let mut topics = Vec::new();
-        for m in mcap::MessageStream::new(&bytes).expect("stream") {
-            let m = m.expect("message");
-            assert_eq!(m.channel.message_encoding, "json");
-            assert_eq!(m.channel.schema.as_ref().map(|s| s.encoding.as_str()), Some("jsonschema"));
-            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
-            topics.push((m.channel.topic.clone(), v));
-        }
-        assert_eq!(topics.len(), 4);
+        let all = messages(&bytes);
+        assert_eq!(all.len() as u64, report.written);
+        let raw: Vec<&(String, String, serde_json::Value)> =
+            all.iter().filter(|m| m.0.starts_with("uuv/")).collect();
+        assert_eq!(raw.len(), 4, "one raw message per bus message");
         // The tracks come through their own queue: order across the queues is not kept.
-        let (t, v) =
-            topics.remove(topics.iter().position(|t| t.0 == "uuv/obstacle_tracks").unwrap());
-        assert_eq!(t, "uuv/obstacle_tracks");
+        let v = &raw.iter().find(|t| t.0 == "uuv/obstacle_tracks").expect("tracks").2;
         assert_eq!((v["cycle"].as_u64(), v["count"].as_u64()), (Some(3), Some(1)));
         assert_eq!(v["tracks"][0]["id"], 7);
         assert_eq!(v["tracks"][0]["speed_mps"], 4.0);
         assert_eq!(v["tracks"].as_array().map(|a| a.len()), Some(1), "only the valid tracks");
-        assert_eq!(topics[0].0, "uuv/vehicle_state");
-        assert_eq!(topics[0].1["x_m"], 12.5);
-        assert_eq!(topics[1].1["fail_safe"], true);
-        assert_eq!(topics[2].1["ranges_m"].as_array().map(|a| a.len()), Some(80));
+        let raw: Vec<_> = raw.iter().filter(|t| t.0 != "uuv/obstacle_tracks").collect();
+        assert_eq!(raw[0].0, "uuv/vehicle_state");
+        assert_eq!(raw[0].2["x_m"], 12.5);
+        assert_eq!(raw[1].2["fail_safe"], true);
+        assert_eq!(raw[2].2["ranges_m"].as_array().map(|a| a.len()), Some(80));
+        // The Foxglove channels beside them, under Foxglove's schema names.
+        let named = |topic: &str| all.iter().find(|m| m.0 == topic).map(|m| m.1.as_str());
+        assert_eq!(named("/sonar/scan"), Some("foxglove.LaserScan"));
+        assert_eq!(named("/vehicle/pose"), Some("foxglove.PoseInFrame"));
+        assert_eq!(named("/tf"), Some("foxglove.FrameTransform"));
+        assert_eq!(named("/tracker/tracks"), Some("foxglove.SceneUpdate"));
+        let log = all.iter().find(|m| m.0 == "/supervisor/log").expect("log");
+        assert_eq!(log.1, "foxglove.Log");
+        assert_eq!((log.2["level"].as_u64(), log.2["name"].as_str()), (Some(3), Some("inference")));
+        // Every message validates against the schema stored in the file.
+        let summary = mcap::Summary::read(&bytes).expect("summary").expect("a summary");
+        for (_, ch) in summary.channels {
+            let s = ch.schema.as_ref().expect("schema");
+            let schema: serde_json::Value = serde_json::from_slice(&s.data).expect("schema JSON");
+            let v = jsonschema::validator_for(&schema).expect("a JSON schema");
+            for m in all.iter().filter(|m| m.0 == ch.topic) {
+                assert!(v.is_valid(&m.2), "{}: {}", ch.topic, m.2);
+            }
+        }
+    }
+
+    #[test]
+    fn fault_events_go_to_the_log_once_each() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("r.mcap");
+        let mut r = Recorder::start(&p, 16, Vec::new(), RecorderFaults::default()).expect("start");
+        let ev = |cycle: u64, role: &str, reaction: &str| FaultEvent {
+            cycle,
+            role: role.into(),
+            fault: "crashed (exit code 101)".into(),
+            reaction: reaction.into(),
+        };
+        let mut events =
+            vec![ev(4, "inference", "restart 1 after 100 ms; the cycle in flight is replayed")];
+        r.log_faults(&events);
+        r.log_faults(&events);
+        events.push(ev(9, "control", "restart policy gives up (TooMany): abort"));
+        r.log_faults(&events);
+        r.finish();
+        let logs: Vec<serde_json::Value> = messages(&std::fs::read(&p).expect("read"))
+            .into_iter()
+            .filter(|m| m.0 == "/supervisor/log")
+            .map(|m| m.2)
+            .collect();
+        assert_eq!(logs.len(), 2, "{logs:?}");
+        assert_eq!(
+            (logs[0]["name"].as_str(), logs[0]["level"].as_u64()),
+            (Some("inference"), Some(3))
+        );
+        assert!(logs[0]["message"].as_str().is_some_and(|m| m.contains("restart 1")));
+        assert_eq!(logs[0]["timestamp"]["sec"], 4, "at the decision time of its cycle");
+        assert_eq!(
+            (logs[1]["name"].as_str(), logs[1]["level"].as_u64()),
+            (Some("control"), Some(4))
+        );
     }
 
     #[test]
@@ -758,10 +817,11 @@ mod tests {
         let dir = tempfile::tempdir().expect("tmp");
         let (tx, _rx) = bounded(1);
         let r = Recorder {
-            tx: Some(tx),
-            tracks_tx: None,
+            file: Queues { tx: Some(tx), ..Default::default() },
+            live: None,
             dropped: Arc::default(),
             offered: Arc::default(),
+            logged: AtomicUsize::new(0),
             thread: None,
             report: None,
             path: dir.path().join("x"),
@@ -813,7 +873,7 @@ mod tests {
         );
         assert!(report.bytes <= limit && report.bytes == bytes.len() as u64, "{report:?}");
         assert!(report.written > 0 && report.lost > 0, "{report:?}");
-        assert_eq!(report.written + report.lost, offered, "every message accounted");
+        assert_eq!(report.sources_written + report.lost, offered, "every message accounted");
         assert_eq!(read_all(&bytes), report.written);
         assert!(report.failed_at_cycle.is_some_and(|k| k < 50), "{report:?}");
     }
@@ -825,7 +885,7 @@ mod tests {
         assert!(report.failure.as_deref().is_some_and(|f| f.contains("panicked")), "{report:?}");
         assert_eq!(report.failed_at_cycle, Some(30));
         // Messages after the panic are counted as lost too.
-        assert_eq!(report.written + report.lost, offered, "{report:?}");
+        assert_eq!(report.sources_written + report.lost, offered, "{report:?}");
         assert!(report.written > 0);
         assert_eq!(read_all(&bytes), report.written);
     }
@@ -833,8 +893,12 @@ mod tests {
     #[test]
     fn without_faults_every_message_is_in_the_file() {
         let (report, bytes, offered) = record_cycles(RecorderFaults::default(), 50);
-        assert_eq!((report.written, report.lost, report.failure.clone()), (offered, 0, None));
-        assert_eq!(read_all(&bytes), offered);
+        assert_eq!(
+            (report.sources_written, report.lost, report.failure.clone()),
+            (offered, 0, None)
+        );
+        assert_eq!(read_all(&bytes), report.written);
+        assert!(report.written > offered, "the Foxglove channels beside the raw ones");
         // The summary section is there: the writer finished normally.
         assert!(mcap::Summary::read(&bytes).expect("summary").is_some());
     }

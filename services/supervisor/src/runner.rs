@@ -20,6 +20,7 @@ use shared_types::ipc::{
 use shared_types::ProcessRole;
 use shared_types::ipc::{Fault, FaultKind};
 
+use crate::channels::Level;
 use crate::children::Children;
 use crate::clock::{Beat, Clock};
 use crate::config::RuntimeConfig;
@@ -50,6 +51,11 @@ pub struct RunOptions {
     /// The services are started by someone else (systemd units): adopt them by their health
     /// reports instead of spawning; a hung one is killed and left to its unit's restart.
     pub external: bool,
+    /// Serve the live view (Foxglove WebSocket) on this address during the run.
+    pub live: Option<std::net::SocketAddr>,
+    /// Before starting the services, wait at most this long for a live-view client to
+    /// subscribe (so it sees the run from its first cycle).
+    pub live_wait: Option<Duration>,
 }
 
 /// How the mission ended.
@@ -201,6 +207,9 @@ pub enum RunError {
     /// iceoryx2's WaitSet failed.
     #[error("waitset: {0}")]
     WaitSet(String),
+    /// The live view could not start.
+    #[error(transparent)]
+    Live(#[from] crate::live::LiveError),
     /// A child failed before it ever reported ready at its first start: a configuration or
     /// input error (bad model, scenario, vehicle or config file), not a transient fault, so
     /// it is not restarted.
@@ -406,12 +415,28 @@ fn setup(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Setup, RunEr
             _ => faults.panic_at_cycle = Some(f.at_cycle),
         }
     }
-    let recorder = match &recording {
+    let mut recorder = match &recording {
         Some(p) => Recorder::start(p, cfg.recording.queue_capacity, meta, faults)
             .map_err(|e| file_err(p, e))?,
         None => Recorder::start(Path::new("/dev/null"), 1, Vec::new(), RecorderFaults::default())
             .map_err(|e| file_err(Path::new("/dev/null"), e))?,
     };
+    if let Some(addr) = opts.live {
+        let server = crate::live::LiveServer::start(addr)?;
+        if opts.progress {
+            println!("live view: ws://{} (Foxglove: Open connection)", server.local_addr());
+        }
+        if let Some(w) = opts.live_wait {
+            let until = Instant::now() + w;
+            while !server.has_subscriber() && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        let text = std::fs::read_to_string(&cfg.mission.scenario).ok();
+        recorder
+            .attach_live(server, cfg.recording.queue_capacity, text)
+            .map_err(|e| file_err(&cfg.mission.scenario, e))?;
+    }
     let mut env: Vec<(String, String)> =
         run.env_vars().iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
     env.push((
@@ -493,6 +518,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         }
         let now = Instant::now();
         ports.drain(m, &mut children, &recorder, now)?;
+        recorder.log_faults(&m.faults.events);
         if missed {
             // As in iceoryx2's health_monitoring example: a missed deadline may be a dead node.
             let _ = run.cleanup_dead_nodes();
@@ -513,6 +539,12 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
         }
         if !std::mem::replace(&mut announced_ready, true) {
             tracing::info!("all children ready: starting the clock");
+            recorder.log(
+                m.cycle,
+                Level::Info,
+                "supervisor",
+                "all services ready, clock starts".into(),
+            );
             if opts.progress {
                 let mode = if opts.lockstep { "lockstep" } else { "real time" };
                 println!("all services ready ({mode}), clock starts");
@@ -525,14 +557,20 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     if opts.progress {
         println!("mission over: {}; stopping the services", outcome.name());
     }
+    recorder.log_faults(&m.faults.events);
+    recorder.log(m.cycle, Level::Info, "supervisor", format!("mission over: {}", outcome.name()));
 
     // Stop: one last tick with the stop flag, then wait for the children.
     clock.stop(m, &recorder)?;
     children.stop_all(Duration::from_secs_f64(cfg.liveness.stop_timeout_s));
     let _ = run.cleanup_dead_nodes();
     ports.drain_final(m, &recorder)?;
+    recorder.log_faults(&m.faults.events);
     let rec = recorder.finish();
     let dropped = recorder.dropped();
+    if let Some(n) = recorder.live_dropped() {
+        tracing::info!(dropped = n, "live view: messages its queues dropped");
+    }
     if let Some(why) = &rec.failure {
         m.faults.push(
             rec.failed_at_cycle.unwrap_or(m.cycle),

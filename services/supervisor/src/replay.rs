@@ -1,0 +1,145 @@
+//! Replay: a recording played back through the live view (`uuv-supervisor replay RUN.mcap`),
+//! every channel of the file with its own schema, paced by the messages' simulated time
+//! (their MCAP publish time) divided by the speed factor.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use crate::live::{LiveError, LiveServer};
+
+/// Failure of a replay.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The file could not be read.
+    #[error("{path}: {detail}")]
+    Read {
+        /// File.
+        path: String,
+        /// What went wrong.
+        detail: String,
+    },
+    /// The file is not a (readable) MCAP recording, or is malformed after some messages.
+    #[error("{path}: not a valid MCAP recording after {messages} message(s): {detail}")]
+    Invalid {
+        /// File.
+        path: String,
+        /// Messages replayed before the defect.
+        messages: u64,
+        /// The reader's error.
+        detail: String,
+    },
+    /// A message's channel has no schema or an encoding the live view cannot serve.
+    #[error("{path}: channel {topic}: {detail}")]
+    Channel {
+        /// File.
+        path: String,
+        /// Topic.
+        topic: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// The live view failed.
+    #[error(transparent)]
+    Live(#[from] LiveError),
+    /// The speed factor is not a positive finite number.
+    #[error("--speed must be a positive finite number, got {0}")]
+    Speed(f64),
+}
+
+/// Options of one replay.
+#[derive(Debug, Clone)]
+pub struct ReplayOptions {
+    /// Simulated seconds per wall second (1: as recorded).
+    pub speed: f64,
+    /// Wait until a client subscribes before playing (at most this long; `None`: start at
+    /// once).
+    pub wait_for_client: Option<Duration>,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReplayReport {
+    /// Messages published.
+    pub messages: u64,
+    /// Channels advertised.
+    pub channels: usize,
+    /// Simulated seconds covered.
+    pub sim_s: f64,
+    /// Wall seconds it took (the wait for a client not included).
+    pub wall_s: f64,
+}
+
+/// Plays `path` on `server`: every channel advertised as it first appears, every message
+/// published when its simulated time comes (scaled by the speed). Messages without a
+/// simulated time (the health reports) go out at the pace of those before them.
+pub fn replay(
+    path: &Path,
+    server: &mut LiveServer,
+    opts: &ReplayOptions,
+) -> Result<ReplayReport, ReplayError> {
+    if !(opts.speed.is_finite() && opts.speed > 0.0) {
+        return Err(ReplayError::Speed(opts.speed));
+    }
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path)
+        .map_err(|e| ReplayError::Read { path: p.clone(), detail: e.to_string() })?;
+    let invalid = |messages: u64, e: mcap::McapError| ReplayError::Invalid {
+        path: p.clone(),
+        messages,
+        detail: e.to_string(),
+    };
+    let stream = mcap::MessageStream::new(&bytes).map_err(|e| invalid(0, e))?;
+    if let Some(limit) = opts.wait_for_client {
+        let until = Instant::now() + limit;
+        while !server.has_subscriber() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let started = Instant::now();
+    let mut live_of: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut report = ReplayReport::default();
+    let mut first: Option<u64> = None;
+    let mut pace = 0u64;
+    for m in stream {
+        let m = m.map_err(|e| invalid(report.messages, e))?;
+        let ch = &m.channel;
+        let live = match live_of.get(&ch.id) {
+            Some(i) => *i,
+            None => {
+                if ch.message_encoding != "json" {
+                    return Err(ReplayError::Channel {
+                        path: p.clone(),
+                        topic: ch.topic.clone(),
+                        detail: format!("message encoding {:?}, not json", ch.message_encoding),
+                    });
+                }
+                let Some(s) = ch.schema.as_ref() else {
+                    return Err(ReplayError::Channel {
+                        path: p.clone(),
+                        topic: ch.topic.clone(),
+                        detail: "no schema".into(),
+                    });
+                };
+                let i = server.add_channel(&ch.topic, &s.name, &s.encoding, s.data.to_vec())?;
+                live_of.insert(ch.id, i);
+                report.channels += 1;
+                i
+            }
+        };
+        if m.publish_time > 0 {
+            pace = pace.max(m.publish_time);
+        }
+        let t0 = *first.get_or_insert(pace);
+        let due = Duration::from_secs_f64(pace.saturating_sub(t0) as f64 / 1e9 / opts.speed);
+        let now = started.elapsed();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        server.publish(live, &m.data, crate::recorder::now_ns());
+        report.messages += 1;
+        report.sim_s = pace.saturating_sub(t0) as f64 / 1e9;
+    }
+    report.wall_s = started.elapsed().as_secs_f64();
+    Ok(report)
+}

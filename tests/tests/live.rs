@@ -1,0 +1,210 @@
+//! The live view and the replay, checked with a client nobody here wrote: the official
+//! Foxglove WebSocket client (`@foxglove/ws-protocol` under Node, `tests/live/foxglove_client.cjs`)
+//! subscribes to the sonar and pose channels; every message it receives must decode and be a
+//! message of the run's recording, in the recording's order. The peers are installed by
+//! `scripts/install-peers.sh` (CI runs it); without them these tests skip with a message.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+use uuv_e2e::{Supervisor, collect_logs, fixture, random_model, read_recording, workspace_root};
+
+/// The Node modules of the peers, or `None` (and a message) when the script has not run.
+fn peers() -> Option<PathBuf> {
+    let m = workspace_root().join(".peers/node/node_modules");
+    let ok = ["@foxglove/ws-protocol", "@foxglove/schemas", "ws"]
+        .iter()
+        .all(|p| m.join(p).join("package.json").is_file());
+    let node = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
+    if ok && node {
+        Some(m)
+    } else {
+        eprintln!(
+            "SKIPPED: the test peers are not installed (node, @foxglove/ws-protocol): run \
+             scripts/install-peers.sh"
+        );
+        None
+    }
+}
+
+const TOPICS: &str = "/sonar/scan,/vehicle/pose,uuv/sonar_frame";
+
+/// Starts the official client on `url`.
+fn client(modules: &Path, url: &str) -> std::process::Child {
+    Command::new("node")
+        .arg(workspace_root().join("tests/live/foxglove_client.cjs"))
+        .args([url, TOPICS, "120000"])
+        .env("NODE_PATH", modules)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting node")
+}
+
+/// What the client printed: the advertisements and the messages (topic, JSON) in order.
+fn client_output(c: std::process::Child) -> (BTreeMap<String, Value>, Vec<(String, Value)>) {
+    let out = c.wait_with_output().expect("node");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "client failed: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut ads = BTreeMap::new();
+    let mut msgs = Vec::new();
+    for line in stdout.lines() {
+        let v: Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}"));
+        if let Some(t) = v["advertise"].as_str() {
+            ads.insert(t.to_string(), v);
+        } else {
+            msgs.push((v["topic"].as_str().expect("topic").to_string(), v["data"].clone()));
+        }
+    }
+    (ads, msgs)
+}
+
+/// The live URL from a `live view: ws://...` line.
+fn url_of(line: &str) -> String {
+    line.split_whitespace().find(|w| w.starts_with("ws://")).expect("ws:// in the line").to_string()
+}
+
+/// Every received message is one of the recording's on its topic, in the recording's order
+/// (the live view may drop messages for a slow client, never change or reorder them), and
+/// each subscribed topic got messages. Returns the count per topic.
+fn assert_subsequence_of_recording(
+    recording: &Path,
+    got: &[(String, Value)],
+) -> BTreeMap<String, usize> {
+    let rec = read_recording(recording);
+    let mut counts = BTreeMap::new();
+    for topic in TOPICS.split(',') {
+        let want: Vec<&Value> = rec.iter().filter(|m| m.topic == topic).map(|m| &m.value).collect();
+        let live: Vec<&Value> = got.iter().filter(|m| m.0 == topic).map(|m| &m.1).collect();
+        assert!(!live.is_empty(), "no live message on {topic}");
+        let mut i = 0;
+        for m in &live {
+            while i < want.len() && want[i] != *m {
+                i += 1;
+            }
+            assert!(
+                i < want.len(),
+                "{topic}: live message not in the recording (or out of order): {m}"
+            );
+            i += 1;
+        }
+        counts.insert(topic.to_string(), live.len());
+    }
+    counts
+}
+
+fn assert_advertised_schemas(ads: &BTreeMap<String, Value>) {
+    let scan = &ads["/sonar/scan"];
+    assert_eq!(scan["schemaName"], "foxglove.LaserScan");
+    assert_eq!(
+        (scan["encoding"].as_str(), scan["schemaEncoding"].as_str()),
+        (Some("json"), Some("jsonschema"))
+    );
+    // The advertised schema is Foxglove's own (the vendored file of @foxglove/schemas).
+    let schema: Value =
+        serde_json::from_str(scan["schema"].as_str().expect("schema")).expect("JSON");
+    let vendored: Value =
+        serde_json::from_str(uuv_supervisor::channels::schemas::LASER_SCAN).expect("vendored");
+    assert_eq!(schema, vendored);
+    assert_eq!(ads["/vehicle/pose"]["schemaName"], "foxglove.PoseInFrame");
+}
+
+#[test]
+fn the_official_client_sees_the_run_live_and_again_in_the_replay() {
+    let Some(modules) = peers() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let s = |p: &Path| p.display().to_string();
+    let (sc, mo) = (s(&fixture("short.toml")), s(&random_model()));
+    let cfg = s(&fixture("runtime-lockstep.toml"));
+    // Port 0: any free port (printed); the run waits for the client's subscription, so it
+    // sees every cycle.
+    let mut sup = Supervisor::start(
+        dir.path(),
+        &[
+            "--scenario",
+            &sc,
+            "--model",
+            &mo,
+            "--config",
+            &cfg,
+            "--lockstep",
+            "--live",
+            "127.0.0.1:0",
+            "--live-wait",
+            "60",
+        ],
+    );
+    let url = url_of(&sup.wait_for_line("live view: ws://", Duration::from_secs(60)));
+    let c = client(&modules, &url);
+    let done = sup.finish(Duration::from_secs(120));
+    assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
+    let (ads, got) = client_output(c);
+    assert_advertised_schemas(&ads);
+    let rec = dir.path().join("recording.mcap");
+    let counts = assert_subsequence_of_recording(&rec, &got);
+    eprintln!("live: {counts:?}");
+    // Every live LaserScan follows Foxglove's schema (validated by a third-party validator).
+    let schema: Value =
+        serde_json::from_str(uuv_supervisor::channels::schemas::LASER_SCAN).expect("schema");
+    let v = jsonschema::validator_for(&schema).expect("validator");
+    for (_, m) in got.iter().filter(|m| m.0 == "/sonar/scan") {
+        assert!(v.is_valid(m), "{m}");
+        assert_eq!(m["ranges"].as_array().map(Vec::len), Some(shared_types::BEAM_COUNT));
+    }
+
+    // The replay of that recording, through the live view, at 50 times the recorded pace.
+    let mut replay = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .args(["replay"])
+        .arg(&rec)
+        .args(["--live", "127.0.0.1:0", "--speed", "50"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("uuv-supervisor replay");
+    let mut lines =
+        std::io::BufRead::lines(std::io::BufReader::new(replay.stdout.take().expect("stdout")));
+    let first = lines.next().expect("a line").expect("utf-8");
+    let c = client(&modules, &url_of(&first));
+    let status = replay.wait().expect("replay");
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(status.success(), "replay: {status}\n{first}\n{rest:?}");
+    assert!(rest.iter().any(|l| l.starts_with("replayed ")), "{rest:?}");
+    let (ads, got) = client_output(c);
+    assert_advertised_schemas(&ads);
+    let counts = assert_subsequence_of_recording(&rec, &got);
+    eprintln!("replay: {counts:?}");
+}
+
+#[test]
+fn replay_of_a_file_that_is_not_a_recording_fails_with_its_name() {
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, b"not an mcap file").expect("write");
+    let out = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .arg("replay")
+        .arg(&bad)
+        .args(["--live", "127.0.0.1:0", "--no-wait"])
+        .output()
+        .expect("replay");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("bad.mcap") && err.contains("not a valid MCAP"), "{err}");
+    let out = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .arg("replay")
+        .arg(&bad)
+        .args(["--live", "localhost", "--speed", "2"])
+        .output()
+        .expect("replay");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "clap usage error: {err}");
+    assert!(err.contains("not an IP:PORT address"), "{err}");
+}

@@ -862,7 +862,8 @@ mod tests {
 
     #[test]
     fn a_full_disk_ends_the_recording_cleanly_and_counts_the_loss() {
-        let limit = 40_000;
+        // The header (schemas and channels, Foxglove's included) is about 33 kB.
+        let limit = 100_000;
         let (report, bytes, offered) = record_cycles(
             RecorderFaults { disk_full_after: Some(limit), ..Default::default() },
             50,

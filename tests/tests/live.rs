@@ -72,6 +72,20 @@ fn url_of(line: &str) -> String {
     line.split_whitespace().find(|w| w.starts_with("ws://")).expect("ws:// in the line").to_string()
 }
 
+/// The same JSON, numbers compared as f64 (JavaScript writes the float 120.0 as `120`).
+fn same(a: &Value, b: &Value) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => x.as_f64() == y.as_f64(),
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same(p, q))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| same(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
 /// Every received message is one of the recording's on its topic, in the recording's order
 /// (the live view may drop messages for a slow client, never change or reorder them), and
 /// each subscribed topic got messages. Returns the count per topic.
@@ -87,7 +101,7 @@ fn assert_subsequence_of_recording(
         assert!(!live.is_empty(), "no live message on {topic}");
         let mut i = 0;
         for m in &live {
-            while i < want.len() && want[i] != *m {
+            while i < want.len() && !same(want[i], m) {
                 i += 1;
             }
             assert!(

@@ -124,8 +124,12 @@ impl LiveServer {
         Ok(self.channels.len() - 1)
     }
 
-    /// Adds every channel of [`CHANNELS`], in order (index = channel index).
+    /// Adds every channel of [`CHANNELS`], in order (index = channel index); does nothing if
+    /// the server has channels already.
     pub fn add_recording_channels(&mut self) -> Result<(), LiveError> {
+        if !self.channels.is_empty() {
+            return Ok(());
+        }
         for c in CHANNELS {
             self.add_channel(c.topic, c.schema_name, "jsonschema", c.schema_bytes())?;
         }

@@ -90,6 +90,18 @@ pub fn replay(
         detail: e.to_string(),
     };
     let stream = mcap::MessageStream::new(&bytes).map_err(|e| invalid(0, e))?;
+    // Every channel advertised before the wait, so a client can subscribe to any (a first
+    // pass up to the end or the first defect, which the second pass reports).
+    let mut live_of: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut report = ReplayReport::default();
+    for m in mcap::MessageStream::new(&bytes).map_err(|e| invalid(0, e))? {
+        let Ok(m) = m else { break };
+        if !live_of.contains_key(&m.channel.id) {
+            let i = advertise(server, &p, &m.channel)?;
+            live_of.insert(m.channel.id, i);
+            report.channels += 1;
+        }
+    }
     if let Some(limit) = opts.wait_for_client {
         let until = Instant::now() + limit;
         while !server.has_subscriber() && Instant::now() < until {
@@ -97,8 +109,6 @@ pub fn replay(
         }
     }
     let started = Instant::now();
-    let mut live_of: BTreeMap<u16, usize> = BTreeMap::new();
-    let mut report = ReplayReport::default();
     let mut first: Option<u64> = None;
     let mut pace = 0u64;
     for m in stream {
@@ -107,21 +117,7 @@ pub fn replay(
         let live = match live_of.get(&ch.id) {
             Some(i) => *i,
             None => {
-                if ch.message_encoding != "json" {
-                    return Err(ReplayError::Channel {
-                        path: p.clone(),
-                        topic: ch.topic.clone(),
-                        detail: format!("message encoding {:?}, not json", ch.message_encoding),
-                    });
-                }
-                let Some(s) = ch.schema.as_ref() else {
-                    return Err(ReplayError::Channel {
-                        path: p.clone(),
-                        topic: ch.topic.clone(),
-                        detail: "no schema".into(),
-                    });
-                };
-                let i = server.add_channel(&ch.topic, &s.name, &s.encoding, s.data.to_vec())?;
+                let i = advertise(server, &p, ch)?;
                 live_of.insert(ch.id, i);
                 report.channels += 1;
                 i
@@ -142,4 +138,28 @@ pub fn replay(
     }
     report.wall_s = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Advertises a recording's channel on the live view; a channel that is not JSON with a
+/// schema is refused by name.
+fn advertise(
+    server: &mut LiveServer,
+    path: &str,
+    ch: &mcap::Channel<'_>,
+) -> Result<usize, ReplayError> {
+    if ch.message_encoding != "json" {
+        return Err(ReplayError::Channel {
+            path: path.to_string(),
+            topic: ch.topic.clone(),
+            detail: format!("message encoding {:?}, not json", ch.message_encoding),
+        });
+    }
+    let Some(s) = ch.schema.as_ref() else {
+        return Err(ReplayError::Channel {
+            path: path.to_string(),
+            topic: ch.topic.clone(),
+            detail: "no schema".into(),
+        });
+    };
+    Ok(server.add_channel(&ch.topic, &s.name, &s.encoding, s.data.to_vec())?)
 }

@@ -422,7 +422,9 @@ fn setup(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Setup, RunEr
             .map_err(|e| file_err(Path::new("/dev/null"), e))?,
     };
     if let Some(addr) = opts.live {
-        let server = crate::live::LiveServer::start(addr)?;
+        let mut server = crate::live::LiveServer::start(addr)?;
+        // Advertised now, so a client can subscribe during the wait below.
+        server.add_recording_channels()?;
         if opts.progress {
             println!("live view: ws://{} (Foxglove: Open connection)", server.local_addr());
         }

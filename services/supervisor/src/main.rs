@@ -20,6 +20,8 @@ struct Cli {
     command: Cmd,
 }
 
+// Parsed once at start: the size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// Run one mission with the process set; leaves recording, trace, logs and figures in a

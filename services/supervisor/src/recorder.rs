@@ -154,6 +154,9 @@ impl Queues {
 }
 
 /// What a consumer thread takes from its [`Receivers`].
+// Moved once, in the consumer thread, right from its queue: boxing would only add an
+// allocation per message.
+#[allow(clippy::large_enum_variant)]
 pub(crate) enum Taken {
     /// A bus message.
     Record(Record),

@@ -96,9 +96,8 @@ pub fn replay(
     let mut report = ReplayReport::default();
     for m in mcap::MessageStream::new(&bytes).map_err(|e| invalid(0, e))? {
         let Ok(m) = m else { break };
-        if !live_of.contains_key(&m.channel.id) {
-            let i = advertise(server, &p, &m.channel)?;
-            live_of.insert(m.channel.id, i);
+        if let std::collections::btree_map::Entry::Vacant(e) = live_of.entry(m.channel.id) {
+            e.insert(advertise(server, &p, &m.channel)?);
             report.channels += 1;
         }
     }

@@ -34,7 +34,7 @@ use shared_types::{
 
 use crate::channels::{CHANNELS, Encoded, Encoder, Level, LogEvent};
 use crate::live::LiveServer;
-use crate::runner::FaultEvent;
+use crate::report::FaultEvent;
 
 /// Slots of the obstacle-tracks queue (one message per cycle; 1.7 MB).
 pub const TRACKS_QUEUE: usize = 256;

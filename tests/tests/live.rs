@@ -20,14 +20,14 @@ fn peers() -> Option<PathBuf> {
         .all(|p| m.join(p).join("package.json").is_file());
     let node = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
     if ok && node {
-        Some(m)
-    } else {
-        eprintln!(
-            "SKIPPED: the test peers are not installed (node, @foxglove/ws-protocol): run \
-             scripts/install-peers.sh"
-        );
-        None
+        return Some(m);
     }
+    let why = "the test peers are not installed (node, @foxglove/ws-protocol): run \
+               scripts/install-peers.sh";
+    // CI (.ci/run) installs them and sets this: a missing peer there is a failure.
+    assert!(std::env::var_os("UUV_REQUIRE_NODE_PEERS").is_none(), "{why}");
+    eprintln!("SKIPPED: {why}");
+    None
 }
 
 const TOPICS: &str = "/sonar/scan,/vehicle/pose,uuv/sonar_frame";

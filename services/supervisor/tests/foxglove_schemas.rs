@@ -14,7 +14,10 @@ fn root() -> PathBuf {
 fn install_peers_schemas_match_the_vendored_files() {
     let modules = root().join(".peers/node/node_modules");
     if !modules.join("@foxglove/schemas/package.json").is_file() {
-        eprintln!("SKIPPED: @foxglove/schemas is not installed: run scripts/install-peers.sh");
+        let why = "@foxglove/schemas is not installed: run scripts/install-peers.sh";
+        // CI (.ci/run) installs it and sets this: a missing peer there is a failure.
+        assert!(std::env::var_os("UUV_REQUIRE_NODE_PEERS").is_none(), "{why}");
+        eprintln!("SKIPPED: {why}");
         return;
     }
     let script = "const s = require('@foxglove/schemas/jsonschema'); \

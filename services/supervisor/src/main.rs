@@ -185,13 +185,6 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             cfg.mission.model.display()
         );
     }
-    let mut faults = cfg.injected_faults(&a.config.display().to_string())?;
-    for f in &a.fault {
-        faults.push(parse_fault_arg(f)?);
-    }
-    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
-        tracing::info!("service binaries built with cargo");
-    }
     let live_wait = match a.live_wait {
         Some(s) if s.is_finite() && (0.0..=86_400.0).contains(&s) => {
             Some(std::time::Duration::from_secs_f64(s))
@@ -199,6 +192,13 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         Some(s) => anyhow::bail!("--live-wait must be a number of seconds in [0, 86400], got {s}"),
         None => None,
     };
+    let mut faults = cfg.injected_faults(&a.config.display().to_string())?;
+    for f in &a.fault {
+        faults.push(parse_fault_arg(f)?);
+    }
+    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
+        tracing::info!("service binaries built with cargo");
+    }
     let bin_dir = runner::binary_dir(&cfg);
     let opts = RunOptions {
         config: cfg,

@@ -5,7 +5,7 @@
 //! | key | default | meaning |
 //! | --- | --- | --- |
 //! | `binaries.dir` | directory of `uuv-supervisor` | where the service binaries are |
-//! | `binaries.sonar` / `dynamics` / `inference` / `control` | `uuv-<role>` | file names |
+//! | `binaries.sonar` / `dynamics` / `inference` / `control` / `tracker` | `uuv-<role>` | file names |
 //! | `binaries.build_with_cargo` | `true` | under `cargo run`, build the service binaries first |
 //! | `mission.scenario` | `scenarios/static-1.toml` | scenario file |
 //! | `mission.model` | `models/default.safetensors` | CNN model |
@@ -14,6 +14,7 @@
 //! | `mission.policy` | `cnn` | `uuv-inference --policy` value (`cnn`, `drl`, `straight`, `gap`, `vfh`, `apf`) |
 //! | `mission.policy_params` | none | parameter file of `vfh` / `apf` (`uuv-inference --policy-params`, e.g. `config/policies/vfh.toml`); none: built-in |
 //! | `mission.sonar_seed` | `1` | seed of the sonar noise |
+//! | `mission.tracker` | none | `uuv-tracker`'s configuration (e.g. `services/tracker/robust.toml`); none: built-in (= `services/tracker/tracker.toml`) |
 //! | `mission.runs_dir` | `runs` | parent of the per-run folders |
 //! | `clock.mode` | `realtime` | `realtime` or `lockstep` |
 //! | `clock.time_scale` | `1.0` | simulated seconds per wall second (realtime) |
@@ -29,14 +30,18 @@
 //! | `restart.window_s` | `60.0` | sliding window for `max_restarts` |
 //! | `restart.backoff_initial_s` | `0.1` | delay before the first restart, doubled per restart |
 //! | `restart.backoff_max_s` | `2.0` | cap of the delay |
-//! | `recording.enabled` | `true` | write the MCAP recording |
-//! | `recording.queue_capacity` | `65536` | messages buffered for the recorder thread |
+//! | `recording.enabled` | `true` | write the MCAP recording (raw `uuv/...` and Foxglove channels: docs/live.md) |
+//! | `recording.queue_capacity` | `65536` | messages buffered for the recorder thread (with `--live`, the live view's thread gets queues of its own of this size) |
 //! | `ipc.root_base` | `$RUNTIME_DIRECTORY`, else `$XDG_RUNTIME_DIR/uuv`, else `/tmp/uuv-iox2-<uid>` | parent of the runs' iceoryx2 roots, an absolute path only its owner can write (created 0700; a link, a foreign or a group- or world-writable base is refused); leftovers of crashed earlier runs there are removed at start, never through a link |
 //! | `faults.inject` | `[]` | faults to inject, `[[faults.inject]]` tables (below) |
 //! | `realtime.enabled` | `false` | `SCHED_FIFO` priorities, locked memory, pinning for the supervisor and the five services (`--realtime`) |
 //! | `realtime.priority` | `40` | the supervisor's `SCHED_FIFO` priority (6..=99); dynamics, sonar, inference, control, tracker one lower each |
 //! | `realtime.lock_memory` | `true` | `mlockall` in every process of the set |
 //! | `realtime.cpus` | `[]` | CPUs every process of the set is pinned to; empty: any |
+//!
+//! The live view has no key: it is asked for per run on the command line (`uuv-supervisor run
+//! --live [ADDR] [--live-wait SECS]`, `uuv-supervisor replay RUN.mcap [--live ADDR] [--speed X]`;
+//! docs/live.md), and serves what the recording carries.
 //!
 //! A `[[faults.inject]]` table: `role` (`sonar`, `dynamics`, `tracker`, `inference`,
 //! `control`, `recorder`), `kind` (`exit`, `panic`, `abort`, `hang`, `stall`, `slow`,
@@ -293,7 +298,8 @@ impl Default for RestartConfig {
 pub struct RecordingConfig {
     /// Write the MCAP recording.
     pub enabled: bool,
-    /// Messages buffered between the cycle thread and the recorder thread.
+    /// Messages buffered between the cycle thread and the recorder thread (and, with the
+    /// live view, between the cycle thread and the live view's thread: queues of its own).
     pub queue_capacity: usize,
 }
 

@@ -1,13 +1,16 @@
 //! The live view and the replay, checked with a client nobody here wrote: the official
 //! Foxglove WebSocket client (`@foxglove/ws-protocol` under Node, `tests/live/foxglove_client.cjs`)
 //! subscribes to the sonar and pose channels; every message it receives must decode and be a
-//! message of the run's recording, in the recording's order. The peers are installed by
+//! message of the run's recording, in the recording's order; a stalled client holds up neither
+//! the publisher nor another client. The peers are installed by
 //! `scripts/install-peers.sh` (CI runs it); without them these tests skip with a message.
 
 use std::collections::BTreeMap;
+use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use uuv_e2e::{Supervisor, collect_logs, fixture, random_model, read_recording, workspace_root};
@@ -32,11 +35,35 @@ fn peers() -> Option<PathBuf> {
 
 const TOPICS: &str = "/sonar/scan,/vehicle/pose,uuv/sonar_frame";
 
-/// Starts the official client on `url`.
-fn client(modules: &Path, url: &str) -> std::process::Child {
+/// The official client running, its output read as it comes (a client whose stdout pipe
+/// fills stops reading its socket: it would be a stalled client, and lose messages).
+struct Client {
+    child: std::process::Child,
+    stdout: std::thread::JoinHandle<String>,
+    stderr: std::thread::JoinHandle<String>,
+}
+
+/// Starts the official client on `url`, subscribed to the sonar and pose channels.
+fn client(modules: &Path, url: &str) -> Client {
+    let mut child = client_of(modules, url, TOPICS);
+    let read = |mut r: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = r.read_to_string(&mut s);
+            s
+        })
+    };
+    let stdout = read(Box::new(child.stdout.take().expect("stdout")));
+    let stderr = read(Box::new(child.stderr.take().expect("stderr")));
+    Client { child, stdout, stderr }
+}
+
+/// Starts the official client on `url`, subscribed to `topics` (comma-separated); its output
+/// is the caller's to read.
+fn client_of(modules: &Path, url: &str, topics: &str) -> std::process::Child {
     Command::new("node")
         .arg(workspace_root().join("tests/live/foxglove_client.cjs"))
-        .args([url, TOPICS, "120000"])
+        .args([url, topics, "120000"])
         .env("NODE_PATH", modules)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -45,15 +72,11 @@ fn client(modules: &Path, url: &str) -> std::process::Child {
 }
 
 /// What the client printed: the advertisements and the messages (topic, JSON) in order.
-fn client_output(c: std::process::Child) -> (BTreeMap<String, Value>, Vec<(String, Value)>) {
-    let out = c.wait_with_output().expect("node");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "client failed: {}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+fn client_output(mut c: Client) -> (BTreeMap<String, Value>, Vec<(String, Value)>) {
+    let status = c.child.wait().expect("node");
+    let stdout = c.stdout.join().expect("stdout reader");
+    let stderr = c.stderr.join().expect("stderr reader");
+    assert!(status.success(), "client failed: {status}\n{stderr}");
     let mut ads = BTreeMap::new();
     let mut msgs = Vec::new();
     for line in stdout.lines() {
@@ -115,6 +138,15 @@ fn assert_subsequence_of_recording(
     counts
 }
 
+/// The recording's message count on each topic of [`TOPICS`].
+fn recorded_counts(recording: &Path) -> BTreeMap<String, usize> {
+    let rec = read_recording(recording);
+    TOPICS
+        .split(',')
+        .map(|t| (t.to_string(), rec.iter().filter(|m| m.topic == t).count()))
+        .collect()
+}
+
 fn assert_advertised_schemas(ads: &BTreeMap<String, Value>) {
     let scan = &ads["/sonar/scan"];
     assert_eq!(scan["schemaName"], "foxglove.LaserScan");
@@ -138,8 +170,8 @@ fn the_official_client_sees_the_run_live_and_again_in_the_replay() {
     let s = |p: &Path| p.display().to_string();
     let (sc, mo) = (s(&fixture("short.toml")), s(&random_model()));
     let cfg = s(&fixture("runtime-lockstep.toml"));
-    // Port 0: any free port (printed); the run waits for the client's subscription, so it
-    // sees every cycle.
+    // Port 0: any free port (printed); the run waits for the client's subscription (at most
+    // 300 s: only as long as a loaded machine needs to start Node), so it sees every cycle.
     let mut sup = Supervisor::start(
         dir.path(),
         &[
@@ -153,7 +185,7 @@ fn the_official_client_sees_the_run_live_and_again_in_the_replay() {
             "--live",
             "127.0.0.1:0",
             "--live-wait",
-            "60",
+            "300",
         ],
     );
     let url = url_of(&sup.wait_for_line("live view: ws://", Duration::from_secs(60)));
@@ -165,6 +197,16 @@ fn the_official_client_sees_the_run_live_and_again_in_the_replay() {
     let rec = dir.path().join("recording.mcap");
     let counts = assert_subsequence_of_recording(&rec, &got);
     eprintln!("live: {counts:?}");
+    // The client subscribed before the services started, and its topics' messages are fewer
+    // than its queue on the server holds, so the lossy path cannot have dropped any: it got
+    // every one of them.
+    assert!(done.stdout.contains("live view: a client subscribed"), "{}", done.stdout);
+    let recorded = recorded_counts(&rec);
+    assert!(
+        recorded.values().sum::<usize>() < uuv_supervisor::live::CLIENT_BACKLOG,
+        "{recorded:?}"
+    );
+    assert_eq!(counts, recorded, "live messages per topic vs the recording's\n{}", done.stdout);
     // Every live LaserScan follows Foxglove's schema (validated by a third-party validator).
     let schema: Value =
         serde_json::from_str(uuv_supervisor::channels::schemas::LASER_SCAN).expect("schema");
@@ -221,4 +263,99 @@ fn replay_of_a_file_that_is_not_a_recording_fails_with_its_name() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "clap usage error: {err}");
     assert!(err.contains("not an IP:PORT address"), "{err}");
+}
+
+/// A child killed (SIGKILL, also when stopped) and reaped when dropped, so a failing test
+/// leaves no process behind.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The lines a child prints on stdout, read by a thread of their own.
+fn stdout_lines(c: &mut std::process::Child) -> mpsc::Receiver<String> {
+    let out = std::io::BufReader::new(c.stdout.take().expect("stdout"));
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for l in out.lines().map_while(Result::ok) {
+            if tx.send(l).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// Publishes message `seq` on `ch` until `lines` shows a message (every 20 ms, at most 60 s);
+/// returns the line.
+fn publish_until_received(
+    server: &uuv_supervisor::live::LiveServer,
+    ch: usize,
+    lines: &mpsc::Receiver<String>,
+    seq: u64,
+) -> String {
+    let until = Instant::now() + Duration::from_secs(60);
+    let msg = format!("{{\"seq\":{seq}}}");
+    while Instant::now() < until {
+        server.publish(ch, msg.as_bytes(), uuv_supervisor::recorder::now_ns());
+        while let Ok(l) = lines.recv_timeout(Duration::from_millis(20)) {
+            if l.contains("\"topic\"") {
+                return l;
+            }
+        }
+    }
+    panic!("the client received no message in 60 s");
+}
+
+/// A client that stops reading (SIGSTOP: its socket fills, then the server's queue for it)
+/// never holds up publishing, which the supervisor's live thread does for every message, nor
+/// another client: the server drops the stalled client's oldest messages (or the client)
+/// instead of waiting. 4000 messages of 32 KiB (125 MiB) are far more than the loopback
+/// socket buffers and the client's 1024-message queue hold, so a server that waited on the
+/// client would block here for good (caught by the watchdog, not by a duration).
+#[test]
+fn a_stalled_client_never_holds_up_publishing_or_the_other_clients() {
+    let Some(modules) = peers() else { return };
+    let mut server = uuv_supervisor::live::LiveServer::start("127.0.0.1:0".parse().expect("addr"))
+        .expect("server");
+    let ch = server
+        .add_channel("/big", "big", "jsonschema", br#"{"type":"object"}"#.to_vec())
+        .expect("channel");
+    let url = format!("ws://{}", server.local_addr());
+    let mut stalled = KillOnDrop(client_of(&modules, &url, "/big"));
+    let stalled_lines = stdout_lines(&mut stalled.0);
+    let first = publish_until_received(&server, ch, &stalled_lines, 0);
+    assert!(first.contains("\"seq\":0"), "{first}");
+    // Stopped: it reads nothing from now on (SIGKILL below works on a stopped process).
+    unsafe { libc::kill(stalled.0.id() as i32, libc::SIGSTOP) };
+
+    // The publisher thread gets the server and hands it back when done.
+    let (done_tx, done_rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let pad = "x".repeat(32 * 1024);
+        let started = Instant::now();
+        for seq in 1..=4000u64 {
+            let m = format!("{{\"seq\":{seq},\"pad\":\"{pad}\"}}");
+            server.publish(ch, m.as_bytes(), uuv_supervisor::recorder::now_ns());
+        }
+        let _ = done_tx.send((started.elapsed(), server));
+    });
+    let (took, mut server) = done_rx
+        .recv_timeout(Duration::from_secs(300))
+        .expect("publishing blocked behind a stalled client");
+    eprintln!("4000 x 32 KiB published past a stalled client in {took:?}");
+
+    // Another client connects and is served while the stalled one is still there.
+    let mut other = client_of(&modules, &url, "/big");
+    let other_lines = stdout_lines(&mut other);
+    let got = publish_until_received(&server, ch, &other_lines, 5000);
+    assert!(got.contains("\"seq\":5000"), "{got}");
+    drop(stalled);
+    server.stop();
+    let status = other.wait().expect("client");
+    assert!(status.success(), "the second client ends cleanly when the server closes: {status}");
 }

@@ -251,6 +251,18 @@ fn setup(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Setup, RunEr
             while !server.has_subscriber() && Instant::now() < until {
                 std::thread::sleep(Duration::from_millis(20));
             }
+            let subscribed = server.has_subscriber();
+            tracing::info!(subscribed, "live view: wait over");
+            if opts.progress {
+                if subscribed {
+                    println!("live view: a client subscribed; starting the services");
+                } else {
+                    println!(
+                        "live view: no client subscribed within {:.0} s; starting the services",
+                        w.as_secs_f64()
+                    );
+                }
+            }
         }
         let text = std::fs::read_to_string(&cfg.mission.scenario).ok();
         recorder

@@ -20,6 +20,9 @@
 //! - [`replay`]: a recording played back through the live view.
 //! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
 //! - [`stats`]: p50 / p99 / max.
+//! - [`soak`]: `uuv-supervisor soak`, missions back to back with injected restarts while every
+//!   process's memory, descriptors, threads and the user's `/dev/shm` files are sampled; each
+//!   recording is counted by [`census`] (nothing lost, nothing duplicated).
 //!
 //! The message flow of one decision cycle `k` (lockstep and real time alike):
 //!
@@ -35,6 +38,7 @@
 //! 1 configuration or startup error.
 #![warn(missing_docs)]
 
+pub mod census;
 pub mod channels;
 mod children;
 mod clock;
@@ -48,5 +52,6 @@ pub mod replay;
 pub mod report;
 pub mod restart;
 pub mod runner;
+pub mod soak;
 pub mod stats;
 pub mod trace;

@@ -7,7 +7,8 @@
 //! [`CONTROL_TICKS_PER_DECISION`] actuations (ticks `0..10`) and one more vehicle state and
 //! world status than that (ticks `0..=10`). Every health report carries its process's
 //! sequence number, increasing by one from 1: the recorded reports of one process must have
-//! no gap and no repeat.
+//! no gap and no repeat. These rules read the raw `uuv/...` channels; the Foxglove channels
+//! the same bus messages are also encoded on (`crate::channels`) count in the file's total only.
 //!
 //! Rules (each violation is one line of [`Census::lost`] or [`Census::duplicated`]):
 //! - every cycle `0..cycles` has exactly one clock tick (and the stop tick is there);

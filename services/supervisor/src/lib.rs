@@ -12,7 +12,12 @@
 //!   or abort), `clock` (ticks, lockstep replays, real-time overruns) and `mission` (the
 //!   bookkeeping behind the trace and the summary).
 //! - [`restart`]: the restart decision (policy, window, doubling backoff).
-//! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queue, drops counted).
+//! - [`recorder`]: the MCAP recorder thread (JSON + JSON schema, bounded queues, drops
+//!   counted), and the queues of the live view beside it.
+//! - [`channels`]: the channels of a recording (raw `uuv/...` and Foxglove's well-known
+//!   schemas) and the one encoder the recorder and the live view share.
+//! - [`live`]: the live view (`--live`): the channels over the Foxglove WebSocket protocol.
+//! - [`replay`]: a recording played back through the live view.
 //! - [`trace`]: `trace.csv`, the per-decision trace with exact f64 bits.
 //! - [`stats`]: p50 / p99 / max.
 //! - [`soak`]: `uuv-supervisor soak`, missions back to back with injected restarts while every
@@ -34,13 +39,16 @@
 #![warn(missing_docs)]
 
 pub mod census;
+pub mod channels;
 mod children;
 mod clock;
 pub mod config;
+pub mod live;
 mod mission;
 mod ports;
 mod reactions;
 pub mod recorder;
+pub mod replay;
 pub mod report;
 pub mod restart;
 pub mod runner;

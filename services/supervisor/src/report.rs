@@ -230,6 +230,10 @@ pub enum RunError {
     /// iceoryx2's WaitSet failed.
     #[error("waitset: {0}")]
     WaitSet(String),
+    /// The live view (`--live`) could not start: its error's text (`crate::live::LiveError`,
+    /// held as text so that this module imports no other module of the supervisor).
+    #[error("{0}")]
+    Live(String),
     /// A child failed before it ever reported ready at its first start: a configuration or
     /// input error (bad model, scenario, vehicle or config file), not a transient fault, so
     /// it is not restarted.

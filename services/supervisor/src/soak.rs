@@ -614,6 +614,8 @@ fn mission(
         progress: false,
         build: false,
         external: false,
+        live: None,
+        live_wait: None,
     })?;
     let recording = run_dir.join("recording.mcap");
     let messages = census::read_recording(&recording).map_err(|e| file_err(&recording, e))?;

@@ -56,7 +56,7 @@ fn a_short_soak_samples_every_process_and_loses_no_message_across_restarts() {
     // Every process of the set was sampled, each restarted service as two processes.
     let samples = std::fs::read_to_string(out.join("samples.csv")).unwrap();
     for role in ["supervisor", "sonar", "dynamics", "tracker", "inference", "control"] {
-        assert!(samples.lines().any(|l| l.split(',').nth(3) == Some(role)), "no {role} samples");
+        assert!(samples.lines().any(|l| l.split(',').nth(4) == Some(role)), "no {role} samples");
     }
     let trend = |role: &str, metric: &str| {
         report["trends"]
@@ -70,8 +70,8 @@ fn a_short_soak_samples_every_process_and_loses_no_message_across_restarts() {
     // The sonar restarted in mission 0: one more sonar process than missions was sampled.
     let mut sonar_pids: Vec<&str> = samples
         .lines()
-        .filter(|l| l.split(',').nth(3) == Some("sonar"))
-        .filter_map(|l| l.split(',').nth(2))
+        .filter(|l| l.split(',').nth(4) == Some("sonar"))
+        .filter_map(|l| l.split(',').nth(3))
         .collect();
     sonar_pids.sort();
     sonar_pids.dedup();

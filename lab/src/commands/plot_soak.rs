@@ -24,7 +24,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut lines = text.lines();
     let header = lines.next().with_context(|| format!("{}: empty", csv.display()))?;
     anyhow::ensure!(
-        header == "t_s,mission,pid,role,rss_kib,fds,threads,shm_files",
+        header == "t_s,mission,checking,pid,role,rss_kib,fds,threads,shm_files",
         "{}: unexpected header {header:?} (not a soak's samples.csv)",
         csv.display()
     );
@@ -33,14 +33,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (i, l) in lines.enumerate() {
         let f: Vec<&str> = l.split(',').collect();
         let bad = || format!("{} line {}: {l:?} is not a sample row", csv.display(), i + 2);
-        anyhow::ensure!(f.len() == 8, "{}", bad());
+        anyhow::ensure!(f.len() == 9, "{}", bad());
         let num = |k: usize| f[k].parse::<f64>().ok().filter(|v| v.is_finite());
         let (Some(t), Some(rss), Some(fds), Some(threads), Some(files)) =
-            (num(0), num(4), num(5), num(6), num(7))
+            (num(0), num(5), num(6), num(7), num(8))
         else {
             anyhow::bail!("{}", bad());
         };
-        let role = f[3].to_string();
+        let role = f[4].to_string();
         by.entry((role.clone(), 0)).or_default().push((t, rss / 1024.0));
         by.entry((role.clone(), 1)).or_default().push((t, fds));
         by.entry((role, 2)).or_default().push((t, threads));

@@ -60,6 +60,9 @@ pub struct Sample {
     pub t_s: f64,
     /// Mission index (missions run back to back; the supervisor is also sampled between them).
     pub mission: u32,
+    /// Whether the sample was taken while the soak checked the mission's recording (after the
+    /// mission, before the next): the soak's own work, left out of the trends.
+    pub checking: bool,
     /// Process id.
     pub pid: u32,
     /// `supervisor`, or the service's role (`sonar`, ...).
@@ -107,6 +110,15 @@ pub struct MissionRow {
     /// not freed), which tells a leak (it grows) from fragmentation (resident memory grows,
     /// this does not); `None` where the C library has no `mallinfo2`.
     pub heap_kib: Option<u64>,
+}
+
+/// Returns the heap's free memory to the system (glibc `malloc_trim`); nothing elsewhere.
+fn trim_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free heap memory; it takes no pointers.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// This process's heap bytes in use, KiB (glibc `mallinfo2`: `uordblks + hblkhd`).
@@ -267,7 +279,8 @@ impl Sampler {
             loop {
                 let guard = b.lock().unwrap_or_else(|e| e.into_inner());
                 let t_s = t0.elapsed().as_secs_f64();
-                let mission = m.load(Ordering::Relaxed);
+                let tag = m.load(Ordering::Relaxed);
+                let (mission, checking) = (tag & !CHECKING, u8::from(tag & CHECKING != 0));
                 let shm_files = run_shm_files(me);
                 procs.clear();
                 procs.push((me, "supervisor".to_string()));
@@ -276,7 +289,7 @@ impl Sampler {
                     if let Some(f) = proc_figures(*pid) {
                         writeln!(
                             w,
-                            "{t_s:.3},{mission},{pid},{role},{},{},{},{shm_files}",
+                            "{t_s:.3},{mission},{checking},{pid},{role},{},{},{},{shm_files}",
                             f.rss_kib, f.fds, f.threads
                         )
                         .map_err(io_err(&path))?;
@@ -302,7 +315,10 @@ impl Sampler {
 }
 
 /// The header of `samples.csv`.
-pub const SAMPLES_HEADER: &str = "t_s,mission,pid,role,rss_kib,fds,threads,shm_files";
+pub const SAMPLES_HEADER: &str = "t_s,mission,checking,pid,role,rss_kib,fds,threads,shm_files";
+
+/// The bit of the sampler's mission tag set while the soak checks a recording.
+const CHECKING: u32 = 1 << 31;
 
 /// Reads a soak's `samples.csv`; a malformed row is an error naming the file and line.
 pub fn read_samples(path: &Path) -> Result<Vec<Sample>, RunError> {
@@ -315,19 +331,20 @@ pub fn read_samples(path: &Path) -> Result<Vec<Sample>, RunError> {
     for (i, l) in lines.enumerate() {
         let bad = || file_err(path, format!("line {}: {l:?} is not a sample row", i + 2));
         let f: Vec<&str> = l.split(',').collect();
-        if f.len() != 8 {
+        if f.len() != 9 {
             return Err(bad());
         }
         let int = |k: usize| f[k].parse::<u64>().map_err(|_| bad());
         out.push(Sample {
             t_s: f[0].parse::<f64>().ok().filter(|t| t.is_finite()).ok_or_else(bad)?,
             mission: int(1)? as u32,
-            pid: int(2)? as u32,
-            role: f[3].to_string(),
-            rss_kib: int(4)?,
-            fds: int(5)?,
-            threads: int(6)?,
-            shm_files: int(7)?,
+            checking: int(2)? != 0,
+            pid: int(3)? as u32,
+            role: f[4].to_string(),
+            rss_kib: int(5)?,
+            fds: int(6)?,
+            threads: int(7)?,
+            shm_files: int(8)?,
         });
     }
     Ok(out)
@@ -374,7 +391,8 @@ pub const COOL_DOWN_S: f64 = 1.0;
 /// flat over `cycles`.
 pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> Vec<Trend> {
     let mut span: BTreeMap<(u32, u32), (f64, f64)> = BTreeMap::new();
-    for s in samples {
+    let samples: Vec<&Sample> = samples.iter().filter(|s| !s.checking).collect();
+    for s in &samples {
         let e = span.entry((s.pid, s.mission)).or_insert((s.t_s, s.t_s));
         e.0 = e.0.min(s.t_s);
         e.1 = e.1.max(s.t_s);
@@ -492,7 +510,7 @@ pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
     while total < opts.min_cycles {
         let i = missions.len() as u32;
         sampler.mission.store(i, Ordering::Relaxed);
-        match mission(opts, i, &sampler.busy) {
+        match mission(opts, i, &sampler) {
             Ok(row) => {
                 total += row.cycles;
                 if opts.progress {
@@ -587,11 +605,7 @@ pub fn judge(r: &mut SoakReport) {
 }
 
 /// One mission of the soak and its census.
-fn mission(
-    opts: &SoakOptions,
-    i: u32,
-    busy: &std::sync::Mutex<()>,
-) -> Result<MissionRow, RunError> {
+fn mission(opts: &SoakOptions, i: u32, sampler: &Sampler) -> Result<MissionRow, RunError> {
     let scenario = opts.scenarios[i as usize % opts.scenarios.len()].clone();
     let mut config = opts.config.clone();
     config.mission.scenario = scenario.clone();
@@ -605,7 +619,7 @@ fn mission(
         faults.push(parse_fault_arg(spec).map_err(|e| file_err(&opts.out, e))?);
     }
     let run_dir = opts.out.join("missions").join(format!("{i:04}"));
-    let summary = runner::run(RunOptions {
+    let result = runner::run(RunOptions {
         config,
         lockstep: false,
         record: None,
@@ -616,7 +630,11 @@ fn mission(
         external: false,
         live: None,
         live_wait: None,
-    })?;
+    });
+    // From here to the next mission the soak checks the recording: its own work, which the
+    // samples say so the trends leave it out.
+    sampler.mission.store(i | CHECKING, Ordering::Relaxed);
+    let summary = result?;
     let recording = run_dir.join("recording.mcap");
     let messages = census::read_recording(&recording).map_err(|e| file_err(&recording, e))?;
     let facts = RunFacts {
@@ -631,7 +649,10 @@ fn mission(
     if census.clean() && !opts.keep_recordings {
         shared_types::safe_fs::remove_entries(&run_dir, &|n| n == "recording.mcap");
     }
-    let _quiet = busy.lock().unwrap_or_else(|e| e.into_inner());
+    // The census's memory is freed; give it back to the system so that what is measured next
+    // is the supervisor's own (glibc keeps freed memory otherwise).
+    trim_heap();
+    let _quiet = sampler.busy.lock().unwrap_or_else(|e| e.into_inner());
     let f =
         proc_figures(std::process::id()).unwrap_or(ProcFigures { rss_kib: 0, fds: 0, threads: 0 });
     let heap_kib = heap_in_use_kib();
@@ -767,7 +788,17 @@ mod tests {
     use super::*;
 
     fn sample(t_s: f64, pid: u32, role: &str, rss_kib: u64, fds: u64) -> Sample {
-        Sample { t_s, mission: 0, pid, role: role.into(), rss_kib, fds, threads: 3, shm_files: 7 }
+        Sample {
+            t_s,
+            mission: 0,
+            checking: false,
+            pid,
+            role: role.into(),
+            rss_kib,
+            fds,
+            threads: 3,
+            shm_files: 7,
+        }
     }
 
     #[test]
@@ -814,13 +845,14 @@ mod tests {
     fn samples_round_trip_through_the_csv_and_a_bad_row_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("samples.csv");
-        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.500,2,77,sonar,9000,110,1,80\n")).unwrap();
+        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.500,2,0,77,sonar,9000,110,1,80\n")).unwrap();
         let s = read_samples(&p).unwrap();
         assert_eq!(
             s,
             vec![Sample {
                 t_s: 1.5,
                 mission: 2,
+                checking: false,
                 pid: 77,
                 role: "sonar".into(),
                 rss_kib: 9000,
@@ -829,7 +861,7 @@ mod tests {
                 shm_files: 80
             }]
         );
-        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.5,2,77,sonar,NaN,110,1,80\n")).unwrap();
+        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.5,2,0,77,sonar,NaN,110,1,80\n")).unwrap();
         let e = read_samples(&p).unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("samples.csv"), "{e}");
     }

@@ -239,6 +239,15 @@ struct Row {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // `--replot DIR`: draw DIR/payload.png again from DIR/payload.csv.
+    let args: Vec<String> = std::env::args().collect();
+    if args.get(1).map(String::as_str) == Some("--replot") {
+        let dir = PathBuf::from(args.get(2).ok_or("--replot needs the folder")?);
+        let rows = read_csv(&dir.join("payload.csv"))?;
+        draw(&dir.join("payload.png"), &rows, "")?;
+        println!("{}", dir.join("payload.png").display());
+        return Ok(());
+    }
     let out = std::env::args()
         .nth(1)
         .map(PathBuf::from)
@@ -348,25 +357,71 @@ fn write_outputs(out: &Path, rows: &[Row], cpu: &str) -> Result<(), Box<dyn std:
     }
     std::fs::write(out.join("payload.csv"), csv)?;
     std::fs::write(out.join("payload.md"), md)?;
+    draw(&out.join("payload.png"), rows, cpu)
+}
+
+/// The rows of a `payload.csv`.
+fn read_csv(path: &Path) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
+    let text = std::fs::read_to_string(path)?;
+    let mut rows = Vec::new();
+    for (i, l) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let bad = || format!("{} line {}: {l:?}", path.display(), i + 1);
+        if f.len() != 8 {
+            return Err(bad().into());
+        }
+        let how = match f[0] {
+            "all" => Reads::All,
+            "pages" => Reads::Pages,
+            _ => return Err(bad().into()),
+        };
+        let n = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
+        rows.push(Row {
+            how,
+            size: f[1].parse().map_err(|_| bad())?,
+            iox: [n(2)?, n(3)?, n(4)?],
+            uds: [n(5)?, n(6)?, n(7)?],
+        });
+    }
+    Ok(rows)
+}
+
+/// Round trip p50 against the payload size (sizes evenly spaced, one per power of four).
+fn draw(path: &Path, rows: &[Row], cpu: &str) -> Result<(), Box<dyn std::error::Error>> {
     uuv_lab::figures::register_font()?;
     let font = uuv_lab::figures::FONT;
-    let path = out.join("payload.png");
-    let root = BitMapBackend::new(&path, (1000, 560)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
     root.fill(&WHITE)?;
     let lo = rows.iter().map(|r| r.iox[0].min(r.uds[0])).fold(f64::INFINITY, f64::min) * 0.7;
     let hi = rows.iter().map(|r| r.iox[0].max(r.uds[0])).fold(1.0f64, f64::max) * 2.0;
-    let xs = (SIZES[0] as f64 * 0.8)..(*SIZES.last().unwrap_or(&1) as f64 * 1.25);
+    let at = |size: usize| SIZES.iter().position(|&s| s == size).unwrap_or(0) as f64;
+    let xs = -0.3..(SIZES.len() as f64 - 0.7);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("payload one way + ack: iceoryx2 vs Unix socket ({cpu})"), (font, 18))
+        .caption(
+            if cpu.is_empty() {
+                "payload one way + ack: iceoryx2 vs Unix socket".to_string()
+            } else {
+                format!("payload one way + ack: iceoryx2 vs Unix socket ({cpu})")
+            },
+            (font, 18),
+        )
         .margin(14)
         .x_label_area_size(44)
         .y_label_area_size(64)
-        .build_cartesian_2d(xs.log_scale(), (lo..hi).log_scale())?;
+        .build_cartesian_2d(xs, (lo..hi).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("payload (bytes)")
         .y_desc("round trip (us)")
-        .x_label_formatter(&|v| human(*v as usize))
+        .x_labels(SIZES.len())
+        .x_label_formatter(&|v| {
+            let i = v.round();
+            if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < SIZES.len() {
+                human(SIZES[i as usize])
+            } else {
+                String::new()
+            }
+        })
         .label_style((font, 13))
         .axis_desc_style((font, 14))
         .light_line_style(RGBColor(235, 235, 235))
@@ -381,7 +436,7 @@ fn write_outputs(out: &Path, rows: &[Row], cpu: &str) -> Result<(), Box<dyn std:
     {
         for (label, color, get) in lines {
             let p50: Vec<(f64, f64)> =
-                rows.iter().filter(|r| r.how == how).map(|r| (r.size as f64, get(r)[0])).collect();
+                rows.iter().filter(|r| r.how == how).map(|r| (at(r.size), get(r)[0])).collect();
             let style = if how == Reads::All {
                 color.stroke_width(width)
             } else {

@@ -16,6 +16,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
 pub mod node;
+pub mod py_layouts;
 pub mod realtime;
 pub mod safe_fs;
 pub mod tracks;

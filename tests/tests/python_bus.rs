@@ -106,7 +106,7 @@ fn same_message(topic: &str, py: &Value, r: &Value) -> Result<(), String> {
                 return Err(format!("{k}: read {u}, recorded {}", r[k]));
             }
         } else {
-            let (x, y) = (v.as_f64().ok_or(format!("{k}: {v}"))?, num(r, k)?);
+            let (x, y) = (v.as_f64().ok_or_else(|| format!("{k}: {v}"))?, num(r, k)?);
             if x.to_bits() != y.to_bits() {
                 return Err(format!("{k}: read {x:?}, recorded {y:?}"));
             }

@@ -17,11 +17,8 @@ use uuv_e2e::{Supervisor, collect_logs, fixture, read_recording, workspace_root}
 /// message) when the peer is not installed.
 fn python_path() -> Option<String> {
     let root = workspace_root();
-    let path = format!(
-        "{}:{}",
-        root.join("python").display(),
-        root.join(".peers/python").display()
-    );
+    let path =
+        format!("{}:{}", root.join("python").display(), root.join(".peers/python").display());
     let ok = Command::new("python3")
         .args(["-c", "import iceoryx2, uuv_bus"])
         .env("PYTHONPATH", &path)
@@ -61,7 +58,9 @@ fn recorded<'a>(rec: &'a [uuv_e2e::Recorded], topic: &str, py: &Value) -> Vec<&'
     rec.iter()
         .filter(|m| m.topic == topic)
         .map(|m| &m.value)
-        .filter(|v| v["cycle"] == py["cycle"] && (py.get("tick").is_none() || v["tick"] == py["tick"]))
+        .filter(|v| {
+            v["cycle"] == py["cycle"] && (py.get("tick").is_none() || v["tick"] == py["tick"])
+        })
         .collect()
 }
 
@@ -85,7 +84,8 @@ fn same_message(topic: &str, py: &Value, r: &Value) -> Result<(), String> {
                 }
                 for (i, (x, y)) in a.iter().zip(b).enumerate() {
                     // f32 on the bus; the recording writes the f32's shortest decimal
-                    let (x, y) = (x.as_f64().ok_or("range")? as f32, y.as_f64().ok_or("range")? as f32);
+                    let (x, y) =
+                        (x.as_f64().ok_or("range")? as f32, y.as_f64().ok_or("range")? as f32);
                     if x.to_bits() != y.to_bits() {
                         return Err(format!("beam {i}: read {x}, recorded {y}"));
                     }
@@ -115,6 +115,28 @@ fn same_message(topic: &str, py: &Value, r: &Value) -> Result<(), String> {
     Ok(())
 }
 
+/// Tries to open the sonar topic with a `SonarFrame` of 78 beams (352 bytes, not 360: 79 beams
+/// would pad to the same 360 and pass, iceoryx2 compares only name, size and alignment);
+/// prints what happened.
+const WRONG_LAYOUT: &str = r#"
+import ctypes, sys
+import uuv_bus
+from uuv_bus.layouts import Pose
+class SonarFrame(ctypes.Structure):
+    _fields_ = [("cycle", ctypes.c_uint64), ("sim_time_s", ctypes.c_double), ("pose", Pose),
+                ("ranges_m", ctypes.c_float * 78)]
+    @staticmethod
+    def type_name():
+        return "uuv::SonarFrame"
+run = uuv_bus.join_run(*uuv_bus.parse_run_line(sys.argv[1]), node_name="uuv-python-wrong")
+uuv_bus.TOPICS["uuv/sonar_frame"] = SonarFrame
+try:
+    run.subscribe("uuv/sonar_frame", open_timeout_s=3.0)
+    print("opened with a wrong layout")
+except uuv_bus.BusError as e:
+    print("refused:", e)
+"#;
+
 const COUNT: usize = 4;
 const TOPICS: [&str; 3] = ["uuv/sonar_frame", "uuv/vehicle_state", "uuv/guidance"];
 
@@ -140,7 +162,15 @@ fn a_python_subscriber_reads_the_values_the_run_recorded() {
         &path,
         &["python/examples/live_sonar.py", "--run-line", &line, "--count", "2", "--no-plot"],
     );
+    // A layout of another size than the Rust type (78 beams) is refused by iceoryx2 itself.
+    let wrong = python(&path, &["-c", WRONG_LAYOUT, &line]);
     let dumped = output(dump, "python3 -m uuv_bus");
+    let refused = output(wrong, "the wrong-layout check");
+    assert!(
+        refused.contains("refused: cannot open uuv/sonar_frame")
+            && refused.contains("IncompatibleTypes"),
+        "{refused}"
+    );
     let printed = output(example, "live_sonar.py");
     let done = sup.finish(Duration::from_secs(120));
     assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
@@ -157,7 +187,10 @@ fn a_python_subscriber_reads_the_values_the_run_recorded() {
         assert!(last_cycle[i] < Some(key), "{topic}: {key:?} after {:?}", last_cycle[i]);
         last_cycle[i] = Some(key);
         let candidates = recorded(&rec, topic, msg);
-        assert!(!candidates.is_empty(), "{topic}: cycle {key:?} read from Python is not in the recording");
+        assert!(
+            !candidates.is_empty(),
+            "{topic}: cycle {key:?} read from Python is not in the recording"
+        );
         let errs: Vec<String> =
             candidates.iter().filter_map(|r| same_message(topic, msg, r).err()).collect();
         assert!(
@@ -189,7 +222,15 @@ fn joining_a_run_that_does_not_exist_is_a_clear_error() {
     let gone: PathBuf = tempfile::tempdir().expect("tmp").path().join("no-such-run");
     let c = python(
         &path,
-        &["-m", "uuv_bus", "--run-id", "nosuchrun", "--root", &gone.display().to_string(), "uuv/sonar_frame"],
+        &[
+            "-m",
+            "uuv_bus",
+            "--run-id",
+            "nosuchrun",
+            "--root",
+            &gone.display().to_string(),
+            "uuv/sonar_frame",
+        ],
     );
     let o = c.wait_with_output().expect("python3");
     let err = String::from_utf8_lossy(&o.stderr);

@@ -13,7 +13,7 @@
 //!
 //! The Python side checks the same figures again when imported (every field's offset and the
 //! struct's size against the numbers written here), and iceoryx2 compares type name, size and
-//! alignment when a Python subscriber opens a Rust service.
+//! alignment (not field order or types) when a Python subscriber opens a Rust service.
 
 use core::mem::{align_of, offset_of, size_of};
 use std::fmt::Write;
@@ -110,7 +110,10 @@ impl StructLayout {
             if f.offset != at {
                 return Err(LayoutError {
                     name: self.name,
-                    why: format!("field {} at offset {} but previous field ends at {at}: implicit padding", f.name, f.offset),
+                    why: format!(
+                        "field {} at offset {} but previous field ends at {at}: implicit padding",
+                        f.name, f.offset
+                    ),
                 });
             }
             at = f.offset + f.size;
@@ -299,7 +302,11 @@ pub fn python_module() -> Result<String, LayoutError> {
     for l in &all {
         l.check()?;
         let _ = writeln!(w, "\n\nclass {}(ctypes.Structure):", l.name);
-        let _ = writeln!(w, "    \"\"\"`{}`: {} bytes, align {}.\"\"\"\n", l.type_name, l.size, l.align);
+        let _ = writeln!(
+            w,
+            "    \"\"\"`{}`: {} bytes, align {}.\"\"\"\n",
+            l.type_name, l.size, l.align
+        );
         let _ = writeln!(w, "    _fields_ = [");
         for f in &l.fields {
             let _ = writeln!(w, "        (\"{}\", {}),", f.name, f.ctype);
@@ -318,7 +325,10 @@ pub fn python_module() -> Result<String, LayoutError> {
         let _ = writeln!(w, "        \"\"\"The iceoryx2 type name of the Rust type.\"\"\"");
         let _ = writeln!(w, "        return \"{}\"", l.type_name);
     }
-    let _ = writeln!(w, "\n\n# service name -> message type, the data topics of a run (shared_types::ipc::Topic)");
+    let _ = writeln!(
+        w,
+        "\n\n# service name -> message type, the data topics of a run (shared_types::ipc::Topic)"
+    );
     let _ = writeln!(w, "TOPICS = {{");
     for (name, ty) in topics() {
         let _ = writeln!(w, "    \"{name}\": {ty},");
@@ -384,8 +394,8 @@ mod tests {
     fn layouts_py_is_generated() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(LAYOUTS_PY);
         let want = python_module().expect("layouts");
-        let got = std::fs::read_to_string(&path)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let got =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert!(
             got == want,
             "{} is out of date with the Rust message types: run \

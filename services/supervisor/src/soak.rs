@@ -845,7 +845,8 @@ mod tests {
     fn samples_round_trip_through_the_csv_and_a_bad_row_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("samples.csv");
-        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.500,2,0,77,sonar,9000,110,1,80\n")).unwrap();
+        std::fs::write(&p, format!("{SAMPLES_HEADER}\n1.500,2,0,77,sonar,9000,110,1,80\n"))
+            .unwrap();
         let s = read_samples(&p).unwrap();
         assert_eq!(
             s,

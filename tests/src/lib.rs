@@ -494,29 +494,14 @@ pub fn outcome_name(o: uuv_lab::mission::Outcome) -> &'static str {
     }
 }
 
-/// One message of a recording: its topic and its JSON.
-#[derive(Debug, Clone)]
-pub struct Recorded {
-    /// Topic (`uuv/guidance`, ...).
-    pub topic: String,
-    /// The message.
-    pub value: serde_json::Value,
-}
+/// One message of a recording: its topic and its JSON (the supervisor's census type).
+pub use uuv_supervisor::census::Message as Recorded;
 
-/// Every message of an MCAP recording, read with the `mcap` reader library; any error (a
-/// truncated or malformed file) fails the test.
+/// Every message of an MCAP recording, read with the `mcap` reader library
+/// (`uuv_supervisor::census::read_recording`); any error (a truncated or malformed file, a
+/// message that is not JSON) fails the test.
 pub fn read_recording(path: &Path) -> Vec<Recorded> {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let stream = mcap::MessageStream::new(&bytes)
-        .unwrap_or_else(|e| panic!("{}: not an MCAP file: {e}", path.display()));
-    stream
-        .map(|m| {
-            let m = m.unwrap_or_else(|e| panic!("{}: invalid MCAP: {e}", path.display()));
-            let value = serde_json::from_slice(&m.data)
-                .unwrap_or_else(|e| panic!("{}: message not JSON: {e}", path.display()));
-            Recorded { topic: m.channel.topic.clone(), value }
-        })
-        .collect()
+    uuv_supervisor::census::read_recording(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Checks that a run accounts for every cycle: the trace has one row for every cycle from 0

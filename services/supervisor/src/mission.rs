@@ -339,29 +339,25 @@ impl Mission {
             v.commanded_mean_mps = sum / v.decisions as f64;
             v.commanded_min_mps = min;
         }
-        let states: Vec<&VehicleState> = self
-            .track
-            .iter()
-            .map(|(s, _)| s)
-            .filter(|s| s.sim_time_s <= end_time_s + 1e-9 && s.u_mps.is_finite())
-            .collect();
-        if let Some(first) = states.first() {
-            let (mut sum, mut lo, mut hi) = (0.0, f64::INFINITY, f64::NEG_INFINITY);
-            for s in &states {
-                sum += s.u_mps;
-                lo = lo.min(s.u_mps);
-                hi = hi.max(s.u_mps);
+        let (mut n, mut sum, mut lo, mut hi) = (0u64, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+        let mut prev: Option<&VehicleState> = None;
+        let states = self.track.iter().map(|(s, _)| s);
+        for s in states.filter(|s| s.sim_time_s <= end_time_s + 1e-9 && s.u_mps.is_finite()) {
+            n += 1;
+            sum += s.u_mps;
+            lo = lo.min(s.u_mps);
+            hi = hi.max(s.u_mps);
+            if let Some(p) = prev
+                && p.u_mps < STOPPED_BELOW_MPS
+            {
+                v.stopped_s += (s.sim_time_s - p.sim_time_s).max(0.0);
             }
-            v.actual_mean_mps = sum / states.len() as f64;
+            prev = Some(s);
+        }
+        if n > 0 {
+            v.actual_mean_mps = sum / n as f64;
             v.actual_min_mps = lo;
             v.actual_max_mps = hi;
-            let mut prev = first;
-            for s in states.iter().skip(1) {
-                if prev.u_mps < STOPPED_BELOW_MPS {
-                    v.stopped_s += (s.sim_time_s - prev.sim_time_s).max(0.0);
-                }
-                prev = s;
-            }
         }
         v
     }

@@ -18,4 +18,12 @@ out=bench/results/soak-$(date -u +%Y%m%dT%H%M%SZ)
 mkdir -p bench/results
 cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
 echo "CPU: $cpu, $(nproc) cores; kernel $(uname -r)"
+# glibc's per-thread caches (tcache: up to 7 freed blocks per size class and thread) count
+# as heap in use and stay resident, and fill over a soak's varied allocation sizes: a bounded
+# cache that reads as a slow leak. Off, the heap in use is what the program holds
+# (docs/security.md, "Soak"); UUV_SOAK_GLIBC_DEFAULTS=1 soaks with the defaults.
+if [ "${UUV_SOAK_GLIBC_DEFAULTS:-0}" != 1 ]; then
+    export GLIBC_TUNABLES=${GLIBC_TUNABLES:+$GLIBC_TUNABLES:}glibc.malloc.tcache_count=0
+fi
+echo "allocator: ${GLIBC_TUNABLES:-glibc defaults}"
 target/release/uuv-supervisor soak --cycles "$cycles" --time-scale "$scale" --no-build --out "$out"

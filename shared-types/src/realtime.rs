@@ -89,6 +89,30 @@ pub fn lock_own_memory() -> Result<(), String> {
     }
 }
 
+/// Makes the spare capacity of `v` resident now: one volatile write per page of the memory
+/// past its length (its elements are untouched). A buffer reserved up front and filled as
+/// the cycles go (a recording queue, a mission's track) otherwise takes its pages from the
+/// kernel one first touch at a time: a page fault on the per-cycle path and a resident size
+/// that climbs through the run although nothing leaks. The writes are volatile so the
+/// compiler can neither drop them nor turn the reservation into a lazily zeroed one.
+pub fn prefault_spare<T>(v: &mut Vec<T>) {
+    const PAGE: usize = 4096;
+    let spare = v.spare_capacity_mut();
+    let bytes = std::mem::size_of_val(spare);
+    let base = spare.as_mut_ptr().cast::<u8>();
+    let mut off = 0;
+    while off < bytes {
+        // SAFETY: `off < bytes`, inside the Vec's allocation past its initialised elements
+        // (MaybeUninit memory, any byte is valid there); `&mut v` makes the write exclusive.
+        unsafe { base.add(off).write_volatile(0) };
+        off += PAGE;
+    }
+    if bytes > 0 {
+        // SAFETY: the last byte of the same spare region.
+        unsafe { base.add(bytes - 1).write_volatile(0) };
+    }
+}
+
 /// Locks this process's memory when the environment asks for it ([`ENV_LOCK_MEMORY`] = `1`);
 /// a refusal is logged as a warning (the process runs on unlocked).
 pub fn lock_memory_if_asked() {
@@ -143,4 +167,42 @@ pub fn granted(pid: u32) -> Granted {
             .unwrap_or(0);
     }
     g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Resident pages of `len` bytes at `ptr` (rounded out to pages), by `mincore(2)`.
+    fn resident_pages(ptr: *const u8, len: usize) -> (usize, usize) {
+        let page = 4096usize;
+        let start = ptr as usize & !(page - 1);
+        let end = (ptr as usize + len).div_ceil(page) * page;
+        let n = (end - start) / page;
+        let mut vec = vec![0u8; n];
+        // SAFETY: mincore(2) reads the mappings of [start, end), page aligned, and writes one
+        // byte per page into `vec`, which has one per page.
+        let r = unsafe { libc::mincore(start as *mut libc::c_void, end - start, vec.as_mut_ptr()) };
+        assert_eq!(r, 0, "mincore: {}", std::io::Error::last_os_error());
+        (vec.iter().filter(|b| **b & 1 == 1).count(), n)
+    }
+
+    #[test]
+    fn prefault_spare_makes_a_fresh_reservation_resident_and_keeps_the_elements() {
+        // 64 MiB: above glibc's largest mmap threshold, so a fresh mapping nobody touched.
+        let mut v: Vec<u64> = Vec::with_capacity(8 << 20);
+        v.extend([7, 8, 9]);
+        let bytes = v.capacity() * 8;
+        let (before, pages) = resident_pages(v.as_ptr().cast(), bytes);
+        assert!(before * 10 < pages, "{before} of {pages} pages resident before");
+        prefault_spare(&mut v);
+        let (after, pages) = resident_pages(v.as_ptr().cast(), bytes);
+        assert_eq!(after, pages, "every page of the reservation resident after");
+        assert_eq!(v, [7, 8, 9]);
+        // A full Vec has no spare capacity: nothing to write, nothing to break.
+        let mut full = vec![1u8; 3];
+        full.shrink_to_fit();
+        prefault_spare(&mut full);
+        assert_eq!(full, [1, 1, 1]);
+    }
 }

@@ -7,6 +7,7 @@
 use std::time::Instant;
 
 use shared_types::ipc;
+use shared_types::realtime::prefault_spare;
 use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
 
 use crate::reactions::FaultLog;
@@ -56,6 +57,23 @@ const STAGE_TRACKER: usize = 4;
 const STAGES: usize = 5;
 const CRITICAL_STAGES: usize = 4;
 
+/// `v` with its reserved capacity made resident ([`prefault_spare`]): the mission's buffers
+/// are sized for its longest run up front and filled a cycle at a time, so without this the
+/// supervisor's memory would climb through every mission by first touches (and the cycle
+/// would take their page faults).
+fn resident<T>(mut v: Vec<T>) -> Vec<T> {
+    prefault_spare(&mut v);
+    v
+}
+
+/// `n` default values in resident memory (not `vec![0; n]`, whose zeroed allocation the kernel
+/// maps lazily).
+fn resident_zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
+    let mut v = resident(Vec::with_capacity(n));
+    v.resize(n, T::default());
+    v
+}
+
 impl Mission {
     /// A mission of at most `max_cycles` decisions, not started.
     pub(crate) fn new(time_limit_s: f64, max_cycles: usize, progress: bool) -> Self {
@@ -68,20 +86,20 @@ impl Mission {
             end: None,
             resume: None,
             last_state: None,
-            track: Vec::with_capacity(
+            track: resident(Vec::with_capacity(
                 max_cycles * (shared_types::CONTROL_TICKS_PER_DECISION as usize + 1) + 16,
-            ),
+            )),
             end_time_s: None,
             last_key: (0, 0),
             path_length_m: 0.0,
-            rows: Vec::with_capacity(max_cycles),
+            rows: resident(Vec::with_capacity(max_cycles)),
             row: None,
             row_has_cmd: false,
             misses: 0,
             overruns: 0,
             replays: 0,
-            cycle_ns: vec![0; max_cycles],
-            stage_ns: vec![[0; STAGES]; max_cycles],
+            cycle_ns: resident_zeroed(max_cycles),
+            stage_ns: resident_zeroed(max_cycles),
             progress,
             faults: FaultLog::new(),
             rejected: [(0, 0, 0); 8],

@@ -124,11 +124,24 @@ pub(crate) struct Receivers {
     log_rx: Receiver<LogEvent>,
 }
 
+/// Writes every slot of a new queue once (fills it to capacity, then empties it), so its
+/// memory is resident before the first cycle: a queue's slots are allocated at creation but
+/// their pages (a track list's slot spans two) are otherwise first touched as the ring fills,
+/// a page fault on the cycle thread's `try_send` and a supervisor whose memory climbs through
+/// the first lap of every mission (issue 25's soak) although nothing leaks.
+fn prefault<T: Clone>(tx: &Sender<T>, rx: &Receiver<T>, value: T) {
+    while tx.try_send(value.clone()).is_ok() {}
+    while rx.try_recv().is_ok() {}
+}
+
 impl Queues {
     fn new(capacity: usize) -> (Self, Receivers) {
         let (tx, rx) = bounded(capacity);
         let (tracks_tx, tracks_rx) = bounded(TRACKS_QUEUE);
         let (log_tx, log_rx) = bounded(LOG_QUEUE);
+        let biggest = Record { log_time_ns: 0, msg: Msg::Sonar(SonarFrame::default()) };
+        prefault(&tx, &rx, biggest);
+        prefault(&tracks_tx, &tracks_rx, (0, ObstacleTracks::default()));
         (
             Self { tx: Some(tx), tracks_tx: Some(tracks_tx), log_tx: Some(log_tx) },
             Receivers { rx, tracks_rx, log_rx },

@@ -83,22 +83,24 @@ pub struct Sample {
 pub struct MissionRow {
     /// Index from 0.
     pub index: u32,
-    /// Scenario file.
-    pub scenario: PathBuf,
+    /// Scenario file (shared with the soak's options: a row allocates nothing, see
+    /// [`soak`]).
+    #[serde(serialize_with = "serialize_path")]
+    pub scenario: Arc<Path>,
     /// Outcome name.
-    pub outcome: String,
+    pub outcome: &'static str,
     /// Decision cycles.
     pub cycles: u64,
-    /// The injected restart (`ROLE:SPEC`).
-    pub injected: Option<String>,
+    /// The injected restart.
+    pub injected: Option<Restart>,
     /// Restarts the supervisor made.
     pub restarts: u32,
     /// Cycle overruns.
     pub overruns: u64,
     /// Inputs rejected by the services.
     pub rejected_inputs: u64,
-    /// The recording's census.
-    pub census: Census,
+    /// The recording's census (the count of its exempt cycles, not their list).
+    pub census: CensusTally,
     /// Files of the run left after its cleanup.
     pub leftovers: usize,
     /// Wall seconds.
@@ -110,6 +112,70 @@ pub struct MissionRow {
     /// not freed), which tells a leak (it grows) from fragmentation (resident memory grows,
     /// this does not); `None` where the C library has no `mallinfo2`.
     pub heap_kib: Option<u64>,
+}
+
+/// A restart injected into a mission: the service exits at a cycle and the supervisor
+/// restarts it (`ROLE:exit,at_cycle=N`, as `--fault` takes it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Restart {
+    /// The service's role.
+    pub role: &'static str,
+    /// The cycle it exits at.
+    pub at_cycle: u64,
+}
+
+impl std::fmt::Display for Restart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:exit,at_cycle={}", self.role, self.at_cycle)
+    }
+}
+
+impl serde::Serialize for Restart {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+fn serialize_path<S: serde::Serializer>(p: &Arc<Path>, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&p.display())
+}
+
+/// A mission's [`Census`] as the soak keeps it: the counts, and the lines of whatever was lost
+/// or duplicated (none in a clean mission, so a clean row holds no heap memory).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CensusTally {
+    /// Messages in the recording.
+    pub messages: u64,
+    /// Cycles that ticked.
+    pub cycles: u64,
+    /// Cycles exempt from completeness (fault cycles and the last cycle).
+    pub exempt_cycles: u64,
+    /// Health reports checked.
+    pub health_reports: u64,
+    /// Every missing message or count mismatch, one line each.
+    pub lost: Vec<String>,
+    /// Every repeated message key, one line each.
+    pub duplicated: Vec<String>,
+}
+
+impl CensusTally {
+    /// Whether nothing was lost or duplicated.
+    pub fn clean(&self) -> bool {
+        self.lost.is_empty() && self.duplicated.is_empty()
+    }
+}
+
+impl From<Census> for CensusTally {
+    fn from(c: Census) -> Self {
+        Self {
+            messages: c.messages,
+            cycles: c.cycles,
+            exempt_cycles: c.exempt_cycles.len() as u64,
+            health_reports: c.health_reports,
+            lost: c.lost,
+            duplicated: c.duplicated,
+        }
+    }
 }
 
 /// Returns the heap's free memory to the system (glibc `malloc_trim`); nothing elsewhere.
@@ -185,6 +251,9 @@ pub struct SoakReport {
     pub passed: bool,
     /// Why not, one line each.
     pub failures: Vec<String>,
+    /// `GLIBC_TUNABLES` of the soak's process (the allocator's caches change what its heap
+    /// and resident memory read; docs/security.md, "Soak"), empty when unset.
+    pub glibc_tunables: String,
 }
 
 /// Resource figures of one process from `/proc`.
@@ -386,8 +455,9 @@ pub const COOL_DOWN_S: f64 = 1.0;
 
 /// The trends of every (role, resource) from the samples: the unit is one process in one
 /// mission (the supervisor lives through the whole soak but starts every mission afresh; its
-/// growth from mission to mission is [`between_missions`]), its first `warmup_s` and last
-/// [`COOL_DOWN_S`] left out; slopes per 1000 cycles at `period_s` wall seconds per cycle,
+/// growth from mission to mission is [`between_missions`]), cut into segments at every
+/// process start in its mission (a restart), each segment's first `warmup_s` and the
+/// process's last [`COOL_DOWN_S`] left out; slopes per 1000 cycles at `period_s` wall seconds per cycle,
 /// flat over `cycles`.
 pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> Vec<Trend> {
     let mut span: BTreeMap<(u32, u32), (f64, f64)> = BTreeMap::new();
@@ -397,6 +467,23 @@ pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> 
         e.0 = e.0.min(s.t_s);
         e.1 = e.1.max(s.t_s);
     }
+    // A restart reconnects every process of the run to the new one (the supervisor's ports
+    // and its recorder's included): each process start in a mission begins a new segment of
+    // every process's series, with a warm-up of its own, and the segments are centred on
+    // their own means like separate processes (a step at a restart is not a slope).
+    let mut starts: BTreeMap<u32, Vec<f64>> = BTreeMap::new();
+    for (&(_, mission), &(first, _)) in &span {
+        starts.entry(mission).or_default().push(first);
+    }
+    for v in starts.values_mut() {
+        v.sort_by(f64::total_cmp);
+    }
+    // (segment, when it began) of a sample: the number of starts in its mission up to it.
+    let segment = |mission: u32, t: f64| {
+        let v = &starts[&mission];
+        let n = v.partition_point(|&x| x <= t);
+        (n, if n == 0 { f64::NEG_INFINITY } else { v[n - 1] })
+    };
     let mut roles: Vec<&str> = samples.iter().map(|s| s.role.as_str()).collect();
     roles.sort();
     roles.dedup();
@@ -408,11 +495,15 @@ pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> 
             if name == "shm_files" && role != "supervisor" {
                 continue;
             }
-            let mut by_unit: BTreeMap<(u32, u32), Vec<(f64, f64)>> = BTreeMap::new();
+            let mut by_unit: BTreeMap<(u32, u32, usize), Vec<(f64, f64)>> = BTreeMap::new();
             for s in samples.iter().filter(|s| s.role == role) {
                 let (first, last) = span[&(s.pid, s.mission)];
-                if s.t_s - first >= warmup_s && last - s.t_s >= COOL_DOWN_S {
-                    by_unit.entry((s.pid, s.mission)).or_default().push((s.t_s, metric(s, name)));
+                let (seg, began) = segment(s.mission, s.t_s);
+                if s.t_s - first.max(began) >= warmup_s && last - s.t_s >= COOL_DOWN_S {
+                    by_unit
+                        .entry((s.pid, s.mission, seg))
+                        .or_default()
+                        .push((s.t_s, metric(s, name)));
                 }
             }
             let mut values: Vec<f64> = by_unit.values().flatten().map(|p| p.1).collect();
@@ -444,16 +535,18 @@ pub fn trends(samples: &[Sample], warmup_s: f64, period_s: f64, cycles: u64) -> 
     out
 }
 
-/// The supervisor's resident memory and heap in use after each mission from the second on
-/// (the first warms it up), against the cycles run so far: role `supervisor (between
-/// missions)`, same slope unit and flat rule as [`trends`].
-pub fn between_missions(missions: &[MissionRow], cycles: u64) -> Vec<Trend> {
+/// The supervisor's resident memory and heap in use after each mission from mission
+/// `warmup_missions` on (at least the second: the first round of the scenarios warms it up,
+/// each scenario's first mission being the first to reach its code and buffer sizes),
+/// against the cycles run so far: role `supervisor (between missions)`, same slope unit and
+/// flat rule as [`trends`].
+pub fn between_missions(missions: &[MissionRow], cycles: u64, warmup_missions: u32) -> Vec<Trend> {
     let mut out = Vec::new();
     let mut done = 0u64;
     let mut at: Vec<(f64, u64, Option<u64>)> = Vec::new();
     for m in missions {
         done += m.cycles;
-        if m.index >= 1 {
+        if m.index >= warmup_missions.max(1) {
             at.push((done as f64, m.after[0], m.heap_kib));
         }
     }
@@ -504,13 +597,20 @@ pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
     let t0 = Instant::now();
     let csv = opts.out.join("samples.csv");
     let sampler = Sampler::start(opts.sample_interval, t0, &csv)?;
-    let mut missions = Vec::new();
+    // The mission table lives through the soak; its rows are made after each mission's check,
+    // when the heap has just shrunk back, so any allocation of theirs would pin a page of
+    // its own and read as the supervisor's growth. The table is reserved and made resident
+    // here (for missions of 25 cycles on average; beyond that it grows), and a clean row holds
+    // no heap memory (shared scenario paths, static names, counts).
+    let scenarios: Vec<Arc<Path>> = opts.scenarios.iter().map(|p| Arc::from(p.as_path())).collect();
+    let mut missions = Vec::with_capacity((opts.min_cycles / 25).clamp(16, 1 << 16) as usize);
+    shared_types::realtime::prefault_spare(&mut missions);
     let mut total = 0u64;
     let mut failure = None;
     while total < opts.min_cycles {
         let i = missions.len() as u32;
         sampler.mission.store(i, Ordering::Relaxed);
-        match mission(opts, i, &sampler) {
+        match mission(opts, &scenarios, i, &sampler) {
             Ok(row) => {
                 total += row.cycles;
                 if opts.progress {
@@ -519,14 +619,13 @@ pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
                         row.scenario.display().to_string(),
                         row.outcome,
                         row.cycles,
-                        row.injected.as_deref().unwrap_or("no restart"),
+                        row.injected.map_or("no restart".to_string(), |r| r.to_string()),
                         if row.census.clean() { "clean" } else { "FAILED" },
                         row.census.messages,
                         opts.min_cycles
                     );
                 }
-                let stop =
-                    row.cycles == 0 || matches!(row.outcome.as_str(), "interrupted" | "aborted");
+                let stop = row.cycles == 0 || matches!(row.outcome, "interrupted" | "aborted");
                 if stop {
                     failure = Some(format!(
                         "mission {i} ended {} after {} cycles",
@@ -548,7 +647,7 @@ pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
     let samples = read_samples(&csv)?;
     let period_s = opts.config.period_wall().as_secs_f64();
     let mut trends = trends(&samples, opts.warmup.as_secs_f64(), period_s, total);
-    trends.extend(between_missions(&missions, total));
+    trends.extend(between_missions(&missions, total, scenarios.len() as u32));
     let mut report = SoakReport {
         cycles: total,
         wall_s: t0.elapsed().as_secs_f64(),
@@ -560,6 +659,7 @@ pub fn soak(opts: &SoakOptions) -> Result<SoakReport, RunError> {
         missions,
         passed: false,
         failures: failure.into_iter().collect(),
+        glibc_tunables: std::env::var("GLIBC_TUNABLES").unwrap_or_default(),
     };
     judge(&mut report);
     write_report(&opts.out, &report)?;
@@ -605,18 +705,23 @@ pub fn judge(r: &mut SoakReport) {
 }
 
 /// One mission of the soak and its census.
-fn mission(opts: &SoakOptions, i: u32, sampler: &Sampler) -> Result<MissionRow, RunError> {
-    let scenario = opts.scenarios[i as usize % opts.scenarios.len()].clone();
+fn mission(
+    opts: &SoakOptions,
+    scenarios: &[Arc<Path>],
+    i: u32,
+    sampler: &Sampler,
+) -> Result<MissionRow, RunError> {
+    let scenario = scenarios[i as usize % scenarios.len()].clone();
     let mut config = opts.config.clone();
-    config.mission.scenario = scenario.clone();
+    config.mission.scenario = scenario.to_path_buf();
     let mut faults = config.injected_faults("soak").map_err(|e| file_err(&scenario, e))?;
-    let injected = opts.restarts.then(|| {
-        let role = RESTART_ROLES[i as usize % RESTART_ROLES.len()];
+    let injected = opts.restarts.then(|| Restart {
+        role: RESTART_ROLES[i as usize % RESTART_ROLES.len()],
         // Early enough for a short mission (cycles 5..25), different every mission.
-        format!("{role}:exit,at_cycle={}", 5 + (i as u64 * 7) % 20)
+        at_cycle: 5 + (i as u64 * 7) % 20,
     });
-    if let Some(spec) = &injected {
-        faults.push(parse_fault_arg(spec).map_err(|e| file_err(&opts.out, e))?);
+    if let Some(r) = injected {
+        faults.push(parse_fault_arg(&r.to_string()).map_err(|e| file_err(&opts.out, e))?);
     }
     let run_dir = opts.out.join("missions").join(format!("{i:04}"));
     let result = runner::run(RunOptions {
@@ -644,7 +749,7 @@ fn mission(opts: &SoakOptions, i: u32, sampler: &Sampler) -> Result<MissionRow, 
         lost_in_recorder: summary.recording_lost,
         fault_cycles: summary.faults.iter().map(|f| f.cycle).collect(),
     };
-    let census = census::census(&messages, &facts);
+    let census = CensusTally::from(census::census(&messages, &facts));
     drop(messages);
     if census.clean() && !opts.keep_recordings {
         shared_types::safe_fs::remove_entries(&run_dir, &|n| n == "recording.mcap");
@@ -659,7 +764,7 @@ fn mission(opts: &SoakOptions, i: u32, sampler: &Sampler) -> Result<MissionRow, 
     Ok(MissionRow {
         index: i,
         scenario,
-        outcome: summary.outcome.name().to_string(),
+        outcome: summary.outcome.name(),
         cycles: summary.cycles,
         injected,
         restarts: summary.restarts.iter().map(|(_, n)| n).sum(),
@@ -694,6 +799,14 @@ pub fn report_markdown(r: &SoakReport) -> String {
         "- messages counted against the cycles: {}; lost: {}; duplicated: {}\n",
         r.messages, r.lost, r.duplicated
     ));
+    s.push_str(&format!(
+        "- allocator: {}\n",
+        if r.glibc_tunables.is_empty() {
+            "glibc defaults (GLIBC_TUNABLES unset)".to_string()
+        } else {
+            format!("GLIBC_TUNABLES={}", r.glibc_tunables)
+        }
+    ));
     s.push_str(&format!("- verdict: {}\n\n", if r.passed { "passed" } else { "FAILED" }));
     s.push_str("| process | resource | processes | samples | median | min | max | slope per 1000 cycles | flat |\n");
     s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---|\n");
@@ -720,7 +833,7 @@ pub fn report_markdown(r: &SoakReport) -> String {
             m.scenario.display(),
             m.outcome,
             m.cycles,
-            m.injected.as_deref().unwrap_or("-"),
+            m.injected.map_or("-".to_string(), |r| r.to_string()),
             m.restarts,
             m.overruns,
             m.census.messages,
@@ -758,7 +871,7 @@ fn write_report(out: &Path, r: &SoakReport) -> Result<(), RunError> {
             m.scenario.display(),
             m.outcome,
             m.cycles,
-            m.injected.as_deref().unwrap_or(""),
+            m.injected.map_or(String::new(), |r| r.to_string()),
             m.restarts,
             m.overruns,
             m.rejected_inputs,
@@ -823,6 +936,8 @@ mod tests {
             s.push(sample(t, 1, "sonar", 10_000 + (10.0 * t) as u64, 9));
             let (pid, rss) = if t < 5.0 { (2, 8000) } else { (3, 6000) };
             s.push(sample(t, pid, "control", rss, 9));
+            // The supervisor reconnects to the restarted control: a step, then constant.
+            s.push(sample(t, 9, "supervisor", if t < 5.5 { 40_000 } else { 40_100 }, 132));
         }
         let tr = trends(&s, 1.0, 0.05, 10_000);
         let get = |role: &str, m: &str| {
@@ -836,9 +951,19 @@ mod tests {
         assert_eq!(restart.slope_per_1000_cycles, 0.0);
         assert!(restart.flat);
         assert!(get("sonar", "fds").flat);
+        // The restart's transient is warm-up: the window starts a second after the restart.
+        let sup = get("supervisor", "rss_kib");
+        assert_eq!((sup.slope_per_1000_cycles, sup.flat), (0.0, true));
+        // Without the segments the step inside one series would read as growth.
+        let one_series: Vec<Sample> =
+            s.iter().filter(|x| x.role == "supervisor").cloned().collect();
+        let alone = trends(&one_series, 1.0, 0.05, 10_000);
+        assert!(!alone.iter().find(|t| t.metric == "rss_kib").unwrap().flat);
         assert!(!tr.iter().any(|t| t.role == "sonar" && t.metric == "shm_files"));
-        // Warm-up and cool-down: the first second and the last of each process are left out.
-        assert_eq!(leak.samples, 80);
+        // Warm-up and cool-down: the first second after each start in the mission (t = 0
+        // and the restart at t = 5) and the last second of each process are left out:
+        // t = 1.0 ..= 4.9 and 6.0 ..= 8.9.
+        assert_eq!(leak.samples, 70);
     }
 
     #[test]
@@ -883,14 +1008,14 @@ mod tests {
     fn judge_fails_on_a_lost_message_a_leftover_or_a_growing_supervisor() {
         let row = |index: u32, after: [u64; 4]| MissionRow {
             index,
-            scenario: "s.toml".into(),
-            outcome: "reached".into(),
+            scenario: Arc::from(Path::new("s.toml")),
+            outcome: "reached",
             cycles: 100,
             injected: None,
             restarts: 0,
             overruns: 0,
             rejected_inputs: 0,
-            census: Census::default(),
+            census: CensusTally::default(),
             leftovers: 0,
             wall_s: 1.0,
             after,
@@ -911,14 +1036,18 @@ mod tests {
             duplicated: 0,
             passed: false,
             failures: Vec::new(),
+            glibc_tunables: String::new(),
         };
         judge(&mut r);
         assert!(r.passed, "{:?}", r.failures);
         // Memory between missions is a trend: 5 KiB in 100 cycles is 50 KiB per 1000, more
         // than 1 % of ~1000 KiB over 300 cycles.
-        let b = between_missions(&r.missions, 300);
+        let b = between_missions(&r.missions, 300, 1);
         assert_eq!(b.len(), 1, "{b:?}"); // no heap figures in these rows
         assert!((b[0].slope_per_1000_cycles - 50.0).abs() < 1e-9 && !b[0].flat, "{b:?}");
+        // Missions before `warmup_missions` (the first round of scenarios) are not judged:
+        // from mission 2 on there is one point, no trend.
+        assert!(between_missions(&r.missions, 300, 2).is_empty());
         r.missions[2].after[1] = 11;
         r.missions[2].census.lost.push("uuv/guidance cycle 3: 0 of 1 messages".into());
         r.missions[1].leftovers = 2;

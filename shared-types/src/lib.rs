@@ -357,6 +357,10 @@ pub enum HealthState {
     Safe = 3,
     /// Stopping.
     Stopping = 4,
+    /// Lost what it drives or reads from outside the process set (the MAVLink bridge: the
+    /// vehicle's heartbeat), its outputs in their safe state: the mission cannot go on, and the
+    /// supervisor aborts it (a restart would not bring the outside back).
+    Faulted = 5,
 }
 
 /// Periodic liveness and statistics report of one process.

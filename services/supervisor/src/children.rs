@@ -18,6 +18,8 @@ use crate::restart::{Failure, RestartTracker};
 fn binary_name(cfg: &RuntimeConfig, role: ProcessRole) -> &str {
     match role {
         ProcessRole::Sonar => &cfg.binaries.sonar,
+        // The MAVLink bridge is the vehicle-state source in place of the simulated dynamics.
+        ProcessRole::Dynamics if cfg.mavlink.enabled => &cfg.binaries.mavlink,
         ProcessRole::Dynamics => &cfg.binaries.dynamics,
         ProcessRole::Inference => &cfg.binaries.inference,
         ProcessRole::Tracker => &cfg.binaries.tracker,
@@ -37,6 +39,8 @@ pub(crate) struct ChildSlot {
     pub(crate) tracker: RestartTracker,
     pub(crate) starts: u32,
     pub(crate) safe_reported: bool,
+    /// Reported `Faulted` (lost what it drives from outside: the mission is aborted).
+    pub(crate) faulted: bool,
     /// Reported ready at least once (any start).
     pub(crate) ever_ready: bool,
     /// With `[realtime]` on: what the kernel granted at its last ready, and what it refused.
@@ -95,6 +99,7 @@ impl Children {
                     starts: 0,
                     ever_ready: false,
                     safe_reported: false,
+                    faulted: false,
                     rt: None,
                     rt_warnings: Vec::new(),
                 })
@@ -135,6 +140,12 @@ impl Children {
                     "--sonar-seed".into(),
                     m.sonar_seed.to_string(),
                 ]);
+            }
+            ProcessRole::Dynamics if self.cfg.mavlink.enabled => {
+                a.extend(self.cfg.mavlink.args(self.cfg.clock.time_scale));
+                if let Some(r) = resume {
+                    a.extend(["--resume".into(), ipc::encode_resume(r)]);
+                }
             }
             ProcessRole::Dynamics => {
                 a.extend(["--vehicle".into(), s(&m.vehicle)]);
@@ -288,6 +299,10 @@ impl Children {
             if slot.starts > 1 {
                 self.replay_needed = true;
             }
+        }
+        if rep.state == HealthState::Faulted as u32 && !slot.faulted {
+            slot.faulted = true;
+            tracing::error!(role = role_name(slot.role), "child reports Faulted");
         }
         if rep.state == HealthState::Safe as u32 && !slot.safe_reported {
             slot.safe_reported = true;

@@ -38,6 +38,15 @@
 //! | `realtime.priority` | `40` | the supervisor's `SCHED_FIFO` priority (6..=99); dynamics, sonar, inference, control, tracker one lower each |
 //! | `realtime.lock_memory` | `true` | `mlockall` in every process of the set |
 //! | `realtime.cpus` | `[]` | CPUs every process of the set is pinned to; empty: any |
+//! | `binaries.mavlink` | `uuv-mavlink` | the MAVLink bridge's file name |
+//! | `mavlink.enabled` | `false` | an autopilot over MAVLink is the vehicle: `uuv-mavlink` runs in the dynamics slot (real-time clock only; docs/integration.md, "MAVLink bridge") |
+//! | `mavlink.connect` | `udpin:127.0.0.1:14550` | the autopilot: `udpin:HOST:PORT` (listen) or `udpout:HOST:PORT` (send to) |
+//! | `mavlink.heartbeat_timeout_s` | `2.0` | no vehicle HEARTBEAT that long (wall seconds): the link is lost, the vehicle told to hold, the mission aborted |
+//! | `mavlink.connect_timeout_s` | `30.0` | time to find, arm and switch the vehicle to GUIDED and get a first fix (below `liveness.ready_timeout_s`) |
+//! | `mavlink.setpoint_period_s` | `0.5` | the current setpoint is resent this often (wall seconds; ArduSub drops a velocity target after 3 s) |
+//! | `mavlink.position` | `local-ned` | `local-ned` (`LOCAL_POSITION_NED`) or `global-int` (`GLOBAL_POSITION_INT`) |
+//! | `mavlink.arm` | `true` | arm and set GUIDED at start; `false`: the vehicle must already be in GUIDED |
+//! | `mavlink.system_id` | `255` | the bridge's MAVLink system id (ArduSub's `SYSID_MYGCS`) |
 //!
 //! The live view has no key: it is asked for per run on the command line (`uuv-supervisor run
 //! --live [ADDR] [--live-wait SECS]`, `uuv-supervisor replay RUN.mcap [--live ADDR] [--speed X]`;
@@ -116,6 +125,72 @@ pub struct RuntimeConfig {
     pub faults: FaultsConfig,
     /// Real-time scheduling of the per-cycle processes (off by default).
     pub realtime: RealtimeConfig,
+    /// The MAVLink bridge (off by default).
+    pub mavlink: MavlinkConfig,
+}
+
+/// The MAVLink bridge (`uuv-mavlink`): when enabled, an autopilot over MAVLink is the
+/// vehicle, and the bridge takes the dynamics slot of the child table (docs/integration.md).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MavlinkConfig {
+    /// Run the bridge instead of the simulated dynamics.
+    pub enabled: bool,
+    /// `udpin:HOST:PORT` or `udpout:HOST:PORT`.
+    pub connect: String,
+    /// Heartbeat silence that loses the link, wall seconds.
+    pub heartbeat_timeout_s: f64,
+    /// Time to connect, arm, set GUIDED and get a first fix, seconds.
+    pub connect_timeout_s: f64,
+    /// Period of the setpoint's resend, wall seconds.
+    pub setpoint_period_s: f64,
+    /// `local-ned` or `global-int`.
+    pub position: String,
+    /// Arm and set GUIDED at start.
+    pub arm: bool,
+    /// The bridge's MAVLink system id.
+    pub system_id: u8,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            connect: "udpin:127.0.0.1:14550".into(),
+            heartbeat_timeout_s: 2.0,
+            connect_timeout_s: 30.0,
+            setpoint_period_s: 0.5,
+            position: "local-ned".into(),
+            arm: true,
+            system_id: 255,
+        }
+    }
+}
+
+impl MavlinkConfig {
+    /// The bridge's command-line options (after `--scenario`).
+    pub fn args(&self, time_scale: f64) -> Vec<String> {
+        let mut a = vec![
+            "--connect".to_string(),
+            self.connect.clone(),
+            "--time-scale".into(),
+            time_scale.to_string(),
+            "--heartbeat-timeout-s".into(),
+            self.heartbeat_timeout_s.to_string(),
+            "--connect-timeout-s".into(),
+            self.connect_timeout_s.to_string(),
+            "--setpoint-period-s".into(),
+            self.setpoint_period_s.to_string(),
+            "--position".into(),
+            self.position.clone(),
+            "--system-id".into(),
+            self.system_id.to_string(),
+        ];
+        if !self.arm {
+            a.push("--no-arm".into());
+        }
+        a
+    }
 }
 
 /// Where the service binaries are.
@@ -134,6 +209,8 @@ pub struct Binaries {
     pub control: String,
     /// Tracker binary name.
     pub tracker: String,
+    /// MAVLink bridge binary name (run in the dynamics slot when `[mavlink]` is enabled).
+    pub mavlink: String,
     /// When started by `cargo run`, build the service binaries (same profile) first.
     pub build_with_cargo: bool,
 }
@@ -147,6 +224,7 @@ impl Default for Binaries {
             inference: "uuv-inference".into(),
             control: "uuv-control".into(),
             tracker: "uuv-tracker".into(),
+            mavlink: "uuv-mavlink".into(),
             build_with_cargo: true,
         }
     }
@@ -626,6 +704,48 @@ impl RuntimeConfig {
             });
         }
         self.injected_faults(origin)?;
+        if self.mavlink.enabled {
+            positive("mavlink.heartbeat_timeout_s", self.mavlink.heartbeat_timeout_s)?;
+            positive("mavlink.connect_timeout_s", self.mavlink.connect_timeout_s)?;
+            positive("mavlink.setpoint_period_s", self.mavlink.setpoint_period_s)?;
+            let value = |field: &'static str, detail: String| ConfigError::Value {
+                path: origin.to_string(),
+                field,
+                detail,
+            };
+            if !["local-ned", "global-int"].contains(&self.mavlink.position.as_str()) {
+                return Err(value(
+                    "mavlink.position",
+                    format!("must be local-ned or global-int, got {:?}", self.mavlink.position),
+                ));
+            }
+            if !(self.mavlink.connect.starts_with("udpin:")
+                || self.mavlink.connect.starts_with("udpout:"))
+            {
+                return Err(value(
+                    "mavlink.connect",
+                    format!(
+                        "must be udpin:HOST:PORT or udpout:HOST:PORT, got {:?}",
+                        self.mavlink.connect
+                    ),
+                ));
+            }
+            if self.mavlink.connect_timeout_s >= self.liveness.ready_timeout_s {
+                return Err(value(
+                    "mavlink.connect_timeout_s",
+                    "must be below liveness.ready_timeout_s (the bridge connects before ready)"
+                        .into(),
+                ));
+            }
+            if self.clock.mode == ClockModeConfig::Lockstep {
+                return Err(value(
+                    "mavlink.enabled",
+                    "needs clock.mode = \"realtime\": an outside vehicle cannot wait for a \
+                     lockstep clock"
+                        .into(),
+                ));
+            }
+        }
         if self.recording.queue_capacity == 0 {
             return Err(ConfigError::Value {
                 path: origin.to_string(),
@@ -685,6 +805,43 @@ mod tests {
         let cfg = RuntimeConfig::load(Path::new(path)).expect("config/runtime.toml");
         assert_eq!(cfg.restart.policy, RestartPolicy::OnFailure);
         assert!(cfg.clock.time_scale >= 1.0);
+        assert!(!cfg.mavlink.enabled, "the bridge is off by default");
+    }
+
+    #[test]
+    fn the_mavlink_example_parses_and_bad_values_are_named() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/mavlink.toml");
+        let cfg = RuntimeConfig::load(Path::new(path)).expect("config/mavlink.toml");
+        assert!(cfg.mavlink.enabled);
+        assert_eq!(cfg.mavlink.connect, "udpin:0.0.0.0:14550");
+        let a = cfg.mavlink.args(cfg.clock.time_scale);
+        for (k, v) in [("--connect", "udpin:0.0.0.0:14550"), ("--heartbeat-timeout-s", "2")] {
+            let i = a.iter().position(|x| x == k).expect(k);
+            assert_eq!(a[i + 1], v);
+        }
+        assert!(!a.contains(&"--no-arm".to_string()));
+        let bad = |extra: &str| {
+            RuntimeConfig::from_toml_str(&format!("[mavlink]\nenabled = true\n{extra}"), "t.toml")
+                .expect_err(extra)
+                .to_string()
+        };
+        assert!(bad("heartbeat_timeout_s = 0.0").contains("mavlink.heartbeat_timeout_s"));
+        assert!(bad("connect = \"tcp:1.2.3.4:5\"").contains("mavlink.connect"));
+        assert!(bad("position = \"gps\"").contains("mavlink.position"));
+        assert!(bad("connect_timeout_s = 90.0").contains("ready_timeout_s"));
+        assert!(bad("bogus = 1").contains("bogus"));
+        let lockstep = RuntimeConfig::from_toml_str(
+            "[clock]\nmode = \"lockstep\"\n[mavlink]\nenabled = true\n",
+            "t.toml",
+        )
+        .expect_err("lockstep");
+        assert!(lockstep.to_string().contains("realtime"), "{lockstep}");
+        // off: nothing of it is checked, lockstep is fine
+        RuntimeConfig::from_toml_str(
+            "[clock]\nmode = \"lockstep\"\n[mavlink]\nposition = \"x\"\n",
+            "t",
+        )
+        .expect("disabled bridge");
     }
 
     #[test]

@@ -134,6 +134,11 @@ struct RunArgs {
     /// Lockstep clock: each cycle starts when the previous one is complete.
     #[arg(long)]
     lockstep: bool,
+    /// An autopilot over MAVLink is the vehicle (enables [mavlink] with this address,
+    /// udpin:HOST:PORT or udpout:HOST:PORT): uuv-mavlink replaces uuv-dynamics; real-time
+    /// clock only (docs/integration.md, "MAVLink bridge").
+    #[arg(long, value_name = "ADDR", conflicts_with = "lockstep")]
+    mavlink: Option<String>,
     /// MCAP recording file (default: <run dir>/recording.mcap).
     #[arg(long)]
     record: Option<PathBuf>,
@@ -247,7 +252,10 @@ fn soak(a: SoakArgs) -> anyhow::Result<ExitCode> {
         "--warmup-s must be a non-negative number, got {}",
         a.warmup_s
     );
-    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
+    if !a.no_build
+        && cfg.binaries.build_with_cargo
+        && runner::build_services_with_cargo(cfg.mavlink.enabled)?
+    {
         tracing::info!("service binaries built with cargo");
     }
     let bin_dir = runner::binary_dir(&cfg);
@@ -313,6 +321,20 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     let lockstep =
         a.lockstep || (a.time_scale.is_none() && cfg.clock.mode == ClockModeConfig::Lockstep);
+    if let Some(addr) = a.mavlink {
+        cfg.mavlink.enabled = true;
+        cfg.mavlink.connect = addr;
+        let mut check = cfg.clone();
+        if !lockstep {
+            check.clock.mode = ClockModeConfig::Realtime;
+        }
+        check.validate("--mavlink")?;
+    }
+    anyhow::ensure!(
+        !(lockstep && cfg.mavlink.enabled),
+        "the MAVLink bridge needs the real-time clock: an outside vehicle cannot wait for \
+         --lockstep (give --time-scale instead)"
+    );
     anyhow::ensure!(
         cfg.mission.scenario.exists(),
         "scenario {} not found",
@@ -330,7 +352,10 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     for f in &a.fault {
         faults.push(parse_fault_arg(f)?);
     }
-    if !a.no_build && cfg.binaries.build_with_cargo && runner::build_services_with_cargo()? {
+    if !a.no_build
+        && cfg.binaries.build_with_cargo
+        && runner::build_services_with_cargo(cfg.mavlink.enabled)?
+    {
         tracing::info!("service binaries built with cargo");
     }
     let bin_dir = runner::binary_dir(&cfg);

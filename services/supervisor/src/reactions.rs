@@ -59,6 +59,27 @@ pub(crate) fn check(
     log: &mut FaultLog,
     cycle: u64,
 ) -> Verdict {
+    // A child that lost what it drives from outside the set (the MAVLink bridge: the vehicle's
+    // heartbeat) is in its safe state and cannot be restarted out of it: abort.
+    let mavlink = children.cfg.mavlink.enabled;
+    if let Some(slot) = children.slots.iter().find(|s| s.faulted) {
+        let role = role_name(slot.role);
+        let what = if mavlink && slot.role == shared_types::ProcessRole::Dynamics {
+            format!(
+                "vehicle link lost: no MAVLink HEARTBEAT for more than {} s",
+                children.cfg.mavlink.heartbeat_timeout_s
+            )
+        } else {
+            "reports Faulted".to_string()
+        };
+        log.push(
+            cycle,
+            role,
+            what.clone(),
+            "the vehicle was told to hold (zero velocity, last heading); mission aborted".into(),
+        );
+        return Verdict::Abort(format!("{role}: {what}"));
+    }
     if children.external {
         children.check_external(now, run);
         return Verdict::Continue;

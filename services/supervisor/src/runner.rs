@@ -86,8 +86,9 @@ pub fn utc_stamp() -> String {
 }
 
 /// Under `cargo run` (the `CARGO` variable is set), builds the service binaries and
-/// `uuv-lab` with the profile of the running supervisor, so one command works on a fresh clone.
-pub fn build_services_with_cargo() -> Result<bool, RunError> {
+/// `uuv-lab` with the profile of the running supervisor, so one command works on a fresh clone;
+/// `uuv-mavlink` too when the MAVLink bridge is on.
+pub fn build_services_with_cargo(mavlink: bool) -> Result<bool, RunError> {
     let Ok(cargo) = std::env::var("CARGO") else {
         return Ok(false);
     };
@@ -101,6 +102,9 @@ pub fn build_services_with_cargo() -> Result<bool, RunError> {
     for p in ["uuv-sonar", "uuv-dynamics", "uuv-tracker", "uuv-inference", "uuv-control", "uuv-lab"]
     {
         cmd.arg("-p").arg(p);
+    }
+    if mavlink {
+        cmd.arg("-p").arg("uuv-mavlink");
     }
     let status = cmd.status().map_err(|e| RunError::Build(e.to_string()))?;
     if !status.success() {

@@ -1,0 +1,281 @@
+//! The MAVLink bridge against a vehicle nobody here wrote the protocol of: a fake ArduSub
+//! (`python/tools/fake_ardusub.py`, pymavlink on loopback UDP) that follows the setpoints with
+//! first-order kinematics. The CNN must steer it to the target of `scenarios/static-1.toml`
+//! through the bridge (the fake vehicle's own position ends at the target, and its log holds
+//! the commanded headings of the recording), and a heartbeat the fake vehicle stops mid-run
+//! must be detected within 3 s, the vehicle told to hold and the mission aborted.
+//!
+//! Real time scaled by [`SCALE`] (the fake vehicle integrates at the same scale). The peer is
+//! installed by `scripts/install-python-peers.sh` (CI runs it and sets
+//! `UUV_REQUIRE_PYTHON_PEERS`); without it the tests skip with a message.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+use uuv_e2e::{Supervisor, collect_logs, fixture, read_recording, workspace_root};
+
+/// Simulated seconds per wall second, of the supervisor's clock and of the fake vehicle.
+const SCALE: &str = "10";
+
+/// The `PYTHONPATH` that finds pymavlink, or `None` (and a message) when it is not installed.
+fn python_path() -> Option<String> {
+    let path = workspace_root().join(".peers/python").display().to_string();
+    let ok = Command::new("python3")
+        .args(["-c", "import pymavlink.mavutil"])
+        .env("PYTHONPATH", &path)
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(path);
+    }
+    let why = "the Python peer is not installed (python3 with pymavlink): run \
+               scripts/install-python-peers.sh";
+    // CI (.ci/run) installs it and sets this: a missing peer there is a failure.
+    assert!(std::env::var_os("UUV_REQUIRE_PYTHON_PEERS").is_none(), "{why}");
+    eprintln!("SKIPPED: {why}");
+    None
+}
+
+/// A loopback UDP port free right now.
+fn free_port() -> u16 {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+    s.local_addr().expect("addr").port()
+}
+
+/// The fake vehicle, started before the supervisor, 37 m north and 12 m west of its EKF
+/// origin (so the bridge's anchoring is exercised), heading north like the scenario.
+fn fake_vehicle(path: &str, port: u16, log: &Path, extra: &[&str]) -> Child {
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let log = log.display().to_string();
+    let mut args = vec![
+        "python/tools/fake_ardusub.py",
+        "--connect",
+        &connect,
+        "--time-scale",
+        SCALE,
+        "--north",
+        "37",
+        "--east",
+        "-12",
+        "--heading-deg",
+        "0",
+        "--duration",
+        "240",
+        "--log",
+        &log,
+    ];
+    args.extend(extra);
+    Command::new("python3")
+        .args(&args)
+        .current_dir(workspace_root())
+        .env("PYTHONPATH", path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("starting the fake vehicle")
+}
+
+/// A runtime configuration with the bridge on, listening on `port`.
+fn runtime(dir: &Path, port: u16) -> PathBuf {
+    let base = std::fs::read_to_string(fixture("runtime-fast.toml")).expect("fixture");
+    // the default guidance budget (one period): the CNN decides within it on a loaded machine
+    let base = base.replace("cycle_budget_s = 0.3", "cycle_budget_s = 1.0");
+    let text = format!(
+        "{base}\n[mavlink]\nenabled = true\nconnect = \"udpin:127.0.0.1:{port}\"\n\
+         heartbeat_timeout_s = 2.0\nconnect_timeout_s = 20.0\n"
+    );
+    let p = dir.join("runtime.toml");
+    std::fs::write(&p, text).expect("runtime.toml");
+    p
+}
+
+fn events(log: &Path) -> Vec<Value> {
+    std::fs::read_to_string(log)
+        .unwrap_or_else(|e| panic!("{}: {e}", log.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect()
+}
+
+fn stop(mut c: Child) {
+    // SAFETY: kill(2) on the pid of a child this test started and has not reaped.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    for _ in 0..100 {
+        if let Ok(Some(_)) = c.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = c.kill();
+    let _ = c.wait();
+}
+
+fn wrap(a: f64) -> f64 {
+    let w =
+        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    if w <= -std::f64::consts::PI { w + 2.0 * std::f64::consts::PI } else { w }
+}
+
+/// Without ANSI colour codes (the services' log lines may carry them).
+fn plain(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut it = s.chars();
+    while let Some(c) = it.next() {
+        if c == '\u{1b}' {
+            for d in it.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn field(line: &str, key: &str) -> Option<f64> {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(&format!("{key}=")))
+        .and_then(|v| v.trim_matches(|c: char| !(c.is_ascii_digit() || c == '.')).parse().ok())
+}
+
+#[test]
+fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
+    let Some(path) = python_path() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let port = free_port();
+    let log = dir.path().join("vehicle.jsonl");
+    let vehicle = fake_vehicle(&path, port, &log, &[]);
+    let cfg = runtime(dir.path(), port).display().to_string();
+    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
+    let sup = Supervisor::start(
+        &dir.path().join("run"),
+        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
+    );
+    let done = sup.finish(Duration::from_secs(240));
+    stop(vehicle);
+    let logs = collect_logs(&done.run_dir);
+    assert!(done.status.success(), "{}\n{logs}", done.stdout);
+    assert_eq!(done.outcome(), "Reached", "{}\n{logs}", done.stdout);
+    let summary = done.summary();
+    assert_eq!(uuv_e2e::rejected(&summary, "dynamics"), 0, "a clean link rejects nothing");
+
+    // The fake vehicle itself went there: its own last position, moved by the anchoring (its
+    // first fix 37 m N, -12 m E is the scenario's start 100 m N, 400 m E), is at the target.
+    let ev = events(&log);
+    let exit = ev.iter().rev().find(|e| e["event"] == "exit").expect("exit event");
+    let (n, e) = (exit["north"].as_f64().expect("north"), exit["east"].as_f64().expect("east"));
+    let (x, y) = (n - 37.0 + 100.0, e + 12.0 + 400.0);
+    let to_target = ((x - 1100.0).powi(2) + (y - 400.0).powi(2)).sqrt();
+    // radius 10 m, plus what it moved after the bridge's last state (it holds after the stop)
+    assert!(to_target < 25.0, "the fake vehicle ended {to_target:.1} m from the target ({x}, {y})");
+    assert!(ev.iter().any(|e| e["event"] == "armed"), "the bridge armed the vehicle");
+    assert!(
+        ev.iter().any(|e| e["event"] == "mode" && e["custom_mode"] == 4),
+        "the bridge set GUIDED"
+    );
+
+    // Every setpoint: MAV_FRAME_LOCAL_NED, the documented mask, accepted in GUIDED.
+    let sps: Vec<&Value> = ev.iter().filter(|e| e["event"] == "setpoint").collect();
+    assert!(sps.iter().all(|s| s["frame"] == 1 && s["type_mask"] == 2503 && s["accepted"] == true));
+    let yaws: Vec<f32> = sps.iter().map(|s| s["yaw"].as_f64().expect("yaw") as f32).collect();
+
+    // The recorded guidance of each cycle, applied to the recorded decision heading, is a yaw
+    // the fake vehicle received over MAVLink.
+    let rec = read_recording(&done.run_dir.join("recording.mcap"));
+    let mut psi_k = std::collections::HashMap::new();
+    for m in rec.iter().filter(|m| m.topic == "uuv/vehicle_state" && m.value["tick"] == 0) {
+        psi_k.insert(m.value["cycle"].as_u64().expect("cycle"), m.value["psi_rad"].as_f64());
+    }
+    let (mut found, mut total) = (0, 0);
+    for g in rec.iter().filter(|m| m.topic == "uuv/guidance") {
+        let k = g.value["cycle"].as_u64().expect("cycle");
+        let Some(Some(psi)) = psi_k.get(&k) else { continue };
+        total += 1;
+        let want = wrap(psi + g.value["yaw_delta_rad"].as_f64().expect("yaw_delta")) as f32;
+        if yaws.iter().any(|&y| (y - want).abs() < 1e-5) {
+            found += 1;
+        }
+    }
+    assert!(total > 100, "{total} guidance messages recorded");
+    // a guidance that arrives after the next tick is rejected by the bridge (and counted):
+    // allow a few on a loaded machine
+    assert!(found * 100 >= total * 95, "{found} of {total} commanded headings reached the vehicle");
+    eprintln!(
+        "mavlink: reached in {} cycles, {} setpoints received by the fake vehicle, \
+         {found}/{total} recorded commands found among them, wall {:.1} s",
+        summary["cycles"],
+        sps.len(),
+        summary["wall_s"].as_f64().unwrap_or(0.0)
+    );
+}
+
+#[test]
+fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
+    let Some(path) = python_path() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let port = free_port();
+    let log = dir.path().join("vehicle.jsonl");
+    // heartbeat off 3 wall seconds after the first setpoint (30 simulated seconds in)
+    let vehicle = fake_vehicle(&path, port, &log, &["--stop-heartbeat-after", "3"]);
+    let cfg = runtime(dir.path(), port).display().to_string();
+    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
+    let sup = Supervisor::start(
+        &dir.path().join("run"),
+        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
+    );
+    let done = sup.finish(Duration::from_secs(120));
+    // the fake vehicle goes on a moment, so the hold after the loss reaches its log
+    std::thread::sleep(Duration::from_millis(300));
+    stop(vehicle);
+    let logs = collect_logs(&done.run_dir);
+    assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
+    let outcome = done.outcome();
+    let reason = outcome["Aborted"].as_str().unwrap_or_else(|| panic!("{outcome}"));
+    assert!(reason.contains("vehicle link lost"), "{reason}");
+    let summary = done.summary();
+    let faults = uuv_e2e::events(&summary, "dynamics");
+    assert!(
+        faults.iter().any(|f| f["fault"].as_str().is_some_and(|s| s.contains("HEARTBEAT"))),
+        "{faults:?}"
+    );
+
+    let ev = events(&log);
+    let stopped = ev.iter().find(|e| e["event"] == "heartbeat stopped").expect("stopped event");
+    let last_hb = stopped["last_heartbeat_unix_s"].as_f64().expect("last heartbeat time");
+    let bridge_log =
+        plain(&std::fs::read_to_string(done.run_dir.join("logs/dynamics.log")).expect("log"));
+    let line = bridge_log
+        .lines()
+        .find(|l| l.contains("vehicle link lost"))
+        .unwrap_or_else(|| panic!("no loss line in the bridge's log:\n{bridge_log}"));
+    let detected = field(line, "unix_s").unwrap_or_else(|| panic!("no unix_s in {line}"));
+    let silence = field(line, "silence_s").unwrap_or_else(|| panic!("no silence_s in {line}"));
+    let after = detected - last_hb;
+    eprintln!(
+        "mavlink: heartbeat loss detected {after:.3} s after the last heartbeat (silence {silence:.3} s)"
+    );
+    assert!(silence > 2.0, "detected before the 2 s timeout: {line}");
+    assert!(after > 2.0 && after <= 3.0, "detected {after:.3} s after the last heartbeat: {line}");
+
+    // After the loss the vehicle was told to hold: a zero-velocity setpoint while its
+    // heartbeat was off, and no moving setpoint after it.
+    let after_loss: Vec<&Value> = ev
+        .iter()
+        .filter(|e| e["event"] == "setpoint")
+        // what the bridge sent before it detected the loss may be logged a little after
+        .filter(|e| e["unix_s"].as_f64().is_some_and(|t| t > detected + 0.1))
+        .collect();
+    assert!(
+        after_loss.iter().any(|s| s["vx"] == 0.0 && s["vy"] == 0.0 && s["heartbeat"] == false),
+        "no hold after the loss: {after_loss:?}"
+    );
+    assert!(
+        after_loss.iter().all(|s| s["vx"] == 0.0 && s["vy"] == 0.0),
+        "a moving setpoint after the loss: {after_loss:?}"
+    );
+}

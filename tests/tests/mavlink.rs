@@ -146,6 +146,8 @@ fn field(line: &str, key: &str) -> Option<f64> {
 #[test]
 fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
     let Some(path) = python_path() else { return };
+    // built before the fake vehicle's clock starts
+    uuv_e2e::ensure_binaries();
     let dir = tempfile::tempdir().expect("tmp");
     let port = free_port();
     let log = dir.path().join("vehicle.jsonl");
@@ -217,6 +219,8 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
 #[test]
 fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     let Some(path) = python_path() else { return };
+    // built before the fake vehicle's clock starts
+    uuv_e2e::ensure_binaries();
     let dir = tempfile::tempdir().expect("tmp");
     let port = free_port();
     let log = dir.path().join("vehicle.jsonl");
@@ -262,20 +266,22 @@ fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     assert!(silence > 2.0, "detected before the 2 s timeout: {line}");
     assert!(after > 2.0 && after <= 3.0, "detected {after:.3} s after the last heartbeat: {line}");
 
-    // After the loss the vehicle was told to hold: a zero-velocity setpoint while its
-    // heartbeat was off, and no moving setpoint after it.
-    let after_loss: Vec<&Value> = ev
+    // After the loss the vehicle was told to hold: zero-velocity setpoints while its
+    // heartbeat was off, and no moving setpoint once the bridge knew (what it sent just before
+    // may be logged a little after).
+    let setpoints: Vec<&Value> = ev.iter().filter(|e| e["event"] == "setpoint").collect();
+    let t = |e: &Value| e["unix_s"].as_f64().expect("unix_s");
+    let holds: Vec<&&Value> = setpoints
         .iter()
-        .filter(|e| e["event"] == "setpoint")
-        // what the bridge sent before it detected the loss may be logged a little after
-        .filter(|e| e["unix_s"].as_f64().is_some_and(|t| t > detected + 0.1))
+        .filter(|s| s["vx"] == 0.0 && s["vy"] == 0.0 && s["heartbeat"] == false)
         .collect();
-    assert!(
-        after_loss.iter().any(|s| s["vx"] == 0.0 && s["vy"] == 0.0 && s["heartbeat"] == false),
-        "no hold after the loss: {after_loss:?}"
-    );
-    assert!(
-        after_loss.iter().all(|s| s["vx"] == 0.0 && s["vy"] == 0.0),
-        "a moving setpoint after the loss: {after_loss:?}"
-    );
+    assert!(!holds.is_empty() && holds.iter().all(|h| t(h) > last_hb), "no hold after the loss");
+    let moving_after: Vec<&&Value> = setpoints
+        .iter()
+        .filter(|s| t(s) > detected + 0.1 && !(s["vx"] == 0.0 && s["vy"] == 0.0))
+        .collect();
+    assert!(moving_after.is_empty(), "moving setpoints after the loss: {moving_after:?}");
+    let moving_before = setpoints.iter().filter(|s| s["vx"] != 0.0 || s["vy"] != 0.0).count();
+    assert!(moving_before > 10, "the mission was under way: {moving_before} moving setpoints");
+    eprintln!("mavlink: {} hold setpoints after the loss", holds.len());
 }

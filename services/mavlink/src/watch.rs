@@ -45,7 +45,7 @@ impl LinkWatch {
 
     /// Checks the last heartbeat at `now`; `None` when nothing changed.
     pub fn check(&mut self, now: Instant, last_heartbeat: Option<Instant>) -> Option<LinkEvent> {
-        let Some(hb) = last_heartbeat else { return None };
+        let hb = last_heartbeat?;
         if self.lost {
             if !self.back_reported && self.lost_heartbeat.is_some_and(|l| hb > l) {
                 self.back_reported = true;

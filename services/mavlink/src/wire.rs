@@ -177,7 +177,7 @@ mod tests {
     /// What a test keeps of a verdict.
     #[derive(Debug)]
     enum Seen {
-        Message(MavHeader, MavMessage),
+        Message(MavHeader, Box<MavMessage>),
         Unknown(u32),
         Rejected(Rejection),
     }
@@ -188,7 +188,7 @@ mod tests {
         decode_datagram(buf, |v| {
             c.add(&v);
             out.push(match v {
-                Verdict::Message(h, m) => Seen::Message(h, m.clone()),
+                Verdict::Message(h, m) => Seen::Message(h, Box::new(m.clone())),
                 Verdict::Unknown(id) => Seen::Unknown(id),
                 Verdict::Rejected(r) => Seen::Rejected(r),
             });
@@ -212,7 +212,7 @@ mod tests {
         match &v[1] {
             Seen::Message(h, m) => {
                 assert_eq!((h.system_id, h.component_id, h.sequence), (1, 1, 1));
-                let MavMessage::ATTITUDE(a) = m else { panic!("{m:?}") };
+                let MavMessage::ATTITUDE(a) = m.as_ref() else { panic!("{m:?}") };
                 assert_eq!((a.time_boot_ms, a.yaw, a.yawspeed), (1234, -1.5, 0.25));
             }
             other => panic!("{other:?}"),

@@ -19,7 +19,10 @@ What it does, as ArduSub does it (docs/integration.md, "MAVLink bridge"):
   section 6: k_psi 0.5 1/s, k_r 2 1/s, turn-rate limit 0.22 rad/s, k_u 0.5 1/s);
 - sends ATTITUDE and LOCAL_POSITION_NED at --rate-hz (wall);
 - with --stop-heartbeat-after S, stops its heartbeat S wall seconds after the first setpoint
-  (telemetry and command handling go on), to test the bridge's fail-safe.
+  (telemetry and command handling go on), to test the bridge's fail-safe;
+- with --bad-input-every S, sends every S wall seconds three things the bridge must reject
+  and count: a truncated frame, a HEARTBEAT with a broken CRC, an ATTITUDE with a NaN yaw
+  (each logged as one "bad input" event).
 
 Every setpoint received and every event goes to --log as one JSON object per line (the
 test's proof that the commands really crossed MAVLink).
@@ -55,6 +58,8 @@ def main():
                    help="telemetry rate, wall Hz (default: 10 per simulated second, 5..250)")
     p.add_argument("--stop-heartbeat-after", type=float, default=None,
                    help="stop the heartbeat this many wall seconds after the first setpoint")
+    p.add_argument("--bad-input-every", type=float, default=None,
+                   help="send three malformed messages every this many wall seconds")
     p.add_argument("--duration", type=float, default=300.0, help="exit after this many wall seconds")
     p.add_argument("--log", default=None, help="JSON-lines log of setpoints and events")
     p.add_argument("--system", type=int, default=1)
@@ -93,6 +98,8 @@ def main():
     heartbeat_on = True
     last_hb_unix = None
     setpoints = 0
+    next_bad = t0 + (a.bad_input_every or 0.0)
+    bad_sent = 0
     event(event="start", connect=a.connect, time_scale=a.time_scale, rate_hz=rate)
 
     def ack(cmd, ok):
@@ -183,10 +190,23 @@ def main():
             m.mav.attitude_send(boot_ms, 0.0, 0.0, psi, 0.0, 0.0, r)
             m.mav.local_position_ned_send(boot_ms, x, y, 5.0, u * math.cos(psi), u * math.sin(psi), 0.0)
             next_tel = now + 1.0 / rate
+        if a.bad_input_every and now >= next_bad and first_setpoint_at is not None:
+            # a truncated MAVLink 2 frame, a heartbeat whose CRC is broken, a NaN yaw
+            m.write(b"\xfd\x09trunc")
+            frame = bytearray(m.mav.heartbeat_encode(
+                mavutil.mavlink.MAV_TYPE_SUBMARINE, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
+                mavutil.mavlink.MAV_STATE_ACTIVE).pack(m.mav))
+            frame[-1] ^= 0xFF
+            m.write(bytes(frame))
+            m.mav.attitude_send(0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0)
+            bad_sent += 3
+            event(event="bad input", count=3)
+            next_bad = now + a.bad_input_every
         sleep = min(next_tel, next_hb if heartbeat_on else next_tel) - time.monotonic()
         if sleep > 0:
             time.sleep(min(sleep, 0.05))
-    event(event="exit", setpoints=setpoints, north=x, east=y, heading=psi)
+    event(event="exit", setpoints=setpoints, bad_input=bad_sent, north=x, east=y, heading=psi)
     if log:
         log.close()
 

@@ -151,7 +151,8 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
     let dir = tempfile::tempdir().expect("tmp");
     let port = free_port();
     let log = dir.path().join("vehicle.jsonl");
-    let vehicle = fake_vehicle(&path, port, &log, &[]);
+    // and malformed input every wall second, which the bridge must count and survive
+    let vehicle = fake_vehicle(&path, port, &log, &["--bad-input-every", "1"]);
     let cfg = runtime(dir.path(), port).display().to_string();
     let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
     let sup = Supervisor::start(
@@ -164,7 +165,6 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
     assert!(done.status.success(), "{}\n{logs}", done.stdout);
     assert_eq!(done.outcome(), "Reached", "{}\n{logs}", done.stdout);
     let summary = done.summary();
-    assert_eq!(uuv_e2e::rejected(&summary, "dynamics"), 0, "a clean link rejects nothing");
 
     // The fake vehicle itself went there: its own last position, moved by the anchoring (its
     // first fix 37 m N, -12 m E is the scenario's start 100 m N, 400 m E), is at the target.
@@ -180,6 +180,27 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
         ev.iter().any(|e| e["event"] == "mode" && e["custom_mode"] == 4),
         "the bridge set GUIDED"
     );
+
+    // Every malformed message the vehicle sent before the bridge stopped was counted: the
+    // bridge's last line says how many it rejected (guidance rejections apart).
+    let bridge_log =
+        plain(&std::fs::read_to_string(done.run_dir.join("logs/dynamics.log")).expect("log"));
+    let line =
+        bridge_log.lines().find(|l| l.contains("stopped: the vehicle holds")).expect("stop line");
+    let (rejected, stopped_at) =
+        (field(line, "rejected").expect("rejected"), field(line, "unix_s").expect("unix_s"));
+    let bad: Vec<&Value> = ev.iter().filter(|e| e["event"] == "bad input").collect();
+    let sent_before = 3 * bad
+        .iter()
+        .filter(|e| e["unix_s"].as_f64().is_some_and(|t| t < stopped_at - 0.1))
+        .count();
+    let sent = 3 * bad.len();
+    assert!(sent_before >= 30, "{sent_before} malformed messages sent during the run");
+    assert!(
+        (sent_before as f64..=sent as f64).contains(&rejected),
+        "the bridge rejected {rejected}; the vehicle sent {sent_before} before its stop, {sent} in all"
+    );
+    assert!(uuv_e2e::rejected(&summary, "dynamics") >= sent_before as u64, "{summary}");
 
     // Every setpoint: MAV_FRAME_LOCAL_NED, the documented mask, accepted in GUIDED.
     let sps: Vec<&Value> = ev.iter().filter(|e| e["event"] == "setpoint").collect();
@@ -209,7 +230,8 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
     assert!(found * 100 >= total * 95, "{found} of {total} commanded headings reached the vehicle");
     eprintln!(
         "mavlink: reached in {} cycles, {} setpoints received by the fake vehicle, \
-         {found}/{total} recorded commands found among them, wall {:.1} s",
+         {found}/{total} recorded commands found among them, {rejected} of {sent} malformed \
+         messages rejected, wall {:.1} s",
         summary["cycles"],
         sps.len(),
         summary["wall_s"].as_f64().unwrap_or(0.0)

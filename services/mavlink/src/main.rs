@@ -428,6 +428,7 @@ impl Step for Bridge {
             unknown = snap.counts.unknown,
             rejected = snap.rejected(),
             rejected_guidance = self.rejected_guidance,
+            unix_s = unix_s(),
             "stopped: the vehicle holds (zero velocity, last heading)"
         );
     }

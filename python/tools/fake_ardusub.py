@@ -7,8 +7,9 @@ What it does, as ArduSub does it (docs/integration.md, "MAVLink bridge"):
 - sends HEARTBEAT once per wall second as MAV_TYPE_SUBMARINE / MAV_AUTOPILOT_ARDUPILOTMEGA,
   base_mode with CUSTOM_MODE_ENABLED (and SAFETY_ARMED once armed), custom_mode the ArduSub
   mode number (MANUAL 19 at start, GUIDED 4);
-- accepts MAV_CMD_COMPONENT_ARM_DISARM and MAV_CMD_DO_SET_MODE in COMMAND_LONG (answered with
-  COMMAND_ACK) and the SET_MODE message;
+- accepts MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE and MAV_CMD_SET_MESSAGE_INTERVAL
+  (logged; its telemetry keeps --rate-hz) in COMMAND_LONG (answered with COMMAND_ACK) and the
+  SET_MODE message;
 - in GUIDED only, accepts SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with position
   and acceleration ignored: the velocity (vx, vy) gives the target speed, the yaw (unless
   ignored; else the velocity's direction) the target heading; a velocity target older than
@@ -121,6 +122,10 @@ def main():
                 if msg.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                     armed = msg.param1 == 1.0
                     event(event="armed" if armed else "disarmed")
+                    ack(msg.command, True)
+                elif msg.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    # accepted and logged; the telemetry keeps --rate-hz
+                    event(event="message interval", id=int(msg.param1), interval_us=msg.param2)
                     ack(msg.command, True)
                 elif msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
                     mode = int(msg.param2)

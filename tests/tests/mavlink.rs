@@ -180,6 +180,12 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
         ev.iter().any(|e| e["event"] == "mode" && e["custom_mode"] == 4),
         "the bridge set GUIDED"
     );
+    for id in [30, 32] {
+        assert!(
+            ev.iter().any(|e| e["event"] == "message interval" && e["id"] == id),
+            "the bridge asked for message {id}"
+        );
+    }
 
     // Every malformed message the vehicle sent before the bridge stopped was counted: the
     // bridge's last line says how many it rejected (guidance rejections apart).

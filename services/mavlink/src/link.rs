@@ -261,6 +261,12 @@ impl Link {
         self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
     }
 
+    /// `MAV_CMD_SET_MESSAGE_INTERVAL`: message `id` every `1 / hz` s (ArduPilot streams only
+    /// what a peer asks for, or its `SRn_` rates).
+    pub fn send_message_interval(&mut self, id: u32, hz: f64) -> bool {
+        self.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, id as f32, (1e6 / hz) as f32)
+    }
+
     /// `MAV_CMD_DO_SET_MODE` with `MAV_MODE_FLAG_CUSTOM_MODE_ENABLED` and ArduSub's GUIDED.
     pub fn send_guided_mode(&mut self) -> bool {
         self.command(

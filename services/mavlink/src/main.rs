@@ -157,11 +157,20 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         tracing::info!("vehicle armed and in GUIDED");
     }
     let pos = a.position;
+    // ATTITUDE (id 30) and the position message (LOCAL_POSITION_NED 32, GLOBAL_POSITION_INT
+    // 33) at ten per simulated second (at most 50 Hz), asked again while none has come
+    let telemetry_hz = (10.0 * a.time_scale).min(50.0);
+    let pos_id = match pos {
+        Position::LocalNed => 32,
+        Position::GlobalInt => 33,
+    };
     let snap = link.wait_for(
         "no ATTITUDE and position fix",
         connect_timeout,
         |l| {
             l.send_heartbeat();
+            l.send_message_interval(30, telemetry_hz);
+            l.send_message_interval(pos_id, telemetry_hz);
         },
         |s| s.attitude.is_some() && fix_of(s, pos).is_some(),
     )?;

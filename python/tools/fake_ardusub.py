@@ -23,7 +23,9 @@ What it does, as ArduSub does it (docs/integration.md, "MAVLink bridge"):
   (telemetry and command handling go on), to test the bridge's fail-safe;
 - with --bad-input-every S, sends every S wall seconds three things the bridge must reject
   and count: a truncated frame, a HEARTBEAT with a broken CRC, an ATTITUDE with a NaN yaw
-  (each logged as one "bad input" event).
+  (each logged as one "bad input" event);
+- with --leave-guided-after S, switches itself to MANUAL S wall seconds after the first
+  setpoint (a pilot taking over).
 
 Every setpoint received and every event goes to --log as one JSON object per line (the
 test's proof that the commands really crossed MAVLink).
@@ -59,6 +61,8 @@ def main():
                    help="telemetry rate, wall Hz (default: 10 per simulated second, 5..250)")
     p.add_argument("--stop-heartbeat-after", type=float, default=None,
                    help="stop the heartbeat this many wall seconds after the first setpoint")
+    p.add_argument("--leave-guided-after", type=float, default=None,
+                   help="switch to MANUAL this many wall seconds after the first setpoint")
     p.add_argument("--bad-input-every", type=float, default=None,
                    help="send three malformed messages every this many wall seconds")
     p.add_argument("--duration", type=float, default=300.0, help="exit after this many wall seconds")
@@ -176,6 +180,11 @@ def main():
             u += k_u * (u_t - u) * h
             x += u * math.cos(psi) * h
             y += u * math.sin(psi) * h
+        if (a.leave_guided_after is not None and mode == GUIDED and first_setpoint_at is not None
+                and now - first_setpoint_at >= a.leave_guided_after):
+            mode = MANUAL
+            a.leave_guided_after = None
+            event(event="left guided", custom_mode=mode)
         # heartbeat, 1 Hz wall
         if (heartbeat_on and a.stop_heartbeat_after is not None and first_setpoint_at is not None
                 and now - first_setpoint_at >= a.stop_heartbeat_after):

@@ -268,7 +268,7 @@ fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
     let outcome = done.outcome();
     let reason = outcome["Aborted"].as_str().unwrap_or_else(|| panic!("{outcome}"));
-    assert!(reason.contains("vehicle link lost"), "{reason}");
+    assert!(reason.contains("vehicle lost") && reason.contains("Faulted"), "{reason}");
     let summary = done.summary();
     let faults = uuv_e2e::events(&summary, "dynamics");
     assert!(
@@ -312,4 +312,52 @@ fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     let moving_before = setpoints.iter().filter(|s| s["vx"] != 0.0 || s["vy"] != 0.0).count();
     assert!(moving_before > 10, "the mission was under way: {moving_before} moving setpoints");
     eprintln!("mavlink: {} hold setpoints after the loss", holds.len());
+}
+
+#[test]
+fn a_vehicle_that_leaves_guided_ends_the_mission() {
+    let Some(path) = python_path() else { return };
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    let port = free_port();
+    let log = dir.path().join("vehicle.jsonl");
+    // a pilot switches to MANUAL 2 wall seconds after the first setpoint; heartbeats go on
+    let vehicle = fake_vehicle(&path, port, &log, &["--leave-guided-after", "2"]);
+    let cfg = runtime(dir.path(), port).display().to_string();
+    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
+    let sup = Supervisor::start(
+        &dir.path().join("run"),
+        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
+    );
+    let done = sup.finish(Duration::from_secs(120));
+    std::thread::sleep(Duration::from_millis(300));
+    stop(vehicle);
+    let logs = collect_logs(&done.run_dir);
+    assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
+    let bridge_log =
+        plain(&std::fs::read_to_string(done.run_dir.join("logs/dynamics.log")).expect("log"));
+    let line = bridge_log
+        .lines()
+        .find(|l| l.contains("left GUIDED"))
+        .unwrap_or_else(|| panic!("no mode line in the bridge's log:\n{bridge_log}"));
+    assert!(line.contains("custom_mode=19"), "{line}");
+    assert!(!bridge_log.contains("vehicle link lost"), "the heartbeat never stopped");
+    let detected = field(line, "unix_s").expect("unix_s");
+    let ev = events(&log);
+    let left = ev.iter().find(|e| e["event"] == "left guided").expect("left event");
+    let left_at = left["unix_s"].as_f64().expect("unix_s");
+    // seen at the next heartbeat (1 Hz) plus one wake of the bridge
+    assert!(
+        detected > left_at && detected - left_at <= 1.5,
+        "detected {:.3} s after",
+        detected - left_at
+    );
+    let moving_after = ev
+        .iter()
+        .filter(|e| {
+            e["event"] == "setpoint" && e["unix_s"].as_f64().is_some_and(|t| t > detected + 0.1)
+        })
+        .filter(|e| !(e["vx"] == 0.0 && e["vy"] == 0.0))
+        .count();
+    assert_eq!(moving_after, 0, "moving setpoints after the bridge saw the mode change");
 }

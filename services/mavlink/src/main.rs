@@ -5,7 +5,8 @@
 //! then on tick k it publishes the state (k, 0) from the latest telemetry and the states
 //! (k, 1..10) paced over the cycle's wall time (`watch::TickPacing`), sends each guidance as a
 //! velocity-and-yaw setpoint (resent every `--setpoint-period-s`), and watches the vehicle's
-//! heartbeat: past `--heartbeat-timeout-s` it sends a hold (zero velocity, the last heading),
+//! heartbeat: past `--heartbeat-timeout-s`, or when the heartbeat shows the vehicle out of
+//! GUIDED or disarmed (a pilot took over), it sends a hold (zero velocity, the last heading),
 //! stops publishing states and reports `Faulted` (the supervisor aborts the mission).
 
 use std::process::ExitCode;
@@ -215,6 +216,7 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         anchor,
         unwrap,
         watch: LinkWatch::new(hb_timeout),
+        faulted: false,
         pacing: TickPacing::new(period_wall),
         cycle,
         started: false,
@@ -242,6 +244,8 @@ struct Bridge {
     anchor: Anchor,
     unwrap: Unwrap,
     watch: LinkWatch,
+    /// The heartbeat was lost or the vehicle left GUIDED: holds only, for good.
+    faulted: bool,
     pacing: TickPacing,
     /// The current cycle.
     cycle: u64,
@@ -303,6 +307,15 @@ impl Bridge {
         self.next_setpoint_at = now + self.setpoint_period;
     }
 
+    /// The vehicle is lost to the mission: a hold, no more states or guidance, `Faulted` (the
+    /// supervisor aborts the mission).
+    fn fault(&mut self, cx: &mut Context<'_>, now: Instant) {
+        self.faulted = true;
+        cx.report_mut().state = HealthState::Faulted as u32;
+        self.next_tick = CONTROL_TICKS_PER_DECISION + 1;
+        self.hold(now);
+    }
+
     fn hold(&mut self, now: Instant) {
         self.setpoint = Some(Setpoint::hold(self.last_psi));
         self.send_setpoint(now);
@@ -325,7 +338,7 @@ impl Step for Bridge {
         self.cycle = k;
         self.cycle_ns = 0;
         self.tick_at = Instant::now();
-        if self.watch.is_lost() {
+        if self.faulted {
             self.next_tick = CONTROL_TICKS_PER_DECISION + 1;
             return Ok(());
         }
@@ -339,7 +352,7 @@ impl Step for Bridge {
     /// A guidance of this cycle: the setpoint, sent at once.
     fn on_input(&mut self, cx: &mut Context<'_>, input: Input<'_>) -> Result<(), IpcError> {
         let Input::Guidance(g) = input else { return Ok(()) };
-        if self.watch.is_lost() {
+        if self.faulted {
             return Ok(());
         }
         let sp = (self.started && g.cycle == self.cycle)
@@ -370,11 +383,8 @@ impl Step for Bridge {
                     "vehicle link lost: no HEARTBEAT past the timeout; holding (zero velocity, \
                      last heading), no more states, reporting Faulted"
                 );
-                let r = cx.report_mut();
-                r.state = HealthState::Faulted as u32;
-                r.deadline_misses += 1;
-                self.next_tick = CONTROL_TICKS_PER_DECISION + 1;
-                self.hold(now);
+                cx.report_mut().deadline_misses += 1;
+                self.fault(cx, now);
             }
             Some(LinkEvent::Back) => {
                 tracing::warn!(
@@ -384,6 +394,17 @@ impl Step for Bridge {
                 self.hold(now);
             }
             None => {}
+        }
+        if !self.faulted && (snap.custom_mode != ARDUSUB_GUIDED || !snap.armed) {
+            tracing::error!(
+                custom_mode = snap.custom_mode,
+                armed = snap.armed,
+                unix_s = unix_s(),
+                cycle = self.cycle,
+                "the vehicle left GUIDED or was disarmed (a pilot took over?): no more commands \
+                 but a hold, no more states, reporting Faulted"
+            );
+            self.fault(cx, now);
         }
         if now >= self.next_heartbeat_at {
             self.link.send_heartbeat();

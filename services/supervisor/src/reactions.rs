@@ -66,7 +66,8 @@ pub(crate) fn check(
         let role = role_name(slot.role);
         let what = if mavlink && slot.role == shared_types::ProcessRole::Dynamics {
             format!(
-                "vehicle link lost: no MAVLink HEARTBEAT for more than {} s",
+                "vehicle lost: the MAVLink bridge reports Faulted (no HEARTBEAT for more than {} \
+                 s, or the vehicle left GUIDED or was disarmed; its log says which)",
                 children.cfg.mavlink.heartbeat_timeout_s
             )
         } else {

@@ -60,7 +60,8 @@ struct Args {
     /// Position source.
     #[arg(long, value_enum, default_value_t = Position::LocalNed)]
     position: Position,
-    /// Do not arm or set GUIDED (the operator did); the vehicle must already be in GUIDED.
+    /// Do not arm or set GUIDED (the operator did); the vehicle must already be armed and in
+    /// GUIDED.
     #[arg(long)]
     no_arm: bool,
     /// MAVLink system id of the bridge (ArduSub's SYSID_MYGCS for its GCS failsafe).
@@ -132,9 +133,11 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
     );
     if a.no_arm {
         anyhow::ensure!(
-            snap.custom_mode == ARDUSUB_GUIDED,
-            "--no-arm: the vehicle is in custom mode {}, not GUIDED ({ARDUSUB_GUIDED})",
-            snap.custom_mode
+            snap.custom_mode == ARDUSUB_GUIDED && snap.armed,
+            "--no-arm: the vehicle must be armed and in GUIDED ({ARDUSUB_GUIDED}); it is in custom \
+             mode {}, armed {}",
+            snap.custom_mode,
+            snap.armed
         );
     } else {
         link.wait_for(

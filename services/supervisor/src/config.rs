@@ -45,7 +45,7 @@
 //! | `mavlink.connect_timeout_s` | `30.0` | time to find, arm and switch the vehicle to GUIDED and get a first fix (below `liveness.ready_timeout_s`) |
 //! | `mavlink.setpoint_period_s` | `0.5` | the current setpoint is resent this often (wall seconds; ArduSub drops a velocity target after 3 s) |
 //! | `mavlink.position` | `local-ned` | `local-ned` (`LOCAL_POSITION_NED`) or `global-int` (`GLOBAL_POSITION_INT`) |
-//! | `mavlink.arm` | `true` | arm and set GUIDED at start; `false`: the vehicle must already be in GUIDED |
+//! | `mavlink.arm` | `true` | arm and set GUIDED at start; `false`: the vehicle must already be armed and in GUIDED |
 //! | `mavlink.system_id` | `255` | the bridge's MAVLink system id (ArduSub's `SYSID_MYGCS`) |
 //!
 //! The live view has no key: it is asked for per run on the command line (`uuv-supervisor run

@@ -18,7 +18,8 @@ What it does, as ArduSub does it (docs/integration.md, "MAVLink bridge"):
   --time-scale): yaw rate r' = k_r (clamp(k_psi e, +-r_max) - r), surge u' = k_u (u_t - u),
   motion along the heading (the project's controller's closed loop, docs/vehicle-model.md
   section 6: k_psi 0.5 1/s, k_r 2 1/s, turn-rate limit 0.22 rad/s, k_u 0.5 1/s);
-- sends ATTITUDE and LOCAL_POSITION_NED at --rate-hz (wall);
+- sends ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT (the EKF origin at --lat/--lon,
+  the local position converted with the flat-earth approximation) at --rate-hz (wall);
 - with --stop-heartbeat-after S, stops its heartbeat S wall seconds after the first setpoint
   (telemetry and command handling go on), to test the bridge's fail-safe;
 - with --bad-input-every S, sends every S wall seconds three things the bridge must reject
@@ -43,6 +44,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 MANUAL, GUIDED = 19, 4
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial, as the bridge's conversion
 POSVEL_TIMEOUT_S = 3.0
 
 
@@ -56,6 +58,8 @@ def main():
     p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--north", type=float, default=0.0, help="start, metres north of the EKF origin")
     p.add_argument("--east", type=float, default=0.0, help="start, metres east of the EKF origin")
+    p.add_argument("--lat", type=float, default=47.0, help="latitude of the EKF origin, degrees")
+    p.add_argument("--lon", type=float, default=8.0, help="longitude of the EKF origin, degrees")
     p.add_argument("--heading-deg", type=float, default=0.0, help="start heading")
     p.add_argument("--rate-hz", type=float, default=0.0,
                    help="telemetry rate, wall Hz (default: 10 per simulated second, 5..250)")
@@ -202,7 +206,13 @@ def main():
         if now >= next_tel:
             boot_ms = int((now - t0) * 1000) & 0xFFFFFFFF
             m.mav.attitude_send(boot_ms, 0.0, 0.0, psi, 0.0, 0.0, r)
-            m.mav.local_position_ned_send(boot_ms, x, y, 5.0, u * math.cos(psi), u * math.sin(psi), 0.0)
+            vn, ve = u * math.cos(psi), u * math.sin(psi)
+            m.mav.local_position_ned_send(boot_ms, x, y, 5.0, vn, ve, 0.0)
+            lat = a.lat + math.degrees(x / EARTH_RADIUS_M)
+            lon = a.lon + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(a.lat))))
+            m.mav.global_position_int_send(boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                           -5000, -5000, int(round(vn * 100)), int(round(ve * 100)),
+                                           0, int(math.degrees(psi) % 360 * 100))
             next_tel = now + 1.0 / rate
         if a.bad_input_every and now >= next_bad and first_setpoint_at is not None:
             # a truncated MAVLink 2 frame, a heartbeat whose CRC is broken, a NaN yaw

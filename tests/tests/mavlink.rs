@@ -78,14 +78,20 @@ fn fake_vehicle(path: &str, port: u16, log: &Path, extra: &[&str]) -> Child {
         .expect("starting the fake vehicle")
 }
 
-/// A runtime configuration with the bridge on, listening on `port`.
+/// A runtime configuration with the bridge on, listening on `port`, positions from
+/// `LOCAL_POSITION_NED`.
 fn runtime(dir: &Path, port: u16) -> PathBuf {
+    runtime_with_position(dir, port, "local-ned")
+}
+
+/// [`runtime`] with the position source `position` (`local-ned` or `global-int`).
+fn runtime_with_position(dir: &Path, port: u16, position: &str) -> PathBuf {
     let base = std::fs::read_to_string(fixture("runtime-fast.toml")).expect("fixture");
     // the default guidance budget (one period): the CNN decides within it on a loaded machine
     let base = base.replace("cycle_budget_s = 0.3", "cycle_budget_s = 1.0");
     let text = format!(
         "{base}\n[mavlink]\nenabled = true\nconnect = \"udpin:127.0.0.1:{port}\"\n\
-         heartbeat_timeout_s = 2.0\nconnect_timeout_s = 20.0\n"
+         heartbeat_timeout_s = 2.0\nconnect_timeout_s = 20.0\nposition = \"{position}\"\n"
     );
     let p = dir.join("runtime.toml");
     std::fs::write(&p, text).expect("runtime.toml");
@@ -141,6 +147,43 @@ fn field(line: &str, key: &str) -> Option<f64> {
     line.split_whitespace()
         .find_map(|w| w.strip_prefix(&format!("{key}=")))
         .and_then(|v| v.trim_matches(|c: char| !(c.is_ascii_digit() || c == '.')).parse().ok())
+}
+
+/// The largest distance from a recorded vehicle state to the fake vehicle's own track (its
+/// positions when it received each setpoint, moved onto the map by the anchoring: its first
+/// fix 37 m N, -12 m E is the scenario's start 100 m N, 400 m E), in metres. A wrong axis,
+/// sign or origin in the bridge's conversion puts the recorded track metres to tens of metres
+/// off the vehicle's.
+fn track_error(rec: &[uuv_e2e::Recorded], ev: &[Value]) -> (f64, usize) {
+    let track: Vec<(f64, f64)> = ev
+        .iter()
+        .filter(|e| e["event"] == "setpoint")
+        .map(|e| {
+            let (n, e) = (e["north"].as_f64().expect("north"), e["east"].as_f64().expect("east"));
+            (n - 37.0 + 100.0, e + 12.0 + 400.0)
+        })
+        .collect();
+    assert!(track.len() > 10, "{} setpoints", track.len());
+    let seg = |p: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 {
+            (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        ((p.0 - a.0 - t * dx).powi(2) + (p.1 - a.1 - t * dy).powi(2)).sqrt()
+    };
+    let states: Vec<(f64, f64)> = rec
+        .iter()
+        .filter(|m| m.topic == "uuv/vehicle_state")
+        .map(|m| (m.value["x_m"].as_f64().expect("x"), m.value["y_m"].as_f64().expect("y")))
+        .collect();
+    let worst = states
+        .iter()
+        .map(|&p| track.windows(2).map(|w| seg(p, w[0], w[1])).fold(f64::INFINITY, f64::min))
+        .fold(0.0, f64::max);
+    (worst, states.len())
 }
 
 #[test]
@@ -231,13 +274,17 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
         }
     }
     assert!(total > 100, "{total} guidance messages recorded");
+    // and the recorded states lie on the fake vehicle's own track (LOCAL_POSITION_NED)
+    let (worst, n_states) = track_error(&rec, &ev);
+    assert!(worst < 3.0, "a recorded state is {worst:.2} m off the vehicle's track");
     // a guidance that arrives after the next tick is rejected by the bridge (and counted):
     // allow a few on a loaded machine
     assert!(found * 100 >= total * 95, "{found} of {total} commanded headings reached the vehicle");
     eprintln!(
         "mavlink: reached in {} cycles, {} setpoints received by the fake vehicle, \
          {found}/{total} recorded commands found among them, {rejected} of {sent} malformed \
-         messages rejected, wall {:.1} s",
+         messages rejected, {n_states} states within {worst:.2} m of the vehicle's track, \
+         wall {:.1} s",
         summary["cycles"],
         sps.len(),
         summary["wall_s"].as_f64().unwrap_or(0.0)
@@ -323,7 +370,8 @@ fn a_vehicle_that_leaves_guided_ends_the_mission() {
     let log = dir.path().join("vehicle.jsonl");
     // a pilot switches to MANUAL 2 wall seconds after the first setpoint; heartbeats go on
     let vehicle = fake_vehicle(&path, port, &log, &["--leave-guided-after", "2"]);
-    let cfg = runtime(dir.path(), port).display().to_string();
+    // positions from GLOBAL_POSITION_INT this time
+    let cfg = runtime_with_position(dir.path(), port, "global-int").display().to_string();
     let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
     let sup = Supervisor::start(
         &dir.path().join("run"),
@@ -360,4 +408,10 @@ fn a_vehicle_that_leaves_guided_ends_the_mission() {
         .filter(|e| !(e["vx"] == 0.0 && e["vy"] == 0.0))
         .count();
     assert_eq!(moving_after, 0, "moving setpoints after the bridge saw the mode change");
+    // GLOBAL_POSITION_INT, converted to metres from its first fix, puts the recorded states
+    // on the vehicle's own track too
+    let rec = read_recording(&done.run_dir.join("recording.mcap"));
+    let (worst, n_states) = track_error(&rec, &ev);
+    eprintln!("mavlink: global-int: {n_states} states within {worst:.2} m of the vehicle's track");
+    assert!(worst < 3.0, "a recorded state is {worst:.2} m off the vehicle's track");
 }

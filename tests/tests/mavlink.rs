@@ -338,8 +338,11 @@ fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     eprintln!(
         "mavlink: heartbeat loss detected {after:.3} s after the last heartbeat (silence {silence:.3} s)"
     );
+    // "After the timeout" is the bridge's own clock (the silence since it received the last
+    // heartbeat); across the two processes the fake stamps its heartbeat when it writes it,
+    // a little after the bytes left, so `after` may read a hair under the silence.
     assert!(silence > 2.0, "detected before the 2 s timeout: {line}");
-    assert!(after > 2.0 && after <= 3.0, "detected {after:.3} s after the last heartbeat: {line}");
+    assert!(after > 1.95 && after <= 3.0, "detected {after:.3} s after the last heartbeat: {line}");
 
     // After the loss the vehicle was told to hold: zero-velocity setpoints while its
     // heartbeat was off, and no moving setpoint once the bridge knew (what it sent just before

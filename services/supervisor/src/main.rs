@@ -89,7 +89,8 @@ struct SoakArgs {
     /// Sampling period, milliseconds.
     #[arg(long, default_value_t = 100)]
     sample_ms: u64,
-    /// Samples of a process younger than this are left out of its trend, seconds.
+    /// Samples of a process younger than this, or closer than this after a restart in its
+    /// mission, are left out of its trend, seconds.
     #[arg(long, default_value_t = 2.0)]
     warmup_s: f64,
     /// Soak folder (default: <mission.runs_dir>/soak-<UTC timestamp>).

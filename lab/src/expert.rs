@@ -232,6 +232,11 @@ pub struct Expert {
     prev_heading: Option<f64>,
     /// Speed command executed last (the space-time planner's speed-change term).
     prev_speed: Option<f64>,
+    /// Cruise speed of the current mission (set by each label).
+    cruise_mps: Option<f64>,
+    /// Consecutive executed commands below cruise speed (the space-time planner's growing
+    /// cost of waiting).
+    slow_decisions: u32,
     /// The last label: (heading at decision, command, planned setpoint).
     last_label: Option<(f64, Command, f64)>,
     /// Last decision each obstacle was seen at (`u64::MAX`: never).
@@ -252,6 +257,10 @@ struct Perceived {
     /// the velocity estimate then and its standard deviation (m/s).
     last: Vec<(u64, Point, f64, Point, f64)>,
 }
+
+/// A speed command below this fraction of cruise speed counts as waiting (the space-time
+/// planner's `w_wait_growth`).
+const SLOW_FRACTION: f64 = 0.99;
 
 /// A track this close to an obstacle's boundary (or inside it) is that obstacle's,
 /// metres.
@@ -280,6 +289,8 @@ impl Expert {
             state: None,
             prev_heading: None,
             prev_speed: None,
+            cruise_mps: None,
+            slow_decisions: 0,
             last_label: None,
             seen: Vec::new(),
             verts: Vec::with_capacity(1024),
@@ -312,6 +323,10 @@ impl Expert {
         // When the executed command is the expert's own last label, its plan (possibly a
         // setpoint beyond the clamp) carries on; otherwise the executed setpoint is the plan.
         self.prev_speed = Some(command.speed_mps);
+        if let Some(c) = self.cruise_mps {
+            let slow = command.speed_mps < SLOW_FRACTION * c;
+            self.slow_decisions = if slow { self.slow_decisions.saturating_add(1) } else { 0 };
+        }
         self.prev_heading = match self.last_label.take() {
             Some((psi, c, plan)) if psi == heading_at_decision_rad && c == *command => Some(plan),
             _ => Some(heading_at_decision_rad + command.yaw_delta_rad),
@@ -327,6 +342,7 @@ impl Expert {
             let s = world.scenario().start.speed_mps;
             if s.is_finite() && s > 0.0 { s } else { self.rollout_vehicle.cruise_speed_mps }
         };
+        self.cruise_mps = Some(cruise);
         let target = [world.scenario().target.x_m, world.scenario().target.y_m];
         let target_radius = world.scenario().target.radius_m;
         let map = [world.scenario().map.height_m, world.scenario().map.width_m];
@@ -725,6 +741,8 @@ impl MissionPolicy for Expert {
         self.state = None;
         self.prev_heading = None;
         self.prev_speed = None;
+        self.cruise_mps = None;
+        self.slow_decisions = 0;
         self.last_label = None;
         self.seen.clear();
         self.controller.reset();

@@ -1,13 +1,14 @@
 //! The space-time teacher (`planner = "spacetime"`, `config/expert/spacetime.toml`) on
 //! constructed worlds: it yields to an obstacle crossing its corridor where the
 //! constant-heading, constant-speed planner collides, it holds short of a dead end instead of
-//! committing into it, and it is deterministic.
+//! committing into it, it does not wait forever in front of static clutter it can pass (the
+//! deadlock of the first version), and it is deterministic.
 
 use std::path::Path;
 
 use uuv_control::ControllerConfig;
 use uuv_dynamics::VehicleParams;
-use uuv_lab::expert::{Expert, ExpertConfig, Planner};
+use uuv_lab::expert::{Expert, ExpertConfig, Planner, SpacetimeConfig};
 use uuv_lab::mission::{MissionResult, MissionSetup, Outcome, run_mission};
 use uuv_sonar::fls::SonarConfig;
 use uuv_sonar::scenario::{MapSpec, Obstacle, Scenario, StartSpec, TargetSpec};
@@ -112,6 +113,48 @@ fn it_holds_short_of_a_dead_end_instead_of_committing_into_it() {
     let last = r.steps.last().expect("steps");
     assert!(last.state.u.abs() < 0.5, "still moving at {} m/s", last.state.u);
     assert!(last.state.x < 400.0);
+}
+
+/// Two 24 m squares leaving a 20 m gap across the straight line to the target, in open water.
+fn gap_world() -> MissionSetup {
+    setup(
+        vec![
+            Obstacle::rectangle([270.0, 378.0], [24.0, 24.0], 0.0),
+            Obstacle::rectangle([270.0, 422.0], [24.0, 24.0], 0.0),
+        ],
+        200.0,
+    )
+}
+
+#[test]
+fn it_does_not_wait_forever_in_front_of_static_clutter() {
+    let world = gap_world();
+    let shipped = spacetime();
+    // The planner as first shipped: no cost of time and restarting charged like slowing. The
+    // soft clearance cost is a time integral, so stopping in open water short of the gap
+    // scored cheaper than every plan through or round it, decision after decision: it came
+    // to rest about 60 m short and stayed there (static Table 1: 99.0 / 93.7 / 83.0 %, every
+    // miss a timeout).
+    let first = ExpertConfig {
+        spacetime: SpacetimeConfig {
+            w_time: 0.0,
+            w_wait_growth: 0.0,
+            w_speed_increase: shipped.spacetime.w_speed_change,
+            ..shipped.spacetime.clone()
+        },
+        ..shipped.clone()
+    };
+    let r = run(&world, first);
+    assert_eq!(r.outcome, Outcome::Timeout, "min clearance {}", r.min_clearance_m);
+    let last = r.steps.last().expect("steps");
+    assert!(last.state.u.abs() < 0.1 && last.state.x < 250.0, "{:?}", last.state);
+
+    let r = run(&world, shipped);
+    assert_eq!(r.outcome, Outcome::Reached, "min clearance {}", r.min_clearance_m);
+    assert!(r.min_clearance_m > 0.0);
+    // Nothing moves: it never slowed to wait.
+    let slowest = r.steps.iter().map(|s| s.state.u).fold(f64::INFINITY, f64::min);
+    assert!(slowest > 0.5, "slowest surge {slowest}");
 }
 
 #[test]

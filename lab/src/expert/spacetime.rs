@@ -54,10 +54,25 @@ pub struct SpacetimeConfig {
     pub sigma_scale: f64,
     /// The sweep never exceeds this, metres.
     pub max_inflation_m: f64,
+    /// Only obstacles whose estimated speed is at least this are swept, m/s (0: every
+    /// obstacle; the tracker gives static walls velocity sigmas of 0.3-1.4 m/s, and swept
+    /// they close gaps).
+    pub sweep_min_speed_mps: f64,
     /// Move the estimates on with reflections at the map edges (the world does).
     pub reflect_at_map_edges: bool,
-    /// Weight of the change of speed command against the previous one, per (m/s)^2.
+    /// Weight of a decrease of the speed command against the previous one, per (m/s)^2.
     pub w_speed_change: f64,
+    /// Weight of an increase of the speed command against the previous one, per (m/s)^2
+    /// (a cost here holds a stopped vehicle at rest: the deadlock of docs/expert.md).
+    pub w_speed_increase: f64,
+    /// Cost of time lost to slowing: per second of the plan, times the shortfall of the
+    /// surge speed below cruise as a fraction of cruise (1 for a second at rest). The soft
+    /// clearance cost is a time integral, so without this a plan that waits in open water
+    /// is cheaper than one that moves through clutter, every second anew (the deadlock).
+    pub w_time: f64,
+    /// The cost of time grows by this fraction of `w_time` per consecutive decision already
+    /// spent below cruise (waiting gets dearer the longer it lasts).
+    pub w_wait_growth: f64,
     /// Unseen space: weight of the exposure to an obstacle that could enter from space the
     /// scans have not shown free (outside the swath, beyond or behind the returns), per
     /// metre-second inside the hard margin of its reach (0: unseen space is empty).
@@ -86,8 +101,12 @@ impl Default for SpacetimeConfig {
             unknown_velocity_sigma_mps: 1.0,
             sigma_scale: 1.0,
             max_inflation_m: 15.0,
+            sweep_min_speed_mps: 0.0,
             reflect_at_map_edges: true,
             w_speed_change: 1.0,
+            w_speed_increase: 0.0,
+            w_time: 0.0,
+            w_wait_growth: 0.0,
             w_unseen: 0.0,
             unseen_speed_mps: 4.115_555_555_555_556,
             unseen_horizon_s: 6.0,
@@ -253,6 +272,8 @@ struct Acc {
     soft: f64,
     unseen: f64,
     late: f64,
+    /// Seconds lost to slowing (integral of the surge shortfall below cruise over cruise).
+    slow: f64,
     violation_s: f64,
     reached_at: Option<f64>,
 }
@@ -315,11 +336,20 @@ impl Expert {
         let ticks = (t1 * 10.0).round().max(1.0) as u32;
         let every = cfg.check_every_ticks.max(1);
         let dt_check = every as f64 * 0.1;
-        let mut acc =
-            Acc { soft: 0.0, unseen: 0.0, late: 0.0, violation_s: f64::INFINITY, reached_at: None };
+        let mut acc = Acc {
+            soft: 0.0,
+            unseen: 0.0,
+            late: 0.0,
+            slow: 0.0,
+            violation_s: f64::INFINITY,
+            reached_at: None,
+        };
+        let shortfall =
+            |u: f64| if cruise > 0.0 { (1.0 - u / cruise).clamp(0.0, 1.0) } else { 0.0 };
         for tick in 1..=ticks {
             let thrust = ctrl.update(&s, &sp);
             s = uuv_dynamics::integrate(&self.rollout_vehicle, &s, thrust, 0.1);
+            acc.slow += shortfall(s.u) * 0.1;
             if tick % every != 0 && tick != ticks {
                 continue;
             }
@@ -338,7 +368,8 @@ impl Expert {
         base += cfg.w_yaw * y * y;
         if let Some(p) = self.prev_speed {
             let d = speed - p;
-            base += st.w_speed_change * d * d;
+            let w = if d < 0.0 { st.w_speed_change } else { st.w_speed_increase };
+            base += w * d * d;
         }
         if acc.reached_at.is_some() || acc.violation_s.is_finite() {
             // Reached or already unsafe within the first segment: no continuation needed.
@@ -379,6 +410,7 @@ impl Expert {
                         k.u += speed_gain * (u2 - k.u) * hs;
                         k.x += k.u * k.psi.cos() * hs;
                         k.y += k.u * k.psi.sin() * hs;
+                        a.slow += shortfall(k.u) * hs;
                     }
                     tau += dt;
                     if self.sample(&mut a, [k.x, k.y], tau, dt, ctx, st) {
@@ -444,8 +476,11 @@ impl Expert {
     fn terminal_cost(&self, acc: &Acc, s: &State, horizon: f64, speed: f64, ctx: &Ctx) -> f64 {
         let cfg = &self.cfg;
         let st = &self.cfg.spacetime;
-        let mut cost =
-            cfg.w_clearance * acc.soft + st.w_late_violation * acc.late + st.w_unseen * acc.unseen;
+        let wait = 1.0 + st.w_wait_growth.max(0.0) * f64::from(self.slow_decisions);
+        let mut cost = cfg.w_clearance * acc.soft
+            + st.w_late_violation * acc.late
+            + st.w_unseen * acc.unseen
+            + st.w_time * wait * acc.slow;
         let p = [s.x, s.y];
         if let Some(t) = acc.reached_at {
             cost -= cfg.w_distance * speed * (horizon - t);
@@ -469,7 +504,8 @@ impl Expert {
         let mut c = p[0].min(map[0] - p[0]).min(p[1]).min(map[1] - p[1]).min(cap);
         for t in &self.tracked {
             let moving = t.velocity != [0.0, 0.0];
-            let sigma = if moving || t.sigma_v > 0.0 {
+            let swept = geometry::norm(t.velocity) >= st.sweep_min_speed_mps;
+            let sigma = if swept && (moving || t.sigma_v > 0.0) {
                 t.sigma_v.max(st.velocity_sigma_floor_mps)
             } else {
                 0.0

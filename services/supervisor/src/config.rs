@@ -813,9 +813,9 @@ mod tests {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/mavlink.toml");
         let cfg = RuntimeConfig::load(Path::new(path)).expect("config/mavlink.toml");
         assert!(cfg.mavlink.enabled);
-        assert_eq!(cfg.mavlink.connect, "udpin:0.0.0.0:14550");
+        assert_eq!(cfg.mavlink.connect, "udpin:127.0.0.1:14550");
         let a = cfg.mavlink.args(cfg.clock.time_scale);
-        for (k, v) in [("--connect", "udpin:0.0.0.0:14550"), ("--heartbeat-timeout-s", "2")] {
+        for (k, v) in [("--connect", "udpin:127.0.0.1:14550"), ("--heartbeat-timeout-s", "2")] {
             let i = a.iter().position(|x| x == k).expect(k);
             assert_eq!(a[i + 1], v);
         }

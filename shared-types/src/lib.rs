@@ -14,6 +14,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod alloc_count;
 pub mod ipc;
 pub mod node;
 pub mod py_layouts;

@@ -79,13 +79,8 @@ fn fake_vehicle(path: &str, port: u16, log: &Path, extra: &[&str]) -> Child {
 }
 
 /// A runtime configuration with the bridge on, listening on `port`, positions from
-/// `LOCAL_POSITION_NED`.
-fn runtime(dir: &Path, port: u16) -> PathBuf {
-    runtime_with_position(dir, port, "local-ned")
-}
-
-/// [`runtime`] with the position source `position` (`local-ned` or `global-int`).
-fn runtime_with_position(dir: &Path, port: u16, position: &str) -> PathBuf {
+/// `position` (`local-ned`: `LOCAL_POSITION_NED`, or `global-int`: `GLOBAL_POSITION_INT`).
+fn runtime(dir: &Path, port: u16, position: &str) -> PathBuf {
     let base = std::fs::read_to_string(fixture("runtime-fast.toml")).expect("fixture");
     // the default guidance budget (one period): the CNN decides within it on a loaded machine
     let base = base.replace("cycle_budget_s = 0.3", "cycle_budget_s = 1.0");
@@ -119,10 +114,33 @@ fn stop(mut c: Child) {
     let _ = c.wait();
 }
 
-fn wrap(a: f64) -> f64 {
-    let w =
-        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
-    if w <= -std::f64::consts::PI { w + 2.0 * std::f64::consts::PI } else { w }
+/// One mission of `scenarios/static-1.toml` through the bridge: the fake vehicle (with
+/// `fake_args`) started first, then the supervisor with the bridge on and positions from
+/// `position`; the vehicle runs on a moment after the supervisor ends (so what the bridge
+/// sent last reaches its log) and is stopped. The temporary folder holds the run and the
+/// vehicle's log (`vehicle.jsonl`).
+fn fly(
+    path: &str,
+    fake_args: &[&str],
+    position: &str,
+    timeout: Duration,
+) -> (tempfile::TempDir, PathBuf, uuv_e2e::Finished) {
+    // built before the fake vehicle's clock starts
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    let port = free_port();
+    let log = dir.path().join("vehicle.jsonl");
+    let vehicle = fake_vehicle(path, port, &log, fake_args);
+    let cfg = runtime(dir.path(), port, position).display().to_string();
+    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
+    let sup = Supervisor::start(
+        &dir.path().join("run"),
+        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
+    );
+    let done = sup.finish(timeout);
+    std::thread::sleep(Duration::from_millis(300));
+    stop(vehicle);
+    (dir, log, done)
 }
 
 /// Without ANSI colour codes (the services' log lines may carry them).
@@ -189,21 +207,9 @@ fn track_error(rec: &[uuv_e2e::Recorded], ev: &[Value]) -> (f64, usize) {
 #[test]
 fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
     let Some(path) = python_path() else { return };
-    // built before the fake vehicle's clock starts
-    uuv_e2e::ensure_binaries();
-    let dir = tempfile::tempdir().expect("tmp");
-    let port = free_port();
-    let log = dir.path().join("vehicle.jsonl");
     // and malformed input every wall second, which the bridge must count and survive
-    let vehicle = fake_vehicle(&path, port, &log, &["--bad-input-every", "1"]);
-    let cfg = runtime(dir.path(), port).display().to_string();
-    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
-    let sup = Supervisor::start(
-        &dir.path().join("run"),
-        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
-    );
-    let done = sup.finish(Duration::from_secs(240));
-    stop(vehicle);
+    let (_dir, log, done) =
+        fly(&path, &["--bad-input-every", "1"], "local-ned", Duration::from_secs(240));
     let logs = collect_logs(&done.run_dir);
     assert!(done.status.success(), "{}\n{logs}", done.stdout);
     assert_eq!(done.outcome(), "Reached", "{}\n{logs}", done.stdout);
@@ -268,7 +274,9 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
         let k = g.value["cycle"].as_u64().expect("cycle");
         let Some(Some(psi)) = psi_k.get(&k) else { continue };
         total += 1;
-        let want = wrap(psi + g.value["yaw_delta_rad"].as_f64().expect("yaw_delta")) as f32;
+        let want =
+            uuv_control::wrap_angle(psi + g.value["yaw_delta_rad"].as_f64().expect("yaw_delta"))
+                as f32;
         if yaws.iter().any(|&y| (y - want).abs() < 1e-5) {
             found += 1;
         }
@@ -294,23 +302,10 @@ fn the_cnn_steers_a_mavlink_vehicle_to_the_target() {
 #[test]
 fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
     let Some(path) = python_path() else { return };
-    // built before the fake vehicle's clock starts
-    uuv_e2e::ensure_binaries();
-    let dir = tempfile::tempdir().expect("tmp");
-    let port = free_port();
-    let log = dir.path().join("vehicle.jsonl");
-    // heartbeat off 3 wall seconds after the first setpoint (30 simulated seconds in)
-    let vehicle = fake_vehicle(&path, port, &log, &["--stop-heartbeat-after", "3"]);
-    let cfg = runtime(dir.path(), port).display().to_string();
-    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
-    let sup = Supervisor::start(
-        &dir.path().join("run"),
-        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
-    );
-    let done = sup.finish(Duration::from_secs(120));
-    // the fake vehicle goes on a moment, so the hold after the loss reaches its log
-    std::thread::sleep(Duration::from_millis(300));
-    stop(vehicle);
+    // heartbeat off 3 wall seconds after the first setpoint (30 simulated seconds in); the
+    // fake vehicle goes on a moment after the run, so the hold after the loss reaches its log
+    let (_dir, log, done) =
+        fly(&path, &["--stop-heartbeat-after", "3"], "local-ned", Duration::from_secs(120));
     let logs = collect_logs(&done.run_dir);
     assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
     let outcome = done.outcome();
@@ -367,22 +362,10 @@ fn a_stopped_heartbeat_is_detected_within_3_s_and_the_vehicle_holds() {
 #[test]
 fn a_vehicle_that_leaves_guided_ends_the_mission() {
     let Some(path) = python_path() else { return };
-    uuv_e2e::ensure_binaries();
-    let dir = tempfile::tempdir().expect("tmp");
-    let port = free_port();
-    let log = dir.path().join("vehicle.jsonl");
-    // a pilot switches to MANUAL 2 wall seconds after the first setpoint; heartbeats go on
-    let vehicle = fake_vehicle(&path, port, &log, &["--leave-guided-after", "2"]);
+    // a pilot switches to MANUAL 2 wall seconds after the first setpoint; heartbeats go on;
     // positions from GLOBAL_POSITION_INT this time
-    let cfg = runtime_with_position(dir.path(), port, "global-int").display().to_string();
-    let sc = workspace_root().join("scenarios/static-1.toml").display().to_string();
-    let sup = Supervisor::start(
-        &dir.path().join("run"),
-        &["--scenario", &sc, "--config", &cfg, "--time-scale", SCALE],
-    );
-    let done = sup.finish(Duration::from_secs(120));
-    std::thread::sleep(Duration::from_millis(300));
-    stop(vehicle);
+    let (_dir, log, done) =
+        fly(&path, &["--leave-guided-after", "2"], "global-int", Duration::from_secs(120));
     let logs = collect_logs(&done.run_dir);
     assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
     let bridge_log =

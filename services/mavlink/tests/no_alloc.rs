@@ -2,8 +2,7 @@
 //! counted): the state from a snapshot, the setpoint of a guidance, encoding and sending it,
 //! the watchdog; and the reader thread decoding the vehicle's datagrams into the snapshot.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use shared_types::alloc_count::{CountingAllocator, allocations};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{
@@ -15,25 +14,8 @@ use uuv_mavlink::link::Link;
 use uuv_mavlink::watch::{LinkWatch, TickPacing};
 use uuv_mavlink::wire::{Counts, Encoder, decode_datagram};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -84,7 +66,7 @@ fn the_cycle_and_the_reader_allocate_nothing() {
     let datagram_msg = pos(7);
     let mut sink = 0.0;
 
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let before = allocations();
     let t0 = Instant::now();
     for i in 1..200u32 {
         // the vehicle's telemetry, read by the reader thread
@@ -109,7 +91,7 @@ fn the_cycle_and_the_reader_allocate_nothing() {
     }
     // let the reader finish the last datagrams
     std::thread::sleep(Duration::from_millis(50));
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    let after = allocations();
     assert_eq!(after - before, 0, "allocations in the cycle's work or the reader");
     assert!(sink.is_finite());
     assert!(bridge.snapshot().counts.messages > 300, "the reader kept reading");

@@ -1,38 +1,14 @@
 //! The per-cycle calls (`World::set_time`, `World::status`, `Sonar::scan`, noisy or not)
 //! allocate nothing: checked with a counting global allocator.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
+use shared_types::alloc_count::{CountingAllocator, allocations};
 use shared_types::{BEAM_COUNT, Pose};
 use uuv_sonar::fls::{Sonar, SonarConfig};
 use uuv_sonar::scenario::{Obstacle, learning_map};
 use uuv_sonar::world::World;
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn cycle_path_allocates_nothing() {
@@ -53,7 +29,7 @@ fn cycle_path_allocates_nothing() {
         1,
     );
     let mut out = [0.0f32; BEAM_COUNT];
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let before = allocations();
     let mut hits = 0usize;
     for k in 0..200u64 {
         world.set_time(k as f64 * 0.5);
@@ -64,7 +40,7 @@ fn cycle_path_allocates_nothing() {
         clean.scan(&world, pose, k, &mut out);
         noisy.scan(&world, pose, k, &mut out);
     }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    let after = allocations();
     assert_eq!(after - before, 0, "allocations on the cycle path");
     assert!(hits < 200);
 }

@@ -25,6 +25,21 @@
 #                                       # (config/expert/tracked.toml; docs/evaluation.md)
 #   scripts/train-default.sh --motion --paper  # models/motion-paper-scale.*: the same at the
 #                                       # paper's scale (7966 s on the shared 2-core machine)
+#   scripts/train-default.sh --spacetime [--paper]  # models/spacetime[-paper-scale].*: the
+#                                       # motion-aware CNN taught by the speed-aware space-time
+#                                       # teacher (config/expert/spacetime.toml; issue 26), same
+#                                       # maps; its labels cost ~8.5 ms of CPU each (the tracked
+#                                       # teacher's ~1 ms), so the paper scale is a multi-hour run
+#   ... --resume                        # continue an interrupted run in $WORK where it stopped
+#   ... --smoke                         # the same pipeline at a tiny size (a check of the script,
+#                                       # a minute; the model stays in target/train-*-smoke/final/)
+#
+# Resumable: every round is generated in $SHARDS shards (`uuv-lab dataset --shard I/N`, merged
+# with `uuv-lab merge` into exactly the round one process writes: docs/dataset-format.md), and
+# each finished shard, merge and training run is kept. `--resume` reruns only what did not
+# finish: an unfinished shard from its start, an unfinished training from its last checkpoint
+# (bit for bit, `uuv-lab train --resume`), with the binary the run started with. Without
+# `--resume` the run starts afresh and deletes $WORK first.
 #
 # Everything is seeded: the same commit gives the same dataset and the same weights (for the
 # same trainer thread count). Work files go to $WORK (default target/train-$NAME, e.g.
@@ -35,27 +50,37 @@ cd "$(dirname "$0")/.."
 SCALE=session
 NAME=static
 MAPS=(--obstacles 30)
+RESUME=0
+MOTION_MAPS=(--obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556
+  --predicted-horizons-s 4,8,12,16)
 for arg in "$@"; do
   case "$arg" in
     --paper) SCALE=paper ;;
     --dynamic) NAME=dynamic; MAPS=(--obstacles 60 --moving 30) ;;
-    --motion)
-      NAME=motion
-      MAPS=(--obstacles 60 --moving 30 --moving-speed-mps 0,1,2,3,4.115555555555556
-        --predicted-horizons-s 4,8,12,16 --expert-config config/expert/tracked.toml) ;;
-    *) echo "usage: $0 [--paper] [--dynamic | --motion]" >&2; exit 2 ;;
+    --motion) NAME=motion; MAPS=("${MOTION_MAPS[@]}" --expert-config config/expert/tracked.toml) ;;
+    --spacetime)
+      NAME=spacetime; MAPS=("${MOTION_MAPS[@]}" --expert-config config/expert/spacetime.toml) ;;
+    --resume) RESUME=1 ;;
+    --smoke) SCALE=smoke ;;
+    *) echo "usage: $0 [--paper | --smoke] [--dynamic | --motion | --spacetime] [--resume]" >&2; exit 2 ;;
   esac
 done
 if [[ $SCALE == paper && $NAME == static ]]; then
   NAME=paper-scale
 elif [[ $SCALE == paper ]]; then
   NAME=$NAME-paper-scale
+elif [[ $SCALE == smoke ]]; then
+  NAME=$NAME-smoke
 fi
 
 if [[ $SCALE == paper ]]; then
   R0=400000; R1=200000; R2=200000; R3=200000   # 1,000,000 samples in total
   STUDENT_IT=2000; STUDENT_BATCH=1000
   FINAL_IT=10000; FINAL_BATCH=5000
+elif [[ $SCALE == smoke ]]; then
+  R0=1200; R1=600; R2=600; R3=600              # the pipeline's check: seconds, no model kept
+  STUDENT_IT=20; STUDENT_BATCH=64
+  FINAL_IT=40; FINAL_BATCH=64
 else
   R0=120000; R1=100000; R2=100000; R3=100000   # 420,000 samples in total
   STUDENT_IT=1000; STUDENT_BATCH=256
@@ -68,36 +93,101 @@ if [[ $NAME == default || -L models/$NAME.safetensors ]]; then
   exit 2
 fi
 SEED=0
+SHARDS=${SHARDS:-8}
 WORK=${WORK:-target/train-$NAME}
+# What the run's outputs depend on; --resume refuses a $WORK started with other settings.
+SETTINGS="name=$NAME scale=$SCALE shards=$SHARDS seed=$SEED maps=${MAPS[*]}"
 
-cargo build --release -p uuv-lab
-rm -rf "$WORK"
-mkdir -p "$WORK"
-# Run a private copy, so a rebuild in the tree cannot swap the binary mid-pipeline.
-cp target/release/uuv-lab "$WORK/uuv-lab"
+if [[ $RESUME == 1 ]]; then
+  if [[ ! -x $WORK/uuv-lab || ! -f $WORK/settings ]]; then
+    echo "$0: --resume: $WORK holds no run to continue (no $WORK/uuv-lab or $WORK/settings)" >&2
+    exit 2
+  fi
+  if [[ "$(cat "$WORK/settings")" != "$SETTINGS" ]]; then
+    echo "$0: --resume: $WORK was started with other settings:" >&2
+    echo "  theirs: $(cat "$WORK/settings")" >&2
+    echo "  these:  $SETTINGS" >&2
+    exit 2
+  fi
+  echo "resuming $WORK (binary and settings of the run's start)"
+else
+  cargo build --release -p uuv-lab
+  rm -rf "$WORK"
+  mkdir -p "$WORK/done"
+  # Run a private copy, so a rebuild in the tree cannot swap the binary mid-pipeline.
+  cp target/release/uuv-lab "$WORK/uuv-lab"
+  echo "$SETTINGS" > "$WORK/settings"
+  git describe --always --dirty 2>/dev/null > "$WORK/git" || echo unknown > "$WORK/git"
+  echo "scripts/train-default.sh${*:+ $*}" > "$WORK/command"
+fi
 LAB="$WORK/uuv-lab"
-start=$(date +%s)
+mkdir -p "$WORK/done"
+# Wall time of the whole pipeline, summed over resumed runs (a pause between runs not counted).
+elapsed() { cat "$WORK/wall_s" 2>/dev/null || echo 0; }
+session_start=$(date +%s)
+session_base=$(elapsed)
+tick() { echo $((session_base + $(date +%s) - session_start)) > "$WORK/wall_s"; }
+
+# round R SAMPLES [--model M --beta B]: the round's shards, each skipped when finished, then
+# the merge into $WORK/data (on a hard-linked copy swapped in whole, so an interrupted merge
+# leaves the dataset as it was).
+round() {
+  local r=$1 n=$2; shift 2
+  if [[ -f $WORK/done/round$r ]]; then echo "round $r: done"; return; fi
+  local i dirs=()
+  for ((i = 0; i < SHARDS; i++)); do
+    local d=$WORK/rounds/r$r/shard-$i
+    dirs+=("$d")
+    if [[ -f $d/partial.json ]]; then continue; fi
+    rm -rf "$d"
+    echo "round $r: shard $((i + 1)) of $SHARDS"
+    $LAB dataset --out "$d" --samples "$n" --seed $SEED "${MAPS[@]}" --shard "$i/$SHARDS" \
+      --round "$r" "$@"
+    tick
+  done
+  rm -rf "$WORK/data.next"
+  if [[ -d $WORK/data ]]; then cp -al "$WORK/data" "$WORK/data.next"; fi
+  $LAB merge --inputs "${dirs[@]}" --out "$WORK/data.next"
+  rm -rf "$WORK/data.old"
+  if [[ -d $WORK/data ]]; then mv "$WORK/data" "$WORK/data.old"; fi
+  mv "$WORK/data.next" "$WORK/data"
+  rm -rf "$WORK/data.old"
+  touch "$WORK/done/round$r"
+  tick
+}
+
+# train OUT ITERATIONS BATCH: a fresh run, or the continuation of an interrupted one.
+train() {
+  local out=$WORK/$1
+  if [[ -f $WORK/done/$1 ]]; then echo "$1: done"; return; fi
+  if [[ -f $out/checkpoint.safetensors && -f $out/train-config.json ]]; then
+    echo "$1: resuming from its checkpoint"
+    $LAB train --data "$WORK/data" --out "$out" --resume
+  else
+    rm -rf "$out"
+    $LAB train --data "$WORK/data" --out "$out" --iterations "$2" --batch "$3"
+  fi
+  touch "$WORK/done/$1"
+  tick
+}
 
 # Round 0: the expert drives and labels.
-$LAB dataset --out "$WORK/data" --samples $R0 --seed $SEED "${MAPS[@]}"
-$LAB train --data "$WORK/data" --out "$WORK/student0" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+round 0 $R0
+train student0 $STUDENT_IT $STUDENT_BATCH
 # Round 1: the first student drives (the expert takes half of the decisions), the expert labels.
-$LAB dataset --out "$WORK/data" --samples $R1 --seed $SEED "${MAPS[@]}" \
-  --model "$WORK/student0/model.safetensors" --beta 0.5
-$LAB train --data "$WORK/data" --out "$WORK/student1" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+round 1 $R1 --model "$WORK/student0/model.safetensors" --beta 0.5
+train student1 $STUDENT_IT $STUDENT_BATCH
 # Round 2: the second student drives (the expert takes one decision in five).
-$LAB dataset --out "$WORK/data" --samples $R2 --seed $SEED "${MAPS[@]}" \
-  --model "$WORK/student1/model.safetensors" --beta 0.2
-$LAB train --data "$WORK/data" --out "$WORK/student2" --iterations $STUDENT_IT --batch $STUDENT_BATCH
+round 2 $R2 --model "$WORK/student1/model.safetensors" --beta 0.2
+train student2 $STUDENT_IT $STUDENT_BATCH
 # Round 3: the third student drives (the expert takes one decision in ten).
-$LAB dataset --out "$WORK/data" --samples $R3 --seed $SEED "${MAPS[@]}" \
-  --model "$WORK/student2/model.safetensors" --beta 0.1
+round 3 $R3 --model "$WORK/student2/model.safetensors" --beta 0.1
 # The final model, on all four rounds.
-$LAB train --data "$WORK/data" --out "$WORK/final" --iterations $FINAL_IT --batch $FINAL_BATCH
+train final $FINAL_IT $FINAL_BATCH
 
-end=$(date +%s)
-if [[ $NAME == dynamic ]]; then
-  echo "study model: $WORK/final/model.safetensors ($(stat -c %s "$WORK/final/model.safetensors") bytes), pipeline $((end - start)) s"
+wall=$(elapsed)
+if [[ $NAME == dynamic || $SCALE == smoke ]]; then
+  echo "study model: $WORK/final/model.safetensors ($(stat -c %s "$WORK/final/model.safetensors") bytes), pipeline $wall s"
   exit 0
 fi
 cp "$WORK/final/model.safetensors" "models/$NAME.safetensors"
@@ -105,13 +195,13 @@ cp "$WORK/final/training.csv" "models/$NAME-training.csv"
 cp "$WORK/final/training.png" "models/$NAME-training.png"
 {
   echo "{"
-  echo "  \"script\": \"scripts/train-default.sh${*:+ $*}\","
+  echo "  \"script\": \"$(cat "$WORK/command")\","
   echo "  \"scale\": \"$SCALE\","
-  echo "  \"git\": \"$(git describe --always --dirty 2>/dev/null || echo unknown)\","
-  echo "  \"wall_s\": $((end - start)),"
+  echo "  \"git\": \"$(cat "$WORK/git")\","
+  echo "  \"wall_s\": $wall,"
   echo "  \"dataset_manifest\": $(cat "$WORK/data/manifest.json"),"
   echo "  \"train_config\": $(cat "$WORK/final/train-config.json"),"
   echo "  \"train_summary\": $(cat "$WORK/final/train-summary.json")"
   echo "}"
 } > "models/$NAME-provenance.json"
-echo "models/$NAME.safetensors: $(stat -c %s "models/$NAME.safetensors") bytes, pipeline $((end - start)) s"
+echo "models/$NAME.safetensors: $(stat -c %s "models/$NAME.safetensors") bytes, pipeline $wall s"

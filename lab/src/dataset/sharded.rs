@@ -234,7 +234,11 @@ pub fn generate_round_shard(
         field: "(document)".into(),
         reason: e.to_string(),
     })?;
-    std::fs::write(&path, text + "\n").map_err(io_err(&path))?;
+    // Written last and whole (a temporary file renamed over it): a folder holding
+    // `partial.json` is a finished shard, which a resumed pipeline keeps.
+    let tmp = dir.join(format!("{PARTIAL_FILE}.tmp"));
+    std::fs::write(&tmp, text + "\n").map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(io_err(&path))?;
     Ok(part)
 }
 

@@ -543,9 +543,14 @@ pub fn markdown_report(report: &EvalReport) -> String {
                     c.obstacle_speed_mps,
                     c.bearing_at_contact_deg,
                     c.foresight.label(),
-                    c.warning_s
-                        .map(|w| format!(" (first seen {w:.0} s before)"))
-                        .unwrap_or_default()
+                    match (c.warning_s, c.last_seen_s) {
+                        (Some(w), Some(l)) => format!(
+                            " (first seen {w:.0} s, last seen {:.0} s before)",
+                            c.contact_s - l
+                        ),
+                        (Some(w), None) => format!(" (first seen {w:.0} s before)"),
+                        _ => String::new(),
+                    }
                 ),
                 None => "-".to_string(),
             };

@@ -85,6 +85,9 @@ pub struct ExpertConfig {
     pub planner: Planner,
     /// Settings of the `spacetime` planner (the `[spacetime]` table; unused by `fan`).
     pub spacetime: SpacetimeConfig,
+    /// The obstacle tracker of `perception = "tracked"` (the `[tracker]` table, keys of
+    /// `uuv_tracker::TrackerConfig`; default: the runtime tracker's defaults).
+    pub tracker: uuv_tracker::TrackerConfig,
 }
 
 /// The expert's planner.
@@ -149,6 +152,7 @@ impl Default for ExpertConfig {
             perception: Perception::Privileged,
             planner: Planner::Fan,
             spacetime: SpacetimeConfig::default(),
+            tracker: uuv_tracker::TrackerConfig::default(),
         }
     }
 }
@@ -172,6 +176,14 @@ pub enum ExpertConfigError {
         /// The TOML error (names the key and line).
         source: toml::de::Error,
     },
+    /// The `[tracker]` table holds a value the tracker refuses.
+    #[error("expert config {path}: [tracker]: {source}")]
+    Tracker {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The tracker's error (names the key and the rule).
+        source: uuv_tracker::ConfigError,
+    },
 }
 
 impl ExpertConfig {
@@ -180,8 +192,12 @@ impl ExpertConfig {
     pub fn load(path: &std::path::Path) -> Result<Self, ExpertConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ExpertConfigError::Read { path: path.to_path_buf(), source })?;
-        toml::from_str(&text)
-            .map_err(|source| ExpertConfigError::Parse { path: path.to_path_buf(), source })
+        let cfg: Self = toml::from_str(&text)
+            .map_err(|source| ExpertConfigError::Parse { path: path.to_path_buf(), source })?;
+        cfg.tracker
+            .validate(&path.display().to_string())
+            .map_err(|source| ExpertConfigError::Tracker { path: path.to_path_buf(), source })?;
+        Ok(cfg)
     }
 
     /// [`ExpertConfig::load`] for `Some(path)`, the defaults for `None`.
@@ -276,6 +292,7 @@ impl Expert {
     /// An expert for a vehicle and controller configuration.
     pub fn new(cfg: ExpertConfig, vehicle: &VehicleParams, control: &ControllerConfig) -> Self {
         let cfg_perception = cfg.perception;
+        let cfg_tracker = cfg.tracker.clone();
         let use_unseen = cfg.planner == Planner::Spacetime && cfg.spacetime.w_unseen > 0.0;
         let mut rollout_vehicle = vehicle.clone();
         if cfg.rollout_step_s.is_finite() && cfg.rollout_step_s > 0.0 {
@@ -298,8 +315,13 @@ impl Expert {
             unseen: use_unseen.then(Box::default),
             perceived: (cfg_perception == Perception::Tracked).then(|| {
                 Box::new(Perceived {
-                    tracker: uuv_tracker::Tracker::new(uuv_tracker::TrackerConfig::default())
-                        .expect("the default tracker configuration is valid"),
+                    tracker: uuv_tracker::Tracker::new(cfg_tracker.clone()).unwrap_or_else(|e| {
+                        // `ExpertConfig::load` refuses such a table; only a configuration
+                        // built in code reaches this.
+                        tracing::error!(error = %e, "invalid expert [tracker]: using the defaults");
+                        uuv_tracker::Tracker::new(uuv_tracker::TrackerConfig::default())
+                            .expect("the default tracker configuration is valid")
+                    }),
                     last: Vec::new(),
                 })
             }),

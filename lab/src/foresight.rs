@@ -73,6 +73,9 @@ pub struct CollisionAnalysis {
     pub contact_s: f64,
     /// Time of the first decision whose scan returned from it.
     pub first_seen_s: Option<f64>,
+    /// Time of the last decision whose scan returned from it.
+    #[serde(default)]
+    pub last_seen_s: Option<f64>,
     /// Decisions whose scan returned from it.
     pub seen_decisions: usize,
     /// Contact time minus first sighting, seconds.
@@ -175,12 +178,14 @@ pub fn analyse_collision(
     let velocity = world.obstacle_velocity(hit);
     let bearing_at_contact_deg = bearing_deg(&s, world.obstacle_centroid(hit));
     let mut first_seen: Option<(u64, f64)> = None;
+    let mut last_seen_s = None;
     let mut seen_decisions = 0;
     for st in &result.steps {
         world.set_time(st.time_s);
         if scan_returned_from(world.obstacle_vertices(hit), &st.state, &st.ranges_m) {
             seen_decisions += 1;
             first_seen.get_or_insert((st.cycle, st.time_s));
+            last_seen_s = Some(st.time_s);
         }
     }
     let (foresight, oracle_outcome) = match first_seen {
@@ -208,6 +213,7 @@ pub fn analyse_collision(
         bearing_at_contact_deg,
         contact_s: result.duration_s,
         first_seen_s: first_seen.map(|(_, t)| t),
+        last_seen_s,
         seen_decisions,
         warning_s: first_seen.map(|(_, t)| result.duration_s - t),
         oracle_outcome,
@@ -322,6 +328,7 @@ mod tests {
             bearing_at_contact_deg: 0.0,
             contact_s: 10.0,
             first_seen_s: None,
+            last_seen_s: None,
             seen_decisions: 0,
             warning_s: None,
             oracle_outcome: None,

@@ -50,6 +50,7 @@ fn an_obstacle_ramming_from_behind_was_never_seen() {
     let a = analyse_collision(&s, &r, &straight).expect("a collision");
     assert_eq!(a.foresight, Foresight::Unseen, "{a:?}");
     assert_eq!((a.seen_decisions, a.first_seen_s, a.oracle_outcome.as_deref()), (0, None, None));
+    assert_eq!(a.last_seen_s, None);
     assert_eq!(a.obstacle, 0);
     assert!(a.bearing_at_contact_deg.abs() > 150.0, "hit from behind: {a:?}");
     assert!((a.obstacle_speed_mps - 8.0).abs() < 1e-9);
@@ -69,6 +70,9 @@ fn a_block_seen_from_afar_was_avoidable_and_the_report_counts_it() {
     assert!((15.0..=19.0).contains(&first), "first seen at {first} s");
     assert!(a.warning_s.unwrap() > 20.0, "{a:?}");
     assert!(a.seen_decisions as f64 >= a.warning_s.unwrap() - 2.0, "seen at every decision");
+    // Driving straight into it, the block stays in the swath up to the last decision.
+    let last = a.last_seen_s.expect("seen");
+    assert!(last > first && a.contact_s - last <= 1.5, "last seen at {last} s: {a:?}");
     assert_ne!(a.oracle_outcome.as_deref(), Some("collision"));
 
     // Through the evaluation: the record carries the analysis and the group counts it.

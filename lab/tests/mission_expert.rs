@@ -116,6 +116,20 @@ fn expert_config_round_trips_through_toml_and_rejects_unknown_keys() {
     std::fs::write(&ok, "assume_static = true\n").unwrap();
     assert!(ExpertConfig::load_or_default(Some(&ok)).unwrap().assume_static);
     assert_eq!(ExpertConfig::load_or_default(None).unwrap(), cfg);
+    // The tracked perception's tracker: a `[tracker]` table of the tracker's keys, checked
+    // by the tracker's own rules, the error naming the table and the key.
+    let t = dir.join("expert_tracker.toml");
+    std::fs::write(&t, "perception = \"tracked\"\n[tracker]\nedge_min_cluster_beams = 1\n")
+        .unwrap();
+    let loaded = ExpertConfig::load(&t).unwrap();
+    assert_eq!(loaded.tracker.edge_min_cluster_beams, 1);
+    assert_eq!(loaded.tracker.gate_chi2, cfg.tracker.gate_chi2, "other keys keep their defaults");
+    std::fs::write(&t, "[tracker]\nedge_min_cluster_beams = 5\n").unwrap();
+    let e = ExpertConfig::load(&t).unwrap_err().to_string();
+    assert!(e.contains("[tracker]") && e.contains("edge_min_cluster_beams"), "{e}");
+    std::fs::write(&t, "[tracker]\nedge_beams = 1\n").unwrap();
+    let e = ExpertConfig::load(&t).unwrap_err().to_string();
+    assert!(e.contains("edge_beams"), "{e}");
 }
 
 #[test]

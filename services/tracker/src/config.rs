@@ -70,6 +70,12 @@ pub struct TrackerConfig {
     /// spans >= 6 beams at 120 m, while one-beam clusters are mostly points sliding along a
     /// grazing face (they would look like obstacles moving at the vehicle's speed).
     pub min_cluster_beams: u32,
+    /// ... except a cluster on the swath's edge beam (0 or 79), which needs only this many
+    /// (at most `min_cluster_beams`). An obstacle closing on a steady bearing just outside
+    /// the swath shows one corner on the edge beam, scan after scan: with 1 its uncut end,
+    /// the silhouette corner, a point fixed on the body, starts and updates an end track;
+    /// with the default (2) it is never tracked (docs/tracker.md, "The swath edge").
+    pub edge_min_cluster_beams: u32,
     /// Up to this many neighbouring no-return beams between two returns whose points are
     /// within the gap of one neighbouring pair (`max(cluster_gap_m, cluster_gap_beams * r *
     /// 1.5 deg)`) are a missed return inside one surface: filled in with the interpolated
@@ -212,6 +218,7 @@ impl Default for TrackerConfig {
             face_tolerance_m: 1.0,
             max_face_step_m: 30.0,
             min_cluster_beams: 2,
+            edge_min_cluster_beams: 2,
             bridge_missed_beams: 1,
             far_truncation_margin_m: 10.0,
             range_sigma_m: 0.1,
@@ -332,6 +339,7 @@ impl TrackerConfig {
         }
         let counts = [
             ("min_cluster_beams", self.min_cluster_beams),
+            ("edge_min_cluster_beams", self.edge_min_cluster_beams),
             ("confirm_hits", self.confirm_hits),
             ("confirm_window", self.confirm_window),
             ("delete_misses", self.delete_misses),
@@ -346,6 +354,13 @@ impl TrackerConfig {
                 "min_cluster_beams",
                 f64::from(self.min_cluster_beams),
                 "must be at most the 80 beams",
+            );
+        }
+        if self.edge_min_cluster_beams > self.min_cluster_beams {
+            return bad(
+                "edge_min_cluster_beams",
+                f64::from(self.edge_min_cluster_beams),
+                "must be at most min_cluster_beams",
             );
         }
         if self.confirm_window > MAX_CONFIRM_WINDOW {
@@ -391,5 +406,11 @@ mod tests {
         assert!(e.to_string().contains("`confirm_window`"), "{e}");
         let e = TrackerConfig::from_toml_str("occlusion_fraction = 0.0\n", "t").unwrap_err();
         assert!(e.to_string().contains("`occlusion_fraction`"), "{e}");
+        for bad in ["edge_min_cluster_beams = 3\n", "edge_min_cluster_beams = 0\n"] {
+            let e = TrackerConfig::from_toml_str(bad, "t").unwrap_err().to_string();
+            assert!(e.contains("`edge_min_cluster_beams`"), "{bad}: {e}");
+        }
+        let one = TrackerConfig::from_toml_str("edge_min_cluster_beams = 1\n", "t").unwrap();
+        assert_eq!(one.edge_min_cluster_beams, 1);
     }
 }

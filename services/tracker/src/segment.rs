@@ -372,7 +372,13 @@ impl Segmentation {
         counts: &mut BeamCounts,
     ) {
         let n = last + 1 - first;
-        if n < cfg.min_cluster_beams as usize {
+        let on_edge = first == 0 || last == BEAM_COUNT - 1;
+        let min_beams = if on_edge {
+            cfg.edge_min_cluster_beams.min(cfg.min_cluster_beams)
+        } else {
+            cfg.min_cluster_beams
+        };
+        if n < min_beams as usize {
             counts.small_clusters += 1;
             return;
         }
@@ -531,6 +537,28 @@ mod tests {
         assert!((c.centroid[0] - 50.0 * b.cos()).abs() < 1e-9);
         assert!((c.centroid[1] - 50.0 * b.sin()).abs() < 1e-9 && c.centroid[1] < 0.0);
         assert!(c.truncated_start && !c.truncated_end, "beam 0 is the swath edge");
+    }
+
+    #[test]
+    fn a_single_return_on_the_edge_beam_is_kept_only_with_edge_min_cluster_beams_1() {
+        let mut seg = Segmentation::new();
+        let pose = Pose { x_m: 0.0, y_m: 0.0, psi_rad: 0.0 };
+        let default = TrackerConfig::default();
+        let edge = TrackerConfig { edge_min_cluster_beams: 1, ..Default::default() };
+        for b in [0, BEAM_COUNT - 1] {
+            seg.segment(&default, pose, &scan_with(b..=b, 50.0));
+            assert_eq!((seg.clusters().len(), seg.counts().small_clusters), (0, 1), "beam {b}");
+            seg.segment(&edge, pose, &scan_with(b..=b, 50.0));
+            assert_eq!(seg.clusters().len(), 1, "beam {b}");
+            let c = seg.clusters()[0];
+            // Cut at the swath edge, its inner end is the silhouette: an end track's anchor.
+            assert_eq!(c.single_uncut_end(), Some(usize::from(b == 0)), "beam {b}");
+        }
+        // Anywhere else a single return is still dropped, and two edge beams pass either way.
+        seg.segment(&edge, pose, &scan_with(40..=40, 50.0));
+        assert_eq!(seg.clusters().len(), 0);
+        seg.segment(&default, pose, &scan_with(78..=79, 50.0));
+        assert_eq!(seg.clusters().len(), 1);
     }
 
     #[test]

@@ -161,3 +161,68 @@ fn block_closing_in_across_the_swath_edge_is_tracked_while_it_straddles_it() {
     let e = rows[inside].2.expect("confirmed when wholly inside");
     assert!(e < 0.5, "velocity error {e} m/s when it gets wholly inside");
 }
+
+/// A 20 m x 20 m block on a collision course from just outside the starboard swath edge: both
+/// move at 8 kn, the vehicle north, the block so that its bearing stays at 66 deg while the
+/// range closes (constant bearing, decreasing range: the geometry of most of the space-time
+/// teacher's 8 kn collisions, docs/tracker.md, "The swath edge"). Only its near corner
+/// reaches the edge beam, on one beam, scan after scan. With the default
+/// `edge_min_cluster_beams` (2) that single return is dropped and no track ever starts; with 1
+/// it starts an end track on the corner, whose velocity is the block's.
+#[test]
+fn block_closing_on_a_steady_bearing_outside_the_swath_is_tracked_on_the_edge_beam() {
+    // Meeting point 200 m ahead after T s; the block starts where the isosceles triangle of
+    // the two equal-speed tracks puts it at a 66 deg bearing.
+    let (v, t_meet) = (EIGHT_KNOTS, 200.0 / EIGHT_KNOTS);
+    let bearing = 66f64.to_radians();
+    let course_from_meet = std::f64::consts::PI - (std::f64::consts::PI - 2.0 * bearing);
+    let meet = [100.0 + v * t_meet, 400.0];
+    let start = [
+        meet[0] + v * t_meet * course_from_meet.cos(),
+        meet[1] + v * t_meet * course_from_meet.sin(),
+    ];
+    let vel = [-v * course_from_meet.cos(), -v * course_from_meet.sin()];
+    let s = scenario(&rect(start, [20.0, 20.0], 0.0, vel));
+    let scans = 40usize;
+    let follow = |cfg: TrackerConfig| {
+        let mut rows = Vec::new();
+        run(
+            &s,
+            cfg,
+            scans,
+            |t| north_pose(v, t),
+            |k, world, set| {
+                let c = world.obstacle_centroid(0);
+                let t = nearest(set, c, 20.0);
+                rows.push((k, t.map(|t| velocity_error(&t, vel)), t.map(|t| t.hits)));
+            },
+        );
+        rows
+    };
+    let default = follow(TrackerConfig::default());
+    let edge = follow(TrackerConfig { edge_min_cluster_beams: 1, ..TrackerConfig::default() });
+    for (d, e) in default.iter().zip(&edge) {
+        println!("scan {:2}: default {:?}, edge 1 {:?}", d.0 + 1, d.1, e.1);
+    }
+    let first = |rows: &[(usize, Option<f64>, Option<u32>)], within: f64| {
+        rows.iter().position(|r| r.1.is_some_and(|e| e < within))
+    };
+    let (d_any, e_any) = (first(&default, f64::INFINITY), first(&edge, f64::INFINITY));
+    let (d_good, e_good) = (first(&default, 0.5), first(&edge, 0.5));
+    println!(
+        "FIGURE steady bearing at the edge: a track from scan {:?} (default) / {:?} (edge 1), \
+         |v err| < 0.5 m/s from scan {:?} / {:?} of {scans}",
+        d_any.map(|k| k + 1),
+        e_any.map(|k| k + 1),
+        d_good.map(|k| k + 1),
+        e_good.map(|k| k + 1)
+    );
+    let (d_any, e_any) = (d_any.expect("default: tracked once wide"), e_any.expect("edge 1"));
+    let (d_good, e_good) = (d_good.expect("default settles"), e_good.expect("edge 1 settles"));
+    assert!(e_any + 4 <= d_any, "edge 1 starts a track while only the edge beam sees the block");
+    assert!(e_good + 4 <= d_good, "and has its velocity (< 0.5 m/s) scans earlier");
+    assert!(edge[d_any].1.unwrap() < 0.5, "when the default's track starts, edge 1's is good");
+    // Once good, edge 1's track stays good to the end.
+    let worst = edge[e_good..].iter().map(|r| r.1.unwrap_or(f64::INFINITY)).fold(0.0, f64::max);
+    assert!(worst < 1.0, "edge 1 velocity error up to {worst} m/s after settling");
+}

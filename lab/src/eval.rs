@@ -213,7 +213,18 @@ pub struct GroupSummary {
     /// (`--analyse-collisions`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub foresight: Option<ForesightCounts>,
+    /// Mean simulated duration of the successful missions, seconds (slowing down costs
+    /// time; `None` when none succeeded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_time_s: Option<f64>,
+    /// Missions whose lowest surge speed at a decision was below [`STOPPED_MPS`] (`None`
+    /// when no mission recorded its speeds, e.g. reports written before they were).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<usize>,
 }
+
+/// A mission "stopped" when its surge speed at some decision was below this, m/s.
+pub const STOPPED_MPS: f64 = 0.5;
 
 /// Summarises the missions of one group.
 pub fn summarize(group: &str, missions: &[&MissionRecord]) -> GroupSummary {
@@ -228,6 +239,11 @@ pub fn summarize(group: &str, missions: &[&MissionRecord]) -> GroupSummary {
         .filter(|m| m.outcome == EndReason::Reached)
         .map(|m| m.path_length_m)
         .collect();
+    let times: Vec<f64> =
+        missions.iter().filter(|m| m.outcome == EndReason::Reached).map(|m| m.duration_s).collect();
+    let stopped = missions.iter().any(|m| m.min_speed_mps.is_some()).then(|| {
+        missions.iter().filter(|m| m.min_speed_mps.is_some_and(|v| v < STOPPED_MPS)).count()
+    });
     let km: f64 = missions.iter().map(|m| m.path_length_m).sum::<f64>() / 1000.0;
     let reversals: usize = missions.iter().map(|m| m.yaw_reversals).sum();
     let obstacles = match missions.first() {
@@ -272,7 +288,31 @@ pub fn summarize(group: &str, missions: &[&MissionRecord]) -> GroupSummary {
             .iter()
             .any(|m| m.collision.is_some())
             .then(|| ForesightCounts::of(missions.iter().filter_map(|m| m.collision.as_ref()))),
+        mean_time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
+        stopped,
     }
+}
+
+/// The groups' mission time and stopping as Markdown (`| group | mean time (reached) |
+/// missions that stopped |`); empty when no group recorded its speeds.
+pub fn speed_table(groups: &[GroupSummary]) -> String {
+    let mut rows = String::new();
+    for g in groups {
+        let Some(stopped) = g.stopped else { continue };
+        let pct = if g.missions == 0 { 0.0 } else { 100.0 * stopped as f64 / g.missions as f64 };
+        rows.push_str(&format!(
+            "| {} | {} s | {stopped} ({pct:.1} %) |\n",
+            g.group,
+            fmt_opt(g.mean_time_s, 1),
+        ));
+    }
+    if rows.is_empty() {
+        return rows;
+    }
+    format!(
+        "| group | mean mission time (reached) | missions that stopped (below {STOPPED_MPS} m/s at a \
+         decision) |\n|---|---:|---:|\n{rows}"
+    )
 }
 
 /// Groups missions by their `group` label (in order of first appearance) and summarises each.
@@ -520,6 +560,11 @@ pub fn markdown_report(report: &EvalReport) -> String {
     if !cmp.is_empty() {
         s.push_str("\n## Against the paper's Table 1\n\n");
         s.push_str(&cmp);
+    }
+    let sp = speed_table(&report.groups);
+    if !sp.is_empty() {
+        s.push_str("\n## Speed and time\n\n");
+        s.push_str(&sp);
     }
     let fs = foresight_table(&report.groups);
     if !fs.is_empty() {
@@ -1378,5 +1423,36 @@ mod tests {
         let json = serde_json::to_value(&report).unwrap();
         assert_eq!(json["groups"][1]["out_of_map"], 1);
         assert_eq!(json["missions"][1]["outcome"], "out_of_map");
+        assert!(!md.contains("## Speed and time"), "no speeds recorded: no table\n{md}");
+    }
+
+    #[test]
+    fn mission_time_and_stopping_are_summarised_per_group() {
+        let mut ms = vec![
+            m("g", EndReason::Reached, 1000.0, 5.0, &[0.0], &[1]),
+            m("g", EndReason::Reached, 1000.0, 5.0, &[0.0], &[1]),
+            m("g", EndReason::Collision, 10.0, 0.0, &[0.0], &[1]),
+            m("old", EndReason::Reached, 1000.0, 5.0, &[0.0], &[1]),
+        ];
+        ms[0].duration_s = 250.0;
+        ms[1].duration_s = 300.0;
+        ms[2].duration_s = 40.0; // not reached: not in the mean time
+        ms[0].min_speed_mps = Some(4.1);
+        ms[1].min_speed_mps = Some(0.2); // stopped
+        ms[2].min_speed_mps = Some(0.49); // stopped too
+        let g = summarize_groups(&ms);
+        assert_eq!((g[0].mean_time_s, g[0].stopped), (Some(275.0), Some(2)));
+        // A group without recorded speeds has no stop count (and no table row).
+        assert_eq!((g[1].mean_time_s, g[1].stopped), (Some(100.0), None));
+        let t = speed_table(&g);
+        assert!(t.contains("| g | 275.0 s | 2 (66.7 %) |"), "{t}");
+        assert!(!t.contains("| old |"), "{t}");
+        // Reports written before these fields load, with neither.
+        let mut json = serde_json::to_value(&g[0]).unwrap();
+        let o = json.as_object_mut().unwrap();
+        o.remove("mean_time_s");
+        o.remove("stopped");
+        let back: GroupSummary = serde_json::from_value(json).unwrap();
+        assert_eq!((back.mean_time_s, back.stopped), (None, None));
     }
 }

@@ -382,6 +382,8 @@ mod tests {
             min_clearance_m: 0.0,
             mean_min_clearance_m: 0.0,
             foresight: None,
+            mean_time_s: None,
+            stopped: None,
         }
     }
 

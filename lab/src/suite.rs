@@ -220,6 +220,11 @@ pub fn suite_markdown(r: &SuiteReport) -> String {
     for sec in &r.sections {
         s += &format!("\n## {} ({:.0} s)\n\n{}.\n\n", sec.name, sec.wall_s, sec.source);
         s += &eval::markdown_table(&sec.groups);
+        let speed = eval::speed_table(&sec.groups);
+        if !speed.is_empty() {
+            s += "\nMission time and stopping (slowing down costs time):\n\n";
+            s += &speed;
+        }
         if sec.groups.iter().any(|g| g.foresight.is_some()) && sec.name == "dynamic" {
             s += "\nCollisions by what the sonar showed of the obstacle hit:\n\n";
             s += &eval::foresight_table(&sec.groups);

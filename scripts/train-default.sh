@@ -122,6 +122,17 @@ else
 fi
 LAB="$WORK/uuv-lab"
 mkdir -p "$WORK/done"
+# The teacher's configuration as the run started: a copy in $WORK, so an edit of the file in
+# the tree between the start and a --resume cannot change the labels half-way (the shards'
+# fingerprints would refuse to merge anyway). Runs started before the copy existed use the
+# file in the tree.
+for i in "${!MAPS[@]}"; do
+  if [[ ${MAPS[$i]} == --expert-config ]]; then
+    j=$((i + 1))
+    if [[ $RESUME == 0 ]]; then cp "${MAPS[$j]}" "$WORK/expert.toml"; fi
+    if [[ -f $WORK/expert.toml ]]; then MAPS[j]=$WORK/expert.toml; fi
+  fi
+done
 # Wall time of the whole pipeline, summed over resumed runs (a pause between runs not counted).
 elapsed() { cat "$WORK/wall_s" 2>/dev/null || echo 0; }
 session_start=$(date +%s)

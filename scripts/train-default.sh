@@ -45,6 +45,9 @@
 # same trainer thread count). Work files go to $WORK (default target/train-$NAME, e.g.
 # target/train-static or target/train-dynamic).
 set -euo pipefail
+# The whole script is one block, read before any of it runs: a long run keeps the script it
+# started with even if the file is edited meanwhile (bash otherwise reads on as it goes).
+{
 cd "$(dirname "$0")/.."
 
 SCALE=session
@@ -216,3 +219,5 @@ cp "$WORK/final/training.png" "models/$NAME-training.png"
   echo "}"
 } > "models/$NAME-provenance.json"
 echo "models/$NAME.safetensors: $(stat -c %s "models/$NAME.safetensors") bytes, pipeline $wall s"
+exit 0
+}

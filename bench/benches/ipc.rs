@@ -7,7 +7,11 @@
 //! - `ipc/lockstep_cycle_no_compute`: the full message pattern of one lockstep decision cycle
 //!   (ClockTick -> VehicleState(k,0) -> SonarFrame -> Guidance -> 10 x (Actuation ->
 //!   VehicleState) -> WorldStatus), 25 hops across 5 threads with no compute: the runtime's
-//!   per-cycle IPC overhead (target < 1 ms).
+//!   per-cycle IPC overhead (target < 1 ms). With `UUV_MULTIBEAM_BYTES=N` (e.g. 524288 or
+//!   4194304) the sonar stage also sends an N-byte multibeam image per cycle, a loaned
+//!   shared-memory slice it fills in place before the frame, and the inference stage reads one
+//!   word per 4 KiB page of it (`UUV_MULTIBEAM_READ=all`: every byte) before it answers: the
+//!   cycle with a multibeam-sized sonar payload (`lockstep_cycle_multibeam_<N/1024>KiB`).
 //! - `ipc/round_trip_sonar_frame_guidance_uds` and `..._crossbeam`: the same hop (a
 //!   SonarFrame's bytes out, a Guidance's back) over a Unix domain socket pair between two
 //!   threads and over in-process crossbeam channels, in the same run, as reference points.
@@ -298,8 +302,46 @@ fn polled_reference(_: &mut Criterion) {
     let _ = echo.join();
 }
 
+/// `UUV_MULTIBEAM_BYTES`: the multibeam image of [`lockstep_cycle`], bytes (0: none).
+fn multibeam_bytes() -> usize {
+    std::env::var("UUV_MULTIBEAM_BYTES").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
+}
+
+/// The multibeam image's service, the same settings at both ends: one chunk in flight.
+fn multibeam_service(
+    node: &Node<iceoryx2::service::ipc::Service>,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    iceoryx2::service::ipc::Service,
+    [u8],
+    (),
+> {
+    node.service_builder(&ServiceName::new("uuv/bench/multibeam").expect("service name"))
+        .publish_subscribe::<[u8]>()
+        .max_publishers(1)
+        .max_subscribers(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(0)
+        .open_or_create()
+        .expect("multibeam service")
+}
+
+/// What the inference stage reads of the image: one u64 per 4 KiB page, or every byte.
+fn read_image(image: &[u8], all: bool) -> u64 {
+    if all {
+        // Word by word (memory-bound, like a consumer that uses the whole frame).
+        image.chunks_exact(8).fold(0u64, |acc, c| {
+            acc.wrapping_add(u64::from_le_bytes(c.try_into().expect("8 bytes")))
+        })
+    } else {
+        image.chunks(4096).map(|c| u64::from(c[0])).sum()
+    }
+}
+
 fn lockstep_cycle(c: &mut Criterion) {
     let run = run_ipc("ls");
+    let image_bytes = multibeam_bytes();
+    let read_all = std::env::var("UUV_MULTIBEAM_READ").is_ok_and(|v| v == "all");
     let stop = Arc::new(AtomicBool::new(false));
     let ticks = CONTROL_TICKS_PER_DECISION;
     let mut threads = Vec::new();
@@ -336,6 +378,15 @@ fn lockstep_cycle(c: &mut Criterion) {
         let vs = open::<VehicleState>(&node, Topic::VehicleState).inbox(32, true).expect("inbox");
         let mut frame = open::<SonarFrame>(&node, Topic::SonarFrame).outbox().expect("outbox");
         let mut world = open::<WorldStatus>(&node, Topic::WorldStatus).outbox().expect("outbox");
+        let image = (image_bytes > 0).then(|| {
+            multibeam_service(&node)
+                .publisher_builder()
+                .initial_max_slice_len(image_bytes)
+                .allocation_strategy(AllocationStrategy::Static)
+                .max_loaned_samples(1)
+                .create()
+                .expect("multibeam publisher")
+        });
         let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
         let _a = attach(&ws, &vs);
         while !stop.load(Ordering::Relaxed) {
@@ -349,6 +400,17 @@ fn lockstep_cycle(c: &mut Criterion) {
             .expect("take");
             for &(k, j) in &got[..n] {
                 if j == 0 {
+                    if let Some(p) = &image {
+                        let mut sample = p.loan_slice_uninit(image_bytes).expect("loan");
+                        let buf = sample.payload_mut();
+                        // SAFETY: `buf` is the loaned slice of `image_bytes` bytes; every byte
+                        // is written before `assume_init`.
+                        let sample = unsafe {
+                            std::ptr::write_bytes(buf.as_mut_ptr(), k as u8, image_bytes);
+                            sample.assume_init()
+                        };
+                        sample.send().expect("send the image");
+                    }
                     frame.publish(SonarFrame { cycle: k, ..Default::default() }).expect("publish");
                 } else if j == ticks {
                     world
@@ -366,16 +428,27 @@ fn lockstep_cycle(c: &mut Criterion) {
     threads.push(spawn_stage(&run, "inference", &stop, move |node, stop| {
         let frames = open::<SonarFrame>(&node, Topic::SonarFrame).inbox(16, true).expect("inbox");
         let mut guid = open::<Guidance>(&node, Topic::Guidance).outbox().expect("outbox");
+        let images = (image_bytes > 0).then(|| {
+            multibeam_service(&node).subscriber_builder().create().expect("multibeam subscriber")
+        });
         let ws = WaitSetBuilder::new().create::<iceoryx2::service::ipc::Service>().expect("ws");
         let _a = attach(&ws, &frames);
+        let mut sink = 0u64;
         while !stop.load(Ordering::Relaxed) {
             wait(&ws);
             let mut k = None;
             frames.take(|f| k = Some(f.cycle)).expect("take");
             if let Some(k) = k {
+                if let Some(sub) = &images {
+                    // The image of this cycle was sent before its frame.
+                    let s = sub.receive().expect("receive").expect("the cycle's image");
+                    assert_eq!(s.payload().first(), Some(&(k as u8)), "image of cycle {k}");
+                    sink = sink.wrapping_add(read_image(s.payload(), read_all));
+                }
                 guid.publish(Guidance { cycle: k, ..Default::default() }).expect("publish");
             }
         }
+        std::hint::black_box(sink);
     }));
     // control: Guidance(k) + VS(k,j) -> Actuation(k,j), j < 10
     threads.push(spawn_stage(&run, "control", &stop, move |node, stop| {
@@ -414,7 +487,16 @@ fn lockstep_cycle(c: &mut Criterion) {
         let mut k = 0u64;
         let mut g = c.benchmark_group("ipc");
         g.measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_secs(1));
-        g.bench_function("lockstep_cycle_no_compute", |b| {
+        let id = if image_bytes == 0 {
+            "lockstep_cycle_no_compute".to_string()
+        } else {
+            format!(
+                "lockstep_cycle_multibeam_{}KiB{}",
+                image_bytes / 1024,
+                if read_all { "_read_all" } else { "" }
+            )
+        };
+        g.bench_function(&id, |b| {
             b.iter_custom(|iters| {
                 let start = Instant::now();
                 for _ in 0..iters {

@@ -31,9 +31,9 @@ struct Row {
     pose: [f64; 3],
     command: Command,
     estimates: Vec<(Point, Point)>,
-    /// The tracker's tracks (a twin of the expert's, fed the same scans): position,
+    /// The tracker's tracks (a twin of the expert's, fed the same scans): id, position,
     /// velocity, hits, status code, time since update.
-    tracks: Vec<(Point, Point, u32, u32, f64)>,
+    tracks: Vec<(u32, Point, Point, u32, u32, f64)>,
     /// The scan's clusters: centroid, beams, cut at the port end, cut at the starboard end.
     clusters: Vec<(Point, usize, bool, bool)>,
 }
@@ -64,7 +64,7 @@ impl MissionPolicy for Recording {
             .tracks()
             .tracks()
             .iter()
-            .map(|t| (t.position(), t.velocity(), t.hits, t.status, t.time_since_update_s))
+            .map(|t| (t.id, t.position(), t.velocity(), t.hits, t.status, t.time_since_update_s))
             .collect();
         let clusters = self
             .tracker
@@ -167,12 +167,12 @@ fn main() -> anyhow::Result<()> {
                     );
                 }
             }
-            for &(q, tv, hits, status, since) in &row.tracks {
+            for &(id, q, tv, hits, status, since) in &row.tracks {
                 let d = geometry::boundary_distance(q, verts);
                 if d < 15.0 || geometry::point_in_polygon(q, verts) {
                     println!(
-                        "           track at {d:4.1} m from it: v ({:5.2}, {:5.2}) hits {hits} \
-                         status {status} updated {since:.0} s ago",
+                        "           track {id} at {d:4.1} m from it: v ({:5.2}, {:5.2}) hits \
+                         {hits} status {status} updated {since:.0} s ago",
                         tv[0], tv[1]
                     );
                 }

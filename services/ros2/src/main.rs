@@ -119,10 +119,21 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    quiet_dds_logs();
     match mode_of_args() {
         Some(Mode::Odom) => shared_types::node::service_main(ProcessRole::Dynamics, run_odom),
         Some(Mode::Scan) => shared_types::node::service_main(ProcessRole::Sonar, run_scan),
         _ => ipc::run_service(|| -> anyhow::Result<ExitCode> { run_publish(Args::parse()) }),
+    }
+}
+
+/// RustDDS and ros2-client log every discovery step at `info`: unless `RUST_LOG` names them,
+/// only their warnings and errors go to the log.
+fn quiet_dds_logs() {
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into());
+    if !filter.contains("rustdds") && !filter.contains("ros2_client") {
+        // SAFETY: at the start of main, before any thread of this process exists.
+        unsafe { std::env::set_var("RUST_LOG", format!("{filter},rustdds=warn,ros2_client=warn")) };
     }
 }
 

@@ -17,7 +17,11 @@ use crate::restart::{Failure, RestartTracker};
 
 fn binary_name(cfg: &RuntimeConfig, role: ProcessRole) -> &str {
     match role {
+        // The ROS 2 bridge in the sonar slot: a ROS 2 vehicle's LaserScan is the sonar.
+        ProcessRole::Sonar if cfg.ros2.takes("scan") => &cfg.binaries.ros2,
         ProcessRole::Sonar => &cfg.binaries.sonar,
+        // ... and in the dynamics slot: its Odometry is the vehicle state.
+        ProcessRole::Dynamics if cfg.ros2.takes("odom") => &cfg.binaries.ros2,
         // The MAVLink bridge is the vehicle-state source in place of the simulated dynamics.
         ProcessRole::Dynamics if cfg.mavlink.enabled => &cfg.binaries.mavlink,
         ProcessRole::Dynamics => &cfg.binaries.dynamics,
@@ -133,6 +137,16 @@ impl Children {
         let s = |p: &Path| p.display().to_string();
         let mut a = vec!["--scenario".to_string(), s(&m.scenario)];
         match role {
+            ProcessRole::Sonar if self.cfg.ros2.takes("scan") => {
+                a.extend(self.cfg.ros2.args("scan", self.cfg.clock.time_scale));
+                a.extend(["--vehicle".into(), s(&m.vehicle)]);
+            }
+            ProcessRole::Dynamics if self.cfg.ros2.takes("odom") => {
+                a.extend(self.cfg.ros2.args("odom", self.cfg.clock.time_scale));
+                if let Some(r) = resume {
+                    a.extend(["--resume".into(), ipc::encode_resume(r)]);
+                }
+            }
             ProcessRole::Sonar => {
                 a.extend([
                     "--vehicle".into(),

@@ -47,6 +47,17 @@
 //! | `mavlink.position` | `local-ned` | `local-ned` (`LOCAL_POSITION_NED`) or `global-int` (`GLOBAL_POSITION_INT`) |
 //! | `mavlink.arm` | `true` | arm and set GUIDED at start; `false`: the vehicle must already be armed and in GUIDED |
 //! | `mavlink.system_id` | `255` | the bridge's MAVLink system id (ArduSub's `SYSID_MYGCS`) |
+//! | `binaries.ros2` | `uuv-ros2` | the ROS 2 bridge's file name |
+//! | `ros2.enabled` | `false` | the ROS 2 bridge: `uuv-ros2 --mode publish` reads the bus and publishes sonar, odometry and commands on DDS (docs/integration.md, "ROS 2 bridge") |
+//! | `ros2.domain_id` | `0` | the DDS domain (`ROS_DOMAIN_ID`), 0..=232 |
+//! | `ros2.input` | `[]` | sources taken from ROS 2 instead of the simulator: `"odom"` (the vehicle state: `uuv-ros2 --mode odom` in the dynamics slot) and/or `"scan"` (the sonar: `uuv-ros2 --mode scan` in the sonar slot); real-time clock only |
+//! | `ros2.scan_topic` / `odom_topic` / `cmd_topic` | `/uuv/sonar/scan`, `/uuv/odom`, `/uuv/cmd_vel` | the published topics |
+//! | `ros2.odom_in_topic` / `scan_in_topic` | `/uuv/vehicle/odom`, `/uuv/vehicle/sonar/scan` | the topics read with `input` |
+//! | `ros2.world_frame` / `base_frame` / `sonar_frame` | `odom`, `base_link`, `sonar` | frame ids of the published messages |
+//! | `ros2.stamp` | `wall` | header stamps: `wall` (the wall clock when published) or `sim` (the run's simulated time) |
+//! | `ros2.input_timeout_s` | `2.0` | no valid input message that long (wall seconds): the input is lost, the mission aborted |
+//! | `ros2.connect_timeout_s` | `30.0` | time for the first valid input message (below `liveness.ready_timeout_s`) |
+//! | `ros2.anchor` | `true` | the first odometry fix is the scenario's start (a translation); `false`: the odometry frame is the map |
 //!
 //! The live view has no key: it is asked for per run on the command line (`uuv-supervisor run
 //! --live [ADDR] [--live-wait SECS]`, `uuv-supervisor replay RUN.mcap [--live ADDR] [--speed X]`;
@@ -127,6 +138,119 @@ pub struct RuntimeConfig {
     pub realtime: RealtimeConfig,
     /// The MAVLink bridge (off by default).
     pub mavlink: MavlinkConfig,
+    /// The ROS 2 bridge (off by default).
+    pub ros2: Ros2Config,
+}
+
+/// The ROS 2 bridge (`uuv-ros2`): when enabled, a bus reader publishes the sonar, the
+/// vehicle state and the commands on DDS; with `input`, ROS 2 topics take the dynamics and/or
+/// the sonar slot of the child table (docs/integration.md, "ROS 2 bridge").
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Config {
+    /// Run the bridge.
+    pub enabled: bool,
+    /// DDS domain (ROS_DOMAIN_ID).
+    pub domain_id: u16,
+    /// Sources taken from ROS 2: `odom`, `scan`.
+    pub input: Vec<String>,
+    /// Published LaserScan topic.
+    pub scan_topic: String,
+    /// Published Odometry topic.
+    pub odom_topic: String,
+    /// Published Twist topic.
+    pub cmd_topic: String,
+    /// Odometry topic read with `input = ["odom"]`.
+    pub odom_in_topic: String,
+    /// LaserScan topic read with `input = ["scan"]`.
+    pub scan_in_topic: String,
+    /// Frame of the published odometry's pose.
+    pub world_frame: String,
+    /// The body frame.
+    pub base_frame: String,
+    /// The sonar frame.
+    pub sonar_frame: String,
+    /// `wall` or `sim`.
+    pub stamp: String,
+    /// Input silence that loses it, wall seconds.
+    pub input_timeout_s: f64,
+    /// Time for the first valid input message, seconds.
+    pub connect_timeout_s: f64,
+    /// Anchor the first odometry fix on the scenario's start.
+    pub anchor: bool,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            domain_id: 0,
+            input: Vec::new(),
+            scan_topic: "/uuv/sonar/scan".into(),
+            odom_topic: "/uuv/odom".into(),
+            cmd_topic: "/uuv/cmd_vel".into(),
+            odom_in_topic: "/uuv/vehicle/odom".into(),
+            scan_in_topic: "/uuv/vehicle/sonar/scan".into(),
+            world_frame: "odom".into(),
+            base_frame: "base_link".into(),
+            sonar_frame: "sonar".into(),
+            stamp: "wall".into(),
+            input_timeout_s: 2.0,
+            connect_timeout_s: 30.0,
+            anchor: true,
+        }
+    }
+}
+
+impl Ros2Config {
+    /// Whether ROS 2 is the source of `what` (`odom` or `scan`).
+    pub fn takes(&self, what: &str) -> bool {
+        self.enabled && self.input.iter().any(|i| i == what)
+    }
+
+    /// The bridge's command-line options in `mode` (`publish`, `odom`, `scan`; after
+    /// `--scenario`).
+    pub fn args(&self, mode: &str, time_scale: f64) -> Vec<String> {
+        let mut a = vec![
+            "--mode".to_string(),
+            mode.into(),
+            "--domain-id".into(),
+            self.domain_id.to_string(),
+        ];
+        match mode {
+            "publish" => {
+                for (k, v) in [
+                    ("--scan-topic", &self.scan_topic),
+                    ("--odom-topic", &self.odom_topic),
+                    ("--cmd-topic", &self.cmd_topic),
+                    ("--world-frame", &self.world_frame),
+                    ("--base-frame", &self.base_frame),
+                    ("--sonar-frame", &self.sonar_frame),
+                    ("--stamp", &self.stamp),
+                ] {
+                    a.extend([k.to_string(), v.clone()]);
+                }
+            }
+            _ => {
+                let topic = if mode == "odom" { &self.odom_in_topic } else { &self.scan_in_topic };
+                let flag = if mode == "odom" { "--odom-in-topic" } else { "--scan-in-topic" };
+                a.extend([
+                    flag.to_string(),
+                    topic.clone(),
+                    "--time-scale".into(),
+                    time_scale.to_string(),
+                    "--input-timeout-s".into(),
+                    self.input_timeout_s.to_string(),
+                    "--connect-timeout-s".into(),
+                    self.connect_timeout_s.to_string(),
+                ]);
+                if !self.anchor {
+                    a.push("--no-anchor".into());
+                }
+            }
+        }
+        a
+    }
 }
 
 /// The MAVLink bridge (`uuv-mavlink`): when enabled, an autopilot over MAVLink is the
@@ -211,6 +335,8 @@ pub struct Binaries {
     pub tracker: String,
     /// MAVLink bridge binary name (run in the dynamics slot when `[mavlink]` is enabled).
     pub mavlink: String,
+    /// ROS 2 bridge binary name (`[ros2]`).
+    pub ros2: String,
     /// When started by `cargo run`, build the service binaries (same profile) first.
     pub build_with_cargo: bool,
 }
@@ -225,6 +351,7 @@ impl Default for Binaries {
             control: "uuv-control".into(),
             tracker: "uuv-tracker".into(),
             mavlink: "uuv-mavlink".into(),
+            ros2: "uuv-ros2".into(),
             build_with_cargo: true,
         }
     }
@@ -746,12 +873,117 @@ impl RuntimeConfig {
                 ));
             }
         }
+        self.validate_ros2(origin)?;
         if self.recording.queue_capacity == 0 {
             return Err(ConfigError::Value {
                 path: origin.to_string(),
                 field: "recording.queue_capacity",
                 detail: "must be at least 1".into(),
             });
+        }
+        Ok(())
+    }
+
+    /// The `[ros2]` section's values.
+    fn validate_ros2(&self, origin: &str) -> Result<(), ConfigError> {
+        let r = &self.ros2;
+        let value = |field: &'static str, detail: String| ConfigError::Value {
+            path: origin.to_string(),
+            field,
+            detail,
+        };
+        if !r.enabled {
+            if !r.input.is_empty() {
+                return Err(value("ros2.input", "needs ros2.enabled = true".into()));
+            }
+            return Ok(());
+        }
+        if r.domain_id > 232 {
+            return Err(value(
+                "ros2.domain_id",
+                format!("must be in 0..=232 (ROS_DOMAIN_ID), got {}", r.domain_id),
+            ));
+        }
+        for (i, x) in r.input.iter().enumerate() {
+            if !["odom", "scan"].contains(&x.as_str()) || r.input[..i].contains(x) {
+                return Err(value(
+                    "ros2.input",
+                    format!(
+                        "entries must be \"odom\" and/or \"scan\", each once, got {:?}",
+                        r.input
+                    ),
+                ));
+            }
+        }
+        let topics = [
+            ("ros2.scan_topic", &r.scan_topic),
+            ("ros2.odom_topic", &r.odom_topic),
+            ("ros2.cmd_topic", &r.cmd_topic),
+            ("ros2.odom_in_topic", &r.odom_in_topic),
+            ("ros2.scan_in_topic", &r.scan_in_topic),
+        ];
+        for (i, (field, t)) in topics.iter().enumerate() {
+            let ok = t.len() > 1
+                && t.starts_with('/')
+                && !t.ends_with('/')
+                && !t.contains("//")
+                && t.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/');
+            if !ok {
+                return Err(value(
+                    field,
+                    format!("must be an absolute ROS 2 topic name (/a/b), got {t:?}"),
+                ));
+            }
+            if topics[..i].iter().any(|(_, u)| u == t) {
+                return Err(value(field, format!("{t:?} is used by another ros2 topic key")));
+            }
+        }
+        for (field, f) in [
+            ("ros2.world_frame", &r.world_frame),
+            ("ros2.base_frame", &r.base_frame),
+            ("ros2.sonar_frame", &r.sonar_frame),
+        ] {
+            if f.is_empty() || !f.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/')
+            {
+                return Err(value(
+                    field,
+                    format!("must be a frame id ([A-Za-z0-9_/]+), got {f:?}"),
+                ));
+            }
+        }
+        if !["wall", "sim"].contains(&r.stamp.as_str()) {
+            return Err(value("ros2.stamp", format!("must be wall or sim, got {:?}", r.stamp)));
+        }
+        if r.input.is_empty() {
+            return Ok(());
+        }
+        for (field, v) in [
+            ("ros2.input_timeout_s", r.input_timeout_s),
+            ("ros2.connect_timeout_s", r.connect_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
+                return Err(value(field, format!("must be in (0, 3600] seconds, got {v}")));
+            }
+        }
+        if r.connect_timeout_s >= self.liveness.ready_timeout_s {
+            return Err(value(
+                "ros2.connect_timeout_s",
+                "must be below liveness.ready_timeout_s (the bridge waits for its input before ready)"
+                    .into(),
+            ));
+        }
+        if self.mavlink.enabled && r.takes("odom") {
+            return Err(value(
+                "ros2.input",
+                "\"odom\" and [mavlink] both want the dynamics slot: enable one of them".into(),
+            ));
+        }
+        if self.clock.mode == ClockModeConfig::Lockstep {
+            return Err(value(
+                "ros2.input",
+                "needs clock.mode = \"realtime\": a ROS 2 vehicle cannot wait for a lockstep clock"
+                    .into(),
+            ));
         }
         Ok(())
     }
@@ -806,6 +1038,58 @@ mod tests {
         assert_eq!(cfg.restart.policy, RestartPolicy::OnFailure);
         assert!(cfg.clock.time_scale >= 1.0);
         assert!(!cfg.mavlink.enabled, "the bridge is off by default");
+        assert!(!cfg.ros2.enabled, "the ROS 2 bridge is off by default");
+    }
+
+    #[test]
+    fn the_ros2_example_parses_and_bad_values_are_named() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/ros2.toml");
+        let cfg = RuntimeConfig::load(Path::new(path)).expect("config/ros2.toml");
+        assert!(cfg.ros2.enabled && cfg.ros2.input.is_empty());
+        let a = cfg.ros2.args("publish", 1.0);
+        for (k, v) in [("--mode", "publish"), ("--domain-id", "0"), ("--odom-topic", "/uuv/odom")] {
+            let i = a.iter().position(|x| x == k).expect(k);
+            assert_eq!(a[i + 1], v);
+        }
+        let mut on = cfg.clone();
+        on.ros2.input = vec!["odom".into()];
+        assert!(on.ros2.takes("odom") && !on.ros2.takes("scan"));
+        let a = on.ros2.args("odom", 4.0);
+        let i = a.iter().position(|x| x == "--odom-in-topic").expect("topic");
+        assert_eq!(a[i + 1], "/uuv/vehicle/odom");
+        assert!(a.contains(&"4".to_string()));
+        let bad = |extra: &str| {
+            RuntimeConfig::from_toml_str(&format!("[ros2]\nenabled = true\n{extra}"), "t.toml")
+                .expect_err(extra)
+                .to_string()
+        };
+        assert!(bad("domain_id = 233").contains("ros2.domain_id"));
+        assert!(bad("input = [\"gps\"]").contains("ros2.input"));
+        assert!(bad("input = [\"odom\", \"odom\"]").contains("ros2.input"));
+        assert!(bad("odom_topic = \"uuv/odom\"").contains("ros2.odom_topic"));
+        assert!(bad("odom_in_topic = \"/uuv/odom\"").contains("ros2.odom_in_topic"));
+        assert!(bad("stamp = \"gps\"").contains("ros2.stamp"));
+        assert!(bad("sonar_frame = \"\"").contains("ros2.sonar_frame"));
+        assert!(bad("input = [\"scan\"]\nconnect_timeout_s = 90.0").contains("ready_timeout_s"));
+        assert!(bad("bogus = 1").contains("bogus"));
+        let both = RuntimeConfig::from_toml_str(
+            "[mavlink]\nenabled = true\n[ros2]\nenabled = true\ninput = [\"odom\"]\n",
+            "t.toml",
+        )
+        .expect_err("both in the dynamics slot");
+        assert!(both.to_string().contains("dynamics slot"), "{both}");
+        let lockstep = RuntimeConfig::from_toml_str(
+            "[clock]\nmode = \"lockstep\"\n[ros2]\nenabled = true\ninput = [\"scan\"]\n",
+            "t.toml",
+        )
+        .expect_err("lockstep");
+        assert!(lockstep.to_string().contains("realtime"), "{lockstep}");
+        // publishing only reads the bus: lockstep is fine
+        RuntimeConfig::from_toml_str("[clock]\nmode = \"lockstep\"\n[ros2]\nenabled = true\n", "t")
+            .expect("publisher in lockstep");
+        let off = RuntimeConfig::from_toml_str("[ros2]\ninput = [\"odom\"]\n", "t")
+            .expect_err("input without enabled");
+        assert!(off.to_string().contains("ros2.enabled"), "{off}");
     }
 
     #[test]

@@ -51,6 +51,7 @@ pub mod recorder;
 pub mod replay;
 pub mod report;
 pub mod restart;
+mod ros2;
 pub mod runner;
 pub mod soak;
 pub mod stats;

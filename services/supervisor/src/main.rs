@@ -140,6 +140,10 @@ struct RunArgs {
     /// clock only (docs/integration.md, "MAVLink bridge").
     #[arg(long, value_name = "ADDR", conflicts_with = "lockstep")]
     mavlink: Option<String>,
+    /// Publish the sonar, the vehicle state and the commands on ROS 2 (enables [ros2] with
+    /// the configuration's topics and domain; docs/integration.md, "ROS 2 bridge").
+    #[arg(long)]
+    ros2: bool,
     /// MCAP recording file (default: <run dir>/recording.mcap).
     #[arg(long)]
     record: Option<PathBuf>,
@@ -255,7 +259,7 @@ fn soak(a: SoakArgs) -> anyhow::Result<ExitCode> {
     );
     if !a.no_build
         && cfg.binaries.build_with_cargo
-        && runner::build_services_with_cargo(cfg.mavlink.enabled)?
+        && runner::build_services_with_cargo(cfg.mavlink.enabled, cfg.ros2.enabled)?
     {
         tracing::info!("service binaries built with cargo");
     }
@@ -331,6 +335,21 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         }
         check.validate("--mavlink")?;
     }
+    if a.ros2 {
+        cfg.ros2.enabled = true;
+    }
+    if cfg.ros2.enabled {
+        let mut check = cfg.clone();
+        if !lockstep {
+            check.clock.mode = ClockModeConfig::Realtime;
+        }
+        check.validate("[ros2]")?;
+        anyhow::ensure!(
+            !lockstep || cfg.ros2.input.is_empty(),
+            "ROS 2 input ([ros2] input) needs the real-time clock: a ROS 2 vehicle cannot wait \
+             for --lockstep (give --time-scale instead)"
+        );
+    }
     anyhow::ensure!(
         !(lockstep && cfg.mavlink.enabled),
         "the MAVLink bridge needs the real-time clock: an outside vehicle cannot wait for \
@@ -355,7 +374,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if !a.no_build
         && cfg.binaries.build_with_cargo
-        && runner::build_services_with_cargo(cfg.mavlink.enabled)?
+        && runner::build_services_with_cargo(cfg.mavlink.enabled, cfg.ros2.enabled)?
     {
         tracing::info!("service binaries built with cargo");
     }

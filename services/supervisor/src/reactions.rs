@@ -64,21 +64,38 @@ pub(crate) fn check(
     let mavlink = children.cfg.mavlink.enabled;
     if let Some(slot) = children.slots.iter().find(|s| s.faulted) {
         let role = role_name(slot.role);
-        let what = if mavlink && slot.role == shared_types::ProcessRole::Dynamics {
-            format!(
-                "vehicle lost: the MAVLink bridge reports Faulted (no HEARTBEAT for more than {} \
-                 s, or the vehicle left GUIDED or was disarmed; its log says which)",
-                children.cfg.mavlink.heartbeat_timeout_s
+        let hold = "the vehicle was told to hold (zero velocity, last heading); mission aborted";
+        let (what, then) = if mavlink && slot.role == shared_types::ProcessRole::Dynamics {
+            (
+                format!(
+                    "vehicle lost: the MAVLink bridge reports Faulted (no HEARTBEAT for more than \
+                     {} s, or the vehicle left GUIDED or was disarmed; its log says which)",
+                    children.cfg.mavlink.heartbeat_timeout_s
+                ),
+                hold,
+            )
+        } else if children.cfg.ros2.takes(match slot.role {
+            shared_types::ProcessRole::Dynamics => "odom",
+            shared_types::ProcessRole::Sonar => "scan",
+            _ => "",
+        }) {
+            let kind = if slot.role == shared_types::ProcessRole::Dynamics {
+                "Odometry"
+            } else {
+                "LaserScan"
+            };
+            (
+                format!(
+                    "vehicle lost: the ROS 2 bridge reports Faulted (no valid {kind} for more than \
+                     {} s; its log names the topic)",
+                    children.cfg.ros2.input_timeout_s
+                ),
+                "no more states or frames from ROS 2; mission aborted",
             )
         } else {
-            "reports Faulted".to_string()
+            ("reports Faulted".to_string(), hold)
         };
-        log.push(
-            cycle,
-            role,
-            what.clone(),
-            "the vehicle was told to hold (zero velocity, last heading); mission aborted".into(),
-        );
+        log.push(cycle, role, what.clone(), then.into());
         return Verdict::Abort(format!("{role}: {what}"));
     }
     if children.external {

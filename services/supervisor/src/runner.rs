@@ -87,8 +87,8 @@ pub fn utc_stamp() -> String {
 
 /// Under `cargo run` (the `CARGO` variable is set), builds the service binaries and
 /// `uuv-lab` with the profile of the running supervisor, so one command works on a fresh clone;
-/// `uuv-mavlink` too when the MAVLink bridge is on.
-pub fn build_services_with_cargo(mavlink: bool) -> Result<bool, RunError> {
+/// `uuv-mavlink` too when the MAVLink bridge is on, `uuv-ros2` when the ROS 2 bridge is.
+pub fn build_services_with_cargo(mavlink: bool, ros2: bool) -> Result<bool, RunError> {
     let Ok(cargo) = std::env::var("CARGO") else {
         return Ok(false);
     };
@@ -105,6 +105,9 @@ pub fn build_services_with_cargo(mavlink: bool) -> Result<bool, RunError> {
     }
     if mavlink {
         cmd.arg("-p").arg("uuv-mavlink");
+    }
+    if ros2 {
+        cmd.arg("-p").arg("uuv-ros2");
     }
     let status = cmd.status().map_err(|e| RunError::Build(e.to_string()))?;
     if !status.success() {
@@ -332,6 +335,17 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     // it keeps normal scheduling: writing the file must not preempt the cycle), before the
     // children (each gets its own priority by pid when spawned).
     let own_rt = cfg.realtime.enabled.then(|| supervisor_realtime(cfg));
+    // The ROS 2 publisher reads the bus from the first cycle on (off the cycle's path).
+    let mut ros2 = if cfg.ros2.enabled && !opts.external {
+        Some(crate::ros2::Publisher::start(
+            cfg,
+            &children.bin_dir,
+            &children.log_dir,
+            &children.env,
+        )?)
+    } else {
+        None
+    };
     children.spawn_all()?;
     let mut announced_ready = false;
     let outcome = loop {
@@ -403,6 +417,12 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
     // Stop: one last tick with the stop flag, then wait for the children.
     clock.stop(m, &recorder)?;
     children.stop_all(Duration::from_secs_f64(cfg.liveness.stop_timeout_s));
+    if let Some(why) = ros2.as_mut().and_then(|p| p.stop(Duration::from_secs(1))) {
+        tracing::warn!(status = %why, "the ROS 2 publisher failed (logs/ros2.log); the mission was not affected");
+        if opts.progress {
+            println!("warning: the ROS 2 publisher failed ({why}; logs/ros2.log)");
+        }
+    }
     let _ = run.cleanup_dead_nodes();
     ports.drain_final(m, &recorder)?;
     recorder.log_faults(&m.faults.events);

@@ -148,7 +148,8 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
             "3",
         ],
     );
-    let cfg = runtime(dir.path(), &format!("[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\n"));
+    let cfg =
+        runtime(dir.path(), &format!("[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\n"));
     let sc = fixture("short.toml").display().to_string();
     let sup = Supervisor::start(
         &dir.path().join("run"),
@@ -181,8 +182,12 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
             .iter()
             .find(|f| (num(&f.value, "sim_time_s") - t).abs() < 1e-6)
             .unwrap_or_else(|| panic!("no recorded frame at {t}"));
-        let want: Vec<f32> =
-            f.value["ranges_m"].as_array().expect("ranges").iter().map(|r| r.as_f64().expect("r") as f32).collect();
+        let want: Vec<f32> = f.value["ranges_m"]
+            .as_array()
+            .expect("ranges")
+            .iter()
+            .map(|r| r.as_f64().expect("r") as f32)
+            .collect();
         let ranges = s["ranges"].as_array().expect("ranges");
         assert_eq!(ranges.len(), 80);
         for (j, r) in ranges.iter().enumerate() {
@@ -206,14 +211,21 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     assert_eq!(scans.len(), after(&frames, first_scan), "scans lost after the first one");
     assert!(scans.len() * 2 >= frames.len(), "{} of {} scans received", scans.len(), frames.len());
     assert!(
-        scans.iter().any(|s| s["ranges"].as_array().expect("r").iter().any(|r| range(r).is_finite())),
+        scans.iter().any(|s| s["ranges"]
+            .as_array()
+            .expect("r")
+            .iter()
+            .any(|r| range(r).is_finite())),
         "some scan saw an obstacle"
     );
 
     // Odometry: the peer's own ENU -> NED conversion of every message gives a recorded state
     let mut worst: f64 = 0.0;
     for o in &odom {
-        assert_eq!((o["frame_id"].as_str(), o["child_frame_id"].as_str()), (Some("odom"), Some("base_link")));
+        assert_eq!(
+            (o["frame_id"].as_str(), o["child_frame_id"].as_str()),
+            (Some("odom"), Some("base_link"))
+        );
         assert_eq!(o["cov"], 72);
         assert_eq!(num(o, "z"), 0.0);
         let t = num(o, "stamp");
@@ -237,8 +249,26 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
         worst = worst.max(err);
     }
     assert!(worst < 1e-6, "an odometry message is {worst} off every recorded state of its time");
-    let first_odom = odom.iter().map(|o| num(o, "stamp")).fold(f64::INFINITY, f64::min);
-    assert_eq!(odom.len(), after(&states, first_odom), "odometry lost after the first one");
+    // (the tick-10 state of a cycle and the next cycle's decision state are the same state:
+    // the first one received is either of them, found by its values in the order the states
+    // were published)
+    let o0 = odom.first().expect("odometry received");
+    let firsts: Vec<usize> = (0..states.len())
+        .filter(|&i| {
+            let s = &states[i].value;
+            (num(s, "sim_time_s") - num(o0, "stamp")).abs() < 1e-6
+                && (num(s, "x_m") - num(o0, "north")).abs() < 1e-6
+                && (num(s, "y_m") - num(o0, "east")).abs() < 1e-6
+        })
+        .collect();
+    assert!(!firsts.is_empty(), "the first odometry is a recorded state");
+    assert!(
+        firsts.iter().any(|&i| odom.len() == states.len() - i),
+        "odometry lost after the first one: {} received, {} recorded from the first one ({firsts:?} of {})",
+        odom.len(),
+        states.len() - firsts[0],
+        states.len()
+    );
     assert!(odom.len() * 2 >= states.len(), "{} of {} states received", odom.len(), states.len());
 
     // Twist: the recorded decisions in order (speed forward, the heading change as a
@@ -372,7 +402,7 @@ fn the_cnn_decides_on_a_ros2_vehicles_odometry_and_scans() {
             }
             "uuv/guidance" => {
                 let (a, b) = (&r.value, &guid0[&k]);
-                assert_eq!(a["fail_safe"], 0, "cycle {k}: {a}");
+                assert_eq!(a["fail_safe"], false, "cycle {k}: {a}");
                 worst_cmd = worst_cmd
                     .max((num(a, "yaw_delta_rad") - num(b, "yaw_delta_rad")).abs())
                     .max((num(a, "speed_mps") - num(b, "speed_mps")).abs());

@@ -237,11 +237,14 @@ fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
     let mut sent = Sent::default();
     let mut watch = SupervisorWatch::new();
     let mut next_watch = Instant::now();
+    // After the stop tick the set may still publish what was in flight (a state of the last
+    // control tick): read on for a moment, as the recorder's final drain does.
+    let mut stop_at: Option<Instant> = None;
     let code = loop {
-        let r = ws.wait_and_process_once_with_timeout(
-            |_| CallbackProgression::Continue,
-            Duration::from_millis(200),
-        );
+        let wait = stop_at.map_or(Duration::from_millis(200), |t| {
+            t.saturating_duration_since(Instant::now()).min(Duration::from_millis(200))
+        });
+        let r = ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, wait);
         match ipc::wake_of(r) {
             Ok(Wake::Continue) => {}
             Ok(Wake::Signal) => break ExitCode::SUCCESS,
@@ -284,10 +287,13 @@ fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
                 tracing::debug!(error = ?e, "Twist not published");
             }
         })?;
-        if stop {
+        let now = Instant::now();
+        if stop && stop_at.is_none() {
+            stop_at = Some(now + Duration::from_millis(200));
+        }
+        if stop_at.is_some_and(|t| now >= t) {
             break ExitCode::SUCCESS;
         }
-        let now = Instant::now();
         if now >= next_watch {
             next_watch = now + Duration::from_millis(500);
             if watch.lost(&run) {

@@ -385,11 +385,11 @@ fn read_loop<M, T>(
     }
     let mut events = Events::with_capacity(8);
     while !stop.load(Ordering::Relaxed) {
-        if let Err(e) = poll.poll(&mut events, Some(POLL_TIMEOUT)) {
-            if e.kind() != std::io::ErrorKind::Interrupted {
-                tracing::warn!(topic, error = %e, "ROS 2 reader: poll failed");
-                std::thread::sleep(POLL_TIMEOUT);
-            }
+        if let Err(e) = poll.poll(&mut events, Some(POLL_TIMEOUT))
+            && e.kind() != std::io::ErrorKind::Interrupted
+        {
+            tracing::warn!(topic, error = %e, "ROS 2 reader: poll failed");
+            std::thread::sleep(POLL_TIMEOUT);
         }
         // edge-triggered: take everything there is (also after a timeout, which costs one
         // empty take)

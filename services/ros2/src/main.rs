@@ -444,23 +444,22 @@ impl Step for OdomStep {
         let now = Instant::now();
         let latest = self.feed.latest();
         cx.report_mut().rejected_inputs = latest.rejected;
-        if !self.faulted {
-            if let Some((_, at, _)) = latest.value {
-                if now.saturating_duration_since(at) > self.timeout {
-                    tracing::error!(
-                        topic = self.feed.topic(),
-                        silence_s = now.saturating_duration_since(at).as_secs_f64(),
-                        cycle = self.cycle,
-                        unix_s = unix_s(),
-                        "vehicle odometry lost: no valid Odometry past the timeout; no more \
-                         states, reporting Faulted"
-                    );
-                    self.faulted = true;
-                    self.next_tick = CONTROL_TICKS_PER_DECISION + 1;
-                    cx.report_mut().state = HealthState::Faulted as u32;
-                    cx.report_mut().deadline_misses += 1;
-                }
-            }
+        if !self.faulted
+            && let Some((_, at, _)) = latest.value
+            && now.saturating_duration_since(at) > self.timeout
+        {
+            tracing::error!(
+                topic = self.feed.topic(),
+                silence_s = now.saturating_duration_since(at).as_secs_f64(),
+                cycle = self.cycle,
+                unix_s = unix_s(),
+                "vehicle odometry lost: no valid Odometry past the timeout; no more states, \
+                 reporting Faulted"
+            );
+            self.faulted = true;
+            self.next_tick = CONTROL_TICKS_PER_DECISION + 1;
+            cx.report_mut().state = HealthState::Faulted as u32;
+            cx.report_mut().deadline_misses += 1;
         }
         while self.started
             && self.next_tick <= CONTROL_TICKS_PER_DECISION

@@ -265,7 +265,7 @@ mod tests {
         assert_eq!(Time::from_secs_f64(f64::NAN), Time::default());
         assert_eq!(Time::from_secs_f64(-3.0), Time::default());
         assert_eq!(Time::from_secs_f64(1e12).sec, i32::MAX);
-        let t = Time::from_secs_f64(1_766_200_000.123_456_789);
-        assert!((t.as_secs_f64() - 1_766_200_000.123_456_789).abs() < 1e-6);
+        let t = Time::from_secs_f64(1_766_200_000.123_456_7);
+        assert!((t.as_secs_f64() - 1_766_200_000.123_456_7).abs() < 1e-6);
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! Topic names are ROS 2 names (`/uuv/sonar/scan`); on the wire they are `rt/uuv/sonar/scan`
 //! with the ROS 2 type names (`sensor_msgs::msg::dds_::LaserScan_`), as every ROS 2 RMW maps
-//! them. QoS: publishers are reliable, volatile, keep-last 10 (a reliable writer matches both
+//! them. QoS: publishers are reliable, volatile, keep-last 32 (a reliable writer matches both
 //! reliable and best-effort readers, such as `ros2 topic echo` and RViz's sensor defaults);
 //! subscriptions are best effort, volatile, keep-last 10 (they match both kinds of writer).
 //!
@@ -88,12 +88,13 @@ pub fn dds_topic_name(topic: &str) -> String {
 }
 
 /// The QoS of the bridge's publishers: reliable (waiting at most 20 ms for a full send
-/// window, then dropping the sample), volatile, keep-last 10.
+/// window, then dropping the sample), volatile, keep-last 32 (a cycle's eleven states go out
+/// together).
 pub fn publisher_qos() -> QosProfile {
     QosProfile::publisher_default()
         .reliability_reliable(WhenFull::Wait(Duration::from_millis(20)))
         .durability(Durability::Volatile)
-        .history(History::KeepLast { depth: 10 })
+        .history(History::KeepLast { depth: 32 })
 }
 
 /// The QoS of the bridge's subscriptions: best effort, volatile, keep-last 10.

@@ -188,12 +188,22 @@ struct Sent {
 
 fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
     check_domain(a.domain_id)?;
+    // Off the cycle's path: below the set's processes on a busy CPU.
+    // SAFETY: setpriority(2) on this process; no memory is passed.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) } != 0 {
+        tracing::warn!("could not lower this process's priority (nice 10)");
+    }
     let run = RunIpc::from_env().context("joining the run (UUV_RUN_ID, UUV_IPC_ROOT)")?;
     let node = run.node("uuv-ros2", true)?;
     let open = Open::Existing { timeout: Duration::from_secs(10) };
     let frames = TopicServices::<SonarFrame>::open(&node, Topic::SonarFrame, open)?
         .inbox(SUBSCRIBER_BUFFER, true)?;
+    // States are not waited on: eleven a cycle, they are read on the other wakes (the frame,
+    // the guidance, the end-of-cycle world status), so this process wakes three times a cycle,
+    // twice of them when the cycle's work is over.
     let states = TopicServices::<VehicleState>::open(&node, Topic::VehicleState, open)?
+        .inbox(SUBSCRIBER_BUFFER, false)?;
+    let world = TopicServices::<WorldStatus>::open(&node, Topic::WorldStatus, open)?
         .inbox(SUBSCRIBER_BUFFER, true)?;
     let guidance = TopicServices::<Guidance>::open(&node, Topic::Guidance, open)?
         .inbox(SUBSCRIBER_BUFFER, true)?;
@@ -217,7 +227,7 @@ fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
         .create::<iceoryx2::service::ipc::Service>()
         .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
     let mut guards = Vec::new();
-    for l in [frames.listener(), states.listener(), guidance.listener(), clock.listener()]
+    for l in [frames.listener(), guidance.listener(), world.listener(), clock.listener()]
         .into_iter()
         .flatten()
     {
@@ -252,6 +262,7 @@ fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
         }
         let mut stop = false;
         clock.take(|t| stop |= t.stop != 0)?;
+        world.take(|_| {})?;
         frames.take(|f| {
             scan.header.stamp = stamp(f.sim_time_s);
             frames::scan_ranges_into(&f.ranges_m, &mut scan.ranges);

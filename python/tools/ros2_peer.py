@@ -280,13 +280,14 @@ def replay(a) -> int:
     started = time.monotonic()
     last_cmd = None
     next_resend = 0.0
+    silent = False  # --stop-after: the vehicle went quiet
     while True:
         now = time.monotonic()
         if now - started > a.duration:
             break
         if last_cmd is not None and now - last_cmd > a.idle:
             break
-        if now >= next_resend:
+        if now >= next_resend and not silent:
             # the current cycle's data again (a late-joining reader gets it; the bridge keeps
             # the latest)
             w_odom.write(odom(final if k >= len(cycles) else cycles[k]["state"], float(k)))
@@ -301,9 +302,15 @@ def replay(a) -> int:
                                   "linear_x": m.linear.x, "angular_z": m.angular.z}) + "\n")
             out.flush()
             last_cmd = time.monotonic()
+            if silent:
+                continue
             k += 1
             send(k)
             next_resend = time.monotonic() + a.resend_s
+            if a.stop_after > 0 and k >= a.stop_after:
+                silent = True
+                out.write(json.dumps({"event": "stopped", "cycle": k, "unix_s": time.time()}) + "\n")
+                out.flush()
         if not got:
             time.sleep(0.002)
     out.write(json.dumps({"event": "end", "cycles_sent": k, "bad": sent_bad}) + "\n")
@@ -332,6 +339,8 @@ def main() -> int:
     r.add_argument("--east", type=float, default=0.0, help="offset of the odometry frame, m east")
     r.add_argument("--bad-every", type=int, default=0, help="a malformed pair every N cycles")
     r.add_argument("--resend-s", type=float, default=0.1)
+    r.add_argument("--stop-after", type=int, default=0,
+                   help="publish nothing more once cycle N was sent (the vehicle goes quiet)")
     a = p.parse_args()
     return listen(a) if a.cmd == "listen" else replay(a)
 

@@ -42,10 +42,10 @@ fn python_path() -> Option<String> {
     None
 }
 
-/// A DDS domain of this test process (two tests, two domains; parallel test binaries of
-/// other processes get others).
+/// A DDS domain of this test process (three tests, three domains; parallel test binaries
+/// of other processes get others).
 fn domain(offset: u16) -> u16 {
-    100 + (std::process::id() % 60) as u16 * 2 + offset
+    100 + (std::process::id() % 40) as u16 * 3 + offset
 }
 
 /// The peer, started with `args`, once it printed "ready" (its readers and writers exist).
@@ -302,17 +302,20 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     );
 }
 
-#[test]
-fn the_cnn_decides_on_a_ros2_vehicles_odometry_and_scans() {
-    let Some(path) = python_path() else { return };
-    uuv_e2e::ensure_binaries();
-    let dir = tempfile::tempdir().expect("tmp");
-    let sc = fixture("short.toml").display().to_string();
+/// A simulated run (lockstep) of the short fixture and the trace a ROS 2 vehicle replays.
+struct Simulated {
+    run: uuv_e2e::Finished,
+    states: std::collections::BTreeMap<u64, Value>,
+    frames: std::collections::BTreeMap<u64, Value>,
+    guidance: std::collections::BTreeMap<u64, Value>,
+    trace: PathBuf,
+}
 
-    // 1. a simulated run (lockstep): the trace the ROS 2 vehicle replays
-    let cfg0 = runtime(dir.path(), "");
+fn simulate(dir: &Path) -> Simulated {
+    let sc = fixture("short.toml").display().to_string();
+    let cfg0 = runtime(dir, "");
     let sim = Supervisor::start(
-        &dir.path().join("sim"),
+        &dir.join("sim"),
         &["--scenario", &sc, "--config", &cfg0.display().to_string(), "--lockstep"],
     )
     .finish(Duration::from_secs(120));
@@ -327,57 +330,79 @@ fn the_cnn_decides_on_a_ros2_vehicles_odometry_and_scans() {
         }
         m
     };
-    let (states0, frames0, guid0) =
+    let (states, frames, guidance) =
         (by_cycle("uuv/vehicle_state"), by_cycle("uuv/sonar_frame"), by_cycle("uuv/guidance"));
     let last = rec0.iter().rev().find(|r| r.topic == "uuv/vehicle_state").expect("a state");
-    let cycles: Vec<Value> = frames0
+    let cycles: Vec<Value> = frames
         .iter()
-        .map(|(k, f)| json!({"cycle": k, "state": states0[k], "ranges": f["ranges_m"]}))
+        .map(|(k, f)| json!({"cycle": k, "state": states[k], "ranges": f["ranges_m"]}))
         .collect();
     assert!(cycles.len() > 20, "{} cycles simulated", cycles.len());
-    let trace = dir.path().join("trace.json");
+    let trace = dir.join("trace.json");
     std::fs::write(&trace, json!({"cycles": cycles, "final_state": last.value}).to_string())
         .expect("trace");
+    Simulated { run: sim, states, frames, guidance, trace }
+}
 
-    // 2. the ROS 2 vehicle: the trace, its odometry frame 37 m north and 12 m west of the map
-    let d = domain(1);
-    let log = dir.path().join("vehicle.jsonl");
-    let vehicle = peer(
-        &path,
-        &[
-            "replay",
-            "--domain",
-            &d.to_string(),
-            "--trace",
-            &trace.display().to_string(),
-            "--out",
-            &log.display().to_string(),
-            "--north",
-            "37",
-            "--east",
-            "-12",
-            "--bad-every",
-            "5",
-            "--duration",
-            "120",
-            "--idle",
-            "4",
-        ],
-    );
+/// The ROS 2 vehicle replaying `trace` (its odometry frame 37 m north and 12 m west of the
+/// map; `extra` peer options) and the set taking its odometry and scans in domain `d`; the
+/// run and the vehicle's log.
+fn fly_replay(
+    dir: &Path,
+    path: &str,
+    d: u16,
+    trace: &Path,
+    extra: &[&str],
+) -> (uuv_e2e::Finished, PathBuf) {
+    let log = dir.join("vehicle.jsonl");
+    let (ds, ts, ls) = (d.to_string(), trace.display().to_string(), log.display().to_string());
+    let mut args = vec![
+        "replay",
+        "--domain",
+        &ds,
+        "--trace",
+        &ts,
+        "--out",
+        &ls,
+        "--north",
+        "37",
+        "--east",
+        "-12",
+        "--duration",
+        "120",
+        "--idle",
+        "4",
+    ];
+    args.extend(extra);
+    let vehicle = peer(path, &args);
     let cfg = runtime(
-        dir.path(),
+        dir,
         &format!(
             "[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\ninput = [\"odom\", \"scan\"]\n\
              connect_timeout_s = 20.0\n"
         ),
     );
+    let sc = fixture("short.toml").display().to_string();
     let done = Supervisor::start(
-        &dir.path().join("ros"),
+        &dir.join("ros"),
         &["--scenario", &sc, "--config", &cfg.display().to_string(), "--time-scale", "4"],
     )
     .finish(Duration::from_secs(120));
-    let logs = collect_logs(&done.run_dir);
     finish_peer(vehicle, Duration::from_secs(30));
+    (done, log)
+}
+
+#[test]
+fn the_cnn_decides_on_a_ros2_vehicles_odometry_and_scans() {
+    let Some(path) = python_path() else { return };
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    // 1. a simulated run: the trace the ROS 2 vehicle replays
+    let Simulated { run: sim, states: states0, frames: frames0, guidance: guid0, trace } =
+        simulate(dir.path());
+    // 2. the ROS 2 vehicle, with a malformed pair every 5th cycle
+    let (done, log) = fly_replay(dir.path(), &path, domain(1), &trace, &["--bad-every", "5"]);
+    let logs = collect_logs(&done.run_dir);
     assert_eq!(done.status.code(), sim.status.code(), "{}\n{logs}", done.stdout);
     assert_eq!(done.outcome(), sim.outcome(), "{}\n{logs}", done.stdout);
 
@@ -444,5 +469,79 @@ fn the_cnn_decides_on_a_ros2_vehicles_odometry_and_scans() {
         done.outcome(),
         cmds.len(),
         summary["wall_s"].as_f64().unwrap_or(0.0)
+    );
+}
+
+/// Without ANSI colour codes (the services' log lines may carry them).
+fn plain(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut it = s.chars();
+    while let Some(c) = it.next() {
+        if c == '\u{1b}' {
+            for d in it.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn field(line: &str, key: &str) -> Option<f64> {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(&format!("{key}=")))
+        .and_then(|v| v.trim_matches(|c: char| !(c.is_ascii_digit() || c == '.')).parse().ok())
+}
+
+#[test]
+fn a_ros2_vehicle_that_goes_quiet_aborts_the_mission_within_the_timeout() {
+    let Some(path) = python_path() else { return };
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    let sim = simulate(dir.path());
+    // the vehicle publishes nothing more once cycle 8 was sent
+    let (done, log) = fly_replay(dir.path(), &path, domain(2), &sim.trace, &["--stop-after", "8"]);
+    let logs = collect_logs(&done.run_dir);
+    assert_eq!(done.status.code(), Some(3), "aborted: exit 3\n{}\n{logs}", done.stdout);
+    let outcome = done.outcome();
+    let reason = outcome["Aborted"].as_str().unwrap_or_else(|| panic!("{outcome}"));
+    assert!(
+        reason.contains("vehicle lost")
+            && reason.contains("ROS 2 bridge")
+            && reason.contains("Faulted"),
+        "{reason}"
+    );
+    let ev = lines(&log);
+    let stopped = ev.iter().find(|e| e["event"] == "stopped").expect("stopped event");
+    let quiet_at = num(stopped, "unix_s");
+    // the first bridge to see it: odometry (its watchdog has its own deadline) or the scan
+    // (checked at each decision)
+    let mut seen = Vec::new();
+    for (role, what) in [("dynamics", "vehicle odometry lost"), ("sonar", "vehicle sonar lost")] {
+        let text = plain(
+            &std::fs::read_to_string(done.run_dir.join(format!("logs/{role}.log"))).expect("log"),
+        );
+        if let Some(l) = text.lines().find(|l| l.contains(what)) {
+            seen.push((role, field(l, "unix_s").unwrap_or_else(|| panic!("no unix_s in {l}"))));
+        }
+    }
+    let (role, at) = seen
+        .iter()
+        .copied()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or_else(|| panic!("no loss line in the bridges' logs\n{logs}"));
+    let after = at - quiet_at;
+    assert!(
+        after > 2.0 && after <= 3.0,
+        "{role} saw the loss {after:.3} s after the vehicle went quiet (timeout 2 s)"
+    );
+    assert!(reason.starts_with(role) || seen.len() == 2, "{reason}: {seen:?}");
+    eprintln!(
+        "ros2 quiet: the vehicle went quiet after cycle {}; {role} saw it {after:.3} s later \
+         ({seen:?}); mission {outcome}",
+        stopped["cycle"]
     );
 }

@@ -42,10 +42,10 @@ fn python_path() -> Option<String> {
     None
 }
 
-/// A DDS domain of this test process (three tests, three domains; parallel test binaries
+/// A DDS domain of this test process (four tests, four domains; parallel test binaries
 /// of other processes get others).
 fn domain(offset: u16) -> u16 {
-    100 + (std::process::id() % 40) as u16 * 3 + offset
+    100 + (std::process::id() % 30) as u16 * 4 + offset
 }
 
 /// The peer, started with `args`, once it printed "ready" (its readers and writers exist).
@@ -354,6 +354,18 @@ fn fly_replay(
     trace: &Path,
     extra: &[&str],
 ) -> (uuv_e2e::Finished, PathBuf) {
+    fly_replay_input(dir, path, d, trace, extra, r#"["odom", "scan"]"#)
+}
+
+/// [`fly_replay`] with `[ros2] input = <input>`.
+fn fly_replay_input(
+    dir: &Path,
+    path: &str,
+    d: u16,
+    trace: &Path,
+    extra: &[&str],
+    input: &str,
+) -> (uuv_e2e::Finished, PathBuf) {
     let log = dir.join("vehicle.jsonl");
     let (ds, ts, ls) = (d.to_string(), trace.display().to_string(), log.display().to_string());
     let mut args = vec![
@@ -378,7 +390,7 @@ fn fly_replay(
     let cfg = runtime(
         dir,
         &format!(
-            "[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\ninput = [\"odom\", \"scan\"]\n\
+            "[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\ninput = {input}\n\
              connect_timeout_s = 20.0\n"
         ),
     );
@@ -543,5 +555,47 @@ fn a_ros2_vehicle_that_goes_quiet_aborts_the_mission_within_the_timeout() {
         "ros2 quiet: the vehicle went quiet after cycle {}; {role} saw it {after:.3} s later \
          ({seen:?}); mission {outcome}",
         stopped["cycle"]
+    );
+}
+
+/// `input = ["odom"]` alone, as the MAVLink bridge does: the vehicle's odometry is the state,
+/// the sonar simulates the scenario's map from it. Replaying the simulated run's decision
+/// states, the simulated sonar must see exactly that run's scans (same world, pose, cycle and
+/// noise seed), and the CNN must give that run's commands.
+#[test]
+fn the_simulated_sonar_scans_the_map_from_a_ros2_vehicles_odometry() {
+    let Some(path) = python_path() else { return };
+    uuv_e2e::ensure_binaries();
+    let dir = tempfile::tempdir().expect("tmp");
+    let sim = simulate(dir.path());
+    let (done, _log) =
+        fly_replay_input(dir.path(), &path, domain(3), &sim.trace, &[], r#"["odom"]"#);
+    let logs = collect_logs(&done.run_dir);
+    assert_eq!(done.outcome(), sim.run.outcome(), "{}\n{logs}", done.stdout);
+    let rec = read_recording(&done.run_dir.join("recording.mcap"));
+    let (mut frames, mut worst_cmd) = (0, 0.0f64);
+    for r in &rec {
+        let k = r.value["cycle"].as_u64().unwrap_or(u64::MAX);
+        match r.topic.as_str() {
+            "uuv/sonar_frame" => {
+                // the pose is the anchored odometry (~1e-14 off): the ranges the same f32s
+                assert_eq!(r.value["ranges_m"], sim.frames[&k]["ranges_m"], "frame {k}");
+                frames += 1;
+            }
+            "uuv/guidance" => {
+                let (a, b) = (&r.value, &sim.guidance[&k]);
+                worst_cmd = worst_cmd
+                    .max((num(a, "yaw_delta_rad") - num(b, "yaw_delta_rad")).abs())
+                    .max((num(a, "speed_mps") - num(b, "speed_mps")).abs());
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(frames, sim.frames.len());
+    assert!(worst_cmd < 1e-5, "a command differs by {worst_cmd} from the simulated run's");
+    eprintln!(
+        "ros2 odom only: {frames} frames simulated from the Cyclone DDS vehicle's odometry equal \
+         the simulated run's, worst command difference {worst_cmd:.2e}; outcome {}",
+        done.outcome()
     );
 }

@@ -10,7 +10,11 @@
 //!   receives; the set (bridge in the dynamics and the sonar slots) must decide on exactly
 //!   those inputs the CNN's commands of the simulated run, publish them as Twists the peer
 //!   receives, count the malformed messages it is sent, and end the mission as the simulated
-//!   run did.
+//!   run did;
+//! - odometry only: the same replay with the sonar simulated from the peer's odometry gives
+//!   the simulated run's scans and commands;
+//! - a vehicle that goes quiet: the bridge sees it past its 2 s timeout and the mission is
+//!   aborted.
 //!
 //! The peer is installed by `scripts/install-python-peers.sh` (CI runs it and sets
 //! `UUV_REQUIRE_PYTHON_PEERS`); without it the tests skip with a message.

@@ -57,6 +57,19 @@ fn the_cycle_and_the_reader_allocate_nothing() {
         )
         .expect("warm-up");
     assert!(bridge.send_heartbeat());
+    // The vehicle's own reader thread must be running too: a thread that starts inside the
+    // measured window allocates its name (std's per-thread info), which is not the bridge's
+    // work (seen under load, 2 runs in 5).
+    vehicle
+        .wait_for(
+            "the bridge's heartbeat",
+            Duration::from_secs(5),
+            |_| {
+                bridge.send_heartbeat();
+            },
+            |s| s.counts.messages > 0,
+        )
+        .expect("the vehicle's reader runs");
     let snap = bridge.snapshot();
     let anchor = Anchor::at(100.0, 400.0, &snap.local.expect("fix"));
     let mut unwrap = Unwrap::default();

@@ -91,6 +91,22 @@ impl LiveServer {
         Ok(Self { ctx, handle: Some(handle), channels: Vec::new(), subscribed, addr: local })
     }
 
+    /// [`LiveServer::start`] from a helper thread at nice [`LIVE_NICE`], so the server's own
+    /// threads (its runtime's, started there) inherit the lower priority: serving clients
+    /// yields the CPU to the cycle's processes.
+    pub fn start_low_priority(addr: SocketAddr) -> Result<Self, LiveError> {
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                lower_thread_priority(LIVE_NICE);
+                Self::start(addr)
+            })
+            .join()
+            .unwrap_or_else(|_| {
+                Err(LiveError::Start { addr, detail: "the starting thread panicked".into() })
+            })
+        })
+    }
+
     /// The address it listens on.
     pub fn local_addr(&self) -> SocketAddr {
         self.addr
@@ -162,11 +178,26 @@ impl Drop for LiveServer {
 
 /// The live view's thread: every message of `receivers` encoded as the recorder does and
 /// published, until the queues close; then the server stops.
+/// The nice value of the live view's threads (the feed and the server's), below the cycle's
+/// processes (nice 0): like the ROS 2 publisher's.
+pub const LIVE_NICE: i32 = 10;
+
+/// Lowers the calling thread's scheduling priority to `nice` (Linux sets it per thread; the
+/// threads it starts afterwards inherit it). Best effort: a refusal is logged, not fatal.
+pub fn lower_thread_priority(nice: i32) {
+    // SAFETY: `gettid` has no preconditions; `setpriority` on this thread's own id.
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, nice) };
+    if r != 0 {
+        tracing::debug!(error = %std::io::Error::last_os_error(), nice, "live view: priority unchanged");
+    }
+}
+
 pub(crate) fn feed_thread(
     mut server: LiveServer,
     receivers: Receivers,
     scenario_toml: Option<String>,
 ) {
+    lower_thread_priority(LIVE_NICE);
     if let Err(e) = server.add_recording_channels() {
         tracing::error!(error = %e, "live view: no channels; it shows nothing");
     }

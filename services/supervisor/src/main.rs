@@ -443,7 +443,7 @@ fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
         Some(x) => x,
         None => parse_live_addr(DEFAULT_ADDR).map_err(anyhow::Error::msg)?,
     };
-    let mut server = LiveServer::start(addr).context("starting the live view")?;
+    let mut server = LiveServer::start_low_priority(addr).context("starting the live view")?;
     println!("live view: ws://{} (Foxglove: Open connection)", server.local_addr());
     let wait = (!a.no_wait).then(|| std::time::Duration::from_secs(600));
     if wait.is_some() {

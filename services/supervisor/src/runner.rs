@@ -247,7 +247,7 @@ fn setup(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Setup, RunEr
     };
     if let Some(addr) = opts.live {
         let live_err = |e: crate::live::LiveError| RunError::Live(e.to_string());
-        let mut server = crate::live::LiveServer::start(addr).map_err(live_err)?;
+        let mut server = crate::live::LiveServer::start_low_priority(addr).map_err(live_err)?;
         // Advertised now, so a client can subscribe during the wait below.
         server.add_recording_channels().map_err(live_err)?;
         if opts.progress {

@@ -100,18 +100,14 @@ impl Step for SonarStep {
             return Ok(());
         }
         // Tick check: world at this tick's time, status at the new state.
-        let t = ipc::tick_time_s(v.cycle, v.tick);
         let started = Instant::now();
-        self.world.set_time(t);
-        let status = self.world.status(v.x_m, v.y_m, self.hull);
-        let msg = status.to_message(v.cycle, t);
-        let end_of_cycle = v.tick >= CONTROL_TICKS_PER_DECISION;
-        if end_of_cycle || status.is_terminal() {
+        let (msg, wake) = self.world.tick_status(v, self.hull);
+        if wake {
             self.world_out.publish(msg)?;
         } else {
             self.world_out.publish_quiet(msg)?;
         }
-        if end_of_cycle {
+        if v.tick >= CONTROL_TICKS_PER_DECISION {
             self.step_ns += started.elapsed().as_nanos() as u64;
             cx.cycle_done(v.cycle, self.step_ns.max(1))?;
         }

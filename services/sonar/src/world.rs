@@ -255,12 +255,29 @@ impl World {
             target_distance_m: td,
         }
     }
+
+    /// The sonar slot's check of a control-tick state (k, j > 0): the world moved to that
+    /// tick's time, the status at the state as a message, and whether the message must wake
+    /// the supervisor (the end of the cycle, or a terminal status); the others are published
+    /// quietly. One rule for `uuv-sonar` and every process in its slot. Allocates nothing.
+    pub fn tick_status(
+        &mut self,
+        state: &shared_types::VehicleState,
+        hull_radius_m: f64,
+    ) -> (shared_types::WorldStatus, bool) {
+        let t = shared_types::ipc::tick_time_s(state.cycle, state.tick);
+        self.set_time(t);
+        let status = self.status(state.x_m, state.y_m, hull_radius_m);
+        let end_of_cycle = state.tick >= shared_types::CONTROL_TICKS_PER_DECISION;
+        (status.to_message(state.cycle, t), end_of_cycle || status.is_terminal())
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::scenario::{Obstacle, StartSpec, TargetSpec};
+    use shared_types::CONTROL_TICKS_PER_DECISION;
 
     fn scenario(obstacles: Vec<Obstacle>) -> Scenario {
         Scenario {
@@ -272,6 +289,33 @@ mod tests {
             obstacles,
             random: None,
         }
+    }
+
+    #[test]
+    fn a_tick_status_moves_the_world_and_wakes_only_at_the_end_or_on_a_terminal_status() {
+        // A 20 m square moving east at 10 m/s from (300, 380): at t = 3.5 s it spans y 405..425.
+        let ob = Obstacle::Rectangle {
+            center: [300.0, 380.0],
+            size: [20.0, 20.0],
+            rotation_deg: 0.0,
+            velocity: Some([0.0, 10.0]),
+        };
+        let mut w = World::new(&scenario(vec![ob]));
+        let state = |tick: u32, x: f64, y: f64| shared_types::VehicleState {
+            cycle: 3,
+            tick,
+            x_m: x,
+            y_m: y,
+            ..Default::default()
+        };
+        let (m, wake) = w.tick_status(&state(5, 100.0, 400.0), 1.0);
+        assert!(!wake && m.collision == 0, "open water mid-cycle is quiet: {m:?}");
+        assert_eq!((m.cycle, m.sim_time_s), (3, 3.5));
+        assert_eq!(w.obstacle_centroid(0), [300.0, 415.0], "the world is at the tick's time");
+        let (m, wake) = w.tick_status(&state(5, 300.0, 415.0), 1.0);
+        assert!(wake && m.collision == 1, "a collision wakes the supervisor mid-cycle");
+        let (m, wake) = w.tick_status(&state(CONTROL_TICKS_PER_DECISION, 100.0, 400.0), 1.0);
+        assert!(wake && m.collision == 0 && m.sim_time_s == 4.0, "the end of the cycle: {m:?}");
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //! first-order kinematics. The CNN must steer it to the target of `scenarios/static-1.toml`
 //! through the bridge (the fake vehicle's own position ends at the target, and its log holds
 //! the commanded headings of the recording), and a heartbeat the fake vehicle stops mid-run
-//! must be detected within 3 s, the vehicle told to hold and the mission aborted.
+//! must be detected within 3 s, the vehicle told to hold and the mission aborted. The other
+//! direction: a recording replayed as a vehicle's telemetry reaches a ground station written
+//! with pymavlink (`python/tools/mavlink_gcs.py`) state for state.
 //!
 //! Real time scaled by [`SCALE`] (the fake vehicle integrates at the same scale). The peer is
 //! installed by `scripts/install-python-peers.sh` (CI runs it and sets
@@ -400,4 +402,126 @@ fn a_vehicle_that_leaves_guided_ends_the_mission() {
     let (worst, n_states) = track_error(&rec, &ev);
     eprintln!("mavlink: global-int: {n_states} states within {worst:.2} m of the vehicle's track");
     assert!(worst < 3.0, "a recorded state is {worst:.2} m off the vehicle's track");
+}
+
+/// `uuv-supervisor replay RUN.mcap --mavlink udpout:...`: a lockstep run's recording streamed
+/// as a vehicle's telemetry to a ground station written with pymavlink
+/// (`python/tools/mavlink_gcs.py`, which converts with its own code): one heartbeat per cycle
+/// from a submarine, and per recorded state, in order, an ATTITUDE, a LOCAL_POSITION_NED and a
+/// GLOBAL_POSITION_INT that give that state back.
+#[test]
+fn a_replay_streams_the_recorded_vehicle_to_a_ground_station() {
+    let Some(path) = python_path() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let sc = fixture("short.toml").display().to_string();
+    let cfg = fixture("runtime-fast.toml").display().to_string();
+    let sim = Supervisor::start(
+        &dir.path().join("sim"),
+        &["--scenario", &sc, "--config", &cfg, "--lockstep"],
+    )
+    .finish(Duration::from_secs(120));
+    assert!(sim.status.success(), "{}\n{}", sim.stdout, collect_logs(&sim.run_dir));
+    let recording = sim.run_dir.join("recording.mcap");
+    let port = free_port();
+    let rx = dir.path().join("gcs.jsonl");
+    let mut gcs = Command::new("python3")
+        .args(["python/tools/mavlink_gcs.py", "--listen"])
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .args(["--origin", "47.5,-122.25", "--idle", "3", "--duration", "120", "--out"])
+        .arg(&rx)
+        .current_dir(workspace_root())
+        .env("PYTHONPATH", &path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("starting the ground station");
+    let mut ready = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(gcs.stdout.take().expect("stdout")),
+        &mut ready,
+    )
+    .expect("ready line");
+    assert_eq!(ready.trim(), "ready");
+    let out = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .current_dir(workspace_root())
+        .arg("replay")
+        .arg(&recording)
+        .arg("--mavlink")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .args(["--origin", "47.5,-122.25", "--system-id", "7", "--speed", "10", "--no-build"])
+        .env_remove("CARGO")
+        .output()
+        .expect("uuv-supervisor replay");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "replay: {}\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let end = std::time::Instant::now() + Duration::from_secs(30);
+    while gcs.try_wait().expect("gcs").is_none() {
+        assert!(std::time::Instant::now() < end, "the ground station did not stop");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let rec = read_recording(&recording);
+    let states: Vec<&Value> =
+        rec.iter().filter(|m| m.topic == "uuv/vehicle_state").map(|m| &m.value).collect();
+    assert!(states.len() > 200, "{} states recorded", states.len());
+    assert!(
+        stdout.contains(&format!("MAVLink: {} states streamed (0 skipped", states.len())),
+        "{stdout}"
+    );
+    let got = events(&rx);
+    let of = |t: &str| got.iter().filter(|m| m["type"] == t).collect::<Vec<_>>();
+    let (hb, att, local, global) =
+        (of("HEARTBEAT"), of("ATTITUDE"), of("LOCAL_POSITION_NED"), of("GLOBAL_POSITION_INT"));
+    let cycles: std::collections::BTreeSet<u64> =
+        states.iter().map(|s| s["cycle"].as_u64().expect("cycle")).collect();
+    assert_eq!(hb.len(), cycles.len(), "one heartbeat per cycle");
+    for h in &hb {
+        // MAV_TYPE_SUBMARINE 12, MAV_AUTOPILOT_GENERIC 0, SAFETY_ARMED 128, ACTIVE 4
+        assert_eq!((h["sysid"].as_u64(), h["mavtype"].as_u64()), (Some(7), Some(12)), "{h}");
+        assert_eq!(h["autopilot"].as_u64(), Some(0), "{h}");
+        assert!(h["base_mode"].as_u64().is_some_and(|b| b & 128 != 0), "{h}");
+        assert_eq!(h["system_status"].as_u64(), Some(4), "{h}");
+    }
+    assert_eq!(
+        (att.len(), local.len(), global.len()),
+        (states.len(), states.len(), states.len()),
+        "every state, whole, over loopback"
+    );
+    let num = |v: &Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("no {k} in {v}"));
+    let wrap = |a: f64| a.sin().atan2(a.cos());
+    let mut worst_global: f64 = 0.0;
+    for (i, s) in states.iter().enumerate() {
+        let t_ms = (num(s, "sim_time_s") * 1000.0).round();
+        let (a, l, g) = (att[i], local[i], global[i]);
+        for m in [a, l, g] {
+            assert_eq!(num(m, "t_ms"), t_ms, "state {i}: {m}");
+        }
+        let (x, y) = (num(s, "x_m"), num(s, "y_m"));
+        assert!(wrap(num(a, "yaw") - num(s, "psi_rad")).abs() < 1e-6, "state {i}: {a} vs {s}");
+        assert!((num(a, "yawspeed") - num(s, "r_radps")).abs() < 1e-6, "state {i}");
+        assert_eq!((num(a, "roll"), num(a, "pitch")), (0.0, 0.0));
+        // f32 positions and velocities
+        assert!((num(l, "north") - x).abs() <= 1e-4 * x.abs().max(1.0), "state {i}: {l} vs {s}");
+        assert!((num(l, "east") - y).abs() <= 1e-4 * y.abs().max(1.0), "state {i}: {l} vs {s}");
+        assert_eq!(num(l, "z"), 0.0);
+        assert!((num(l, "u") - num(s, "u_mps")).abs() < 1e-4, "state {i}: {l} vs {s}");
+        assert!((num(l, "v") - num(s, "v_mps")).abs() < 1e-4, "state {i}: {l} vs {s}");
+        // 1e-7 degrees: about a centimetre
+        let e = (num(g, "north") - x).abs().max((num(g, "east") - y).abs());
+        worst_global = worst_global.max(e);
+        let hdg = num(s, "psi_rad").to_degrees().rem_euclid(360.0) * 100.0;
+        let d = (num(g, "hdg_cdeg") - hdg).abs();
+        assert!(d <= 1.0 || d >= 35_999.0, "state {i}: heading {g} vs {hdg}");
+    }
+    assert!(worst_global < 0.02, "a global fix is {worst_global} m off its state");
+    eprintln!(
+        "mavlink replay: {} states, {} heartbeats; worst global fix error {worst_global:.4} m",
+        states.len(),
+        hb.len()
+    );
 }

@@ -176,29 +176,7 @@ fn a_python_subscriber_reads_the_values_the_run_recorded() {
     assert!(done.status.success(), "{}\n{}", done.stdout, collect_logs(&done.run_dir));
 
     let rec = read_recording(&dir.path().join("recording.mcap"));
-    let mut per_topic = [0usize; 3];
-    let mut last_cycle = [None::<(u64, u64)>; 3];
-    for l in dumped.lines() {
-        let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}"));
-        let topic = v["topic"].as_str().expect("topic");
-        let i = TOPICS.iter().position(|t| *t == topic).expect("a subscribed topic");
-        let msg = &v["msg"];
-        let key = (msg["cycle"].as_u64().expect("cycle"), msg["tick"].as_u64().unwrap_or(0));
-        assert!(last_cycle[i] < Some(key), "{topic}: {key:?} after {:?}", last_cycle[i]);
-        last_cycle[i] = Some(key);
-        let candidates = recorded(&rec, topic, msg);
-        assert!(
-            !candidates.is_empty(),
-            "{topic}: cycle {key:?} read from Python is not in the recording"
-        );
-        let errs: Vec<String> =
-            candidates.iter().filter_map(|r| same_message(topic, msg, r).err()).collect();
-        assert!(
-            errs.len() < candidates.len(),
-            "{topic} cycle {key:?}: the value read differs from the recording: {errs:?}\n{l}"
-        );
-        per_topic[i] += 1;
-    }
+    let per_topic = check_dump(&dumped, &rec);
     assert_eq!(per_topic, [COUNT; 3], "messages per topic {TOPICS:?}:\n{dumped}");
 
     // The example printed two frames of this run, described from the recorded values.
@@ -214,6 +192,76 @@ fn a_python_subscriber_reads_the_values_the_run_recorded() {
         assert!(f.contains(&x), "{f} vs recorded {x}");
     }
     eprintln!("python read {per_topic:?} messages of {TOPICS:?}, all as recorded");
+}
+
+/// Every line `python3 -m uuv_bus` printed is a recorded message, bit for bit, in cycle order
+/// per topic; returns the count per topic of [`TOPICS`].
+fn check_dump(dumped: &str, rec: &[uuv_e2e::Recorded]) -> [usize; 3] {
+    let mut per_topic = [0usize; 3];
+    let mut last_cycle = [None::<(u64, u64)>; 3];
+    for l in dumped.lines() {
+        let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}"));
+        let topic = v["topic"].as_str().expect("topic");
+        let i = TOPICS.iter().position(|t| *t == topic).expect("a subscribed topic");
+        let msg = &v["msg"];
+        let key = (msg["cycle"].as_u64().expect("cycle"), msg["tick"].as_u64().unwrap_or(0));
+        assert!(last_cycle[i] < Some(key), "{topic}: {key:?} after {:?}", last_cycle[i]);
+        last_cycle[i] = Some(key);
+        let candidates = recorded(rec, topic, msg);
+        assert!(
+            !candidates.is_empty(),
+            "{topic}: cycle {key:?} read from Python is not in the recording"
+        );
+        let errs: Vec<String> =
+            candidates.iter().filter_map(|r| same_message(topic, msg, r).err()).collect();
+        assert!(
+            errs.len() < candidates.len(),
+            "{topic} cycle {key:?}: the value read differs from the recording: {errs:?}\n{l}"
+        );
+        per_topic[i] += 1;
+    }
+    per_topic
+}
+
+/// `uuv-supervisor replay RUN.mcap --bus`: a lockstep run's recording played on a bus of its
+/// own reads in Python, from the replay's first line, as the run's own bus did.
+#[test]
+fn a_python_subscriber_reads_a_replay_as_recorded() {
+    let Some(path) = python_path() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let s = |p: &Path| p.display().to_string();
+    let (sc, cfg) = (s(&fixture("short.toml")), s(&fixture("runtime-fast.toml")));
+    let sim = Supervisor::start(dir.path(), &["--scenario", &sc, "--config", &cfg, "--lockstep"])
+        .finish(Duration::from_secs(120));
+    assert!(sim.status.success(), "{}\n{}", sim.stdout, collect_logs(&sim.run_dir));
+    let recording = dir.path().join("recording.mcap");
+    // 4x: the 35 s mission replays in ~9 s
+    let mut replay = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .current_dir(workspace_root())
+        .arg("replay")
+        .arg(&recording)
+        .args(["--bus", "--speed", "4", "--config", &cfg])
+        .env_remove("CARGO")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("uuv-supervisor replay");
+    let mut out = std::io::BufReader::new(replay.stdout.take().expect("stdout"));
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).expect("the run line");
+    let line = line.trim().to_string();
+    assert!(line.starts_with("run ") && line.contains(" replay of "), "{line}");
+    let count = COUNT.to_string();
+    let mut args = vec!["-m", "uuv_bus", "--run-line", &line, "--count", &count, "--timeout", "30"];
+    args.extend(TOPICS);
+    let dumped = output(python(&path, &args), "python3 -m uuv_bus");
+    let status = replay.wait().expect("replay");
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut out, &mut rest).expect("stdout");
+    assert!(status.success(), "replay: {status}\n{rest}");
+    let per_topic = check_dump(&dumped, &read_recording(&recording));
+    assert_eq!(per_topic, [COUNT; 3], "messages per topic {TOPICS:?}:\n{dumped}");
+    eprintln!("python read {per_topic:?} messages of {TOPICS:?} of the replay, all as recorded");
 }
 
 #[test]

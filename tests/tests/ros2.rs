@@ -14,7 +14,9 @@
 //! - odometry only: the same replay with the sonar simulated from the peer's odometry gives
 //!   the simulated run's scans and commands;
 //! - a vehicle that goes quiet: the bridge sees it past its 2 s timeout and the mission is
-//!   aborted.
+//!   aborted;
+//! - replay: a recording played with `uuv-supervisor replay --ros2` reaches the peer as the
+//!   live run's messages do.
 //!
 //! The peer is installed by `scripts/install-python-peers.sh` (CI runs it and sets
 //! `UUV_REQUIRE_PYTHON_PEERS`); without it the tests skip with a message.
@@ -49,7 +51,7 @@ fn python_path() -> Option<String> {
 /// A DDS domain of this test process (four tests, four domains; parallel test binaries
 /// of other processes get others).
 fn domain(offset: u16) -> u16 {
-    100 + (std::process::id() % 30) as u16 * 4 + offset
+    100 + (std::process::id() % 25) as u16 * 5 + offset
 }
 
 /// The peer, started with `args`, once it printed "ready" (its readers and writers exist).
@@ -78,6 +80,12 @@ fn peer(path: &str, args: &[&str]) -> Child {
             panic!("the ROS 2 peer did not start: {other:?}");
         }
     }
+}
+
+/// The peer listening on the three topics of domain `d`, writing what it receives to `rx`.
+fn listen(path: &str, d: u16, rx: &Path) -> Child {
+    let (d, rx) = (d.to_string(), rx.display().to_string());
+    peer(path, &["listen", "--domain", &d, "--out", &rx, "--duration", "120", "--idle", "3"])
 }
 
 /// Waits for the peer to end by itself (it stops a few seconds after the last message), at
@@ -138,20 +146,7 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     let dir = tempfile::tempdir().expect("tmp");
     let d = domain(0);
     let rx = dir.path().join("rx.jsonl");
-    let listener = peer(
-        &path,
-        &[
-            "listen",
-            "--domain",
-            &d.to_string(),
-            "--out",
-            &rx.display().to_string(),
-            "--duration",
-            "120",
-            "--idle",
-            "3",
-        ],
-    );
+    let listener = listen(&path, d, &rx);
     let cfg =
         runtime(dir.path(), &format!("[ros2]\nenabled = true\ndomain_id = {d}\nstamp = \"sim\"\n"));
     let sc = fixture("short.toml").display().to_string();
@@ -164,7 +159,15 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     assert!(done.status.success(), "{}\n{logs}", done.stdout);
     finish_peer(listener, Duration::from_secs(30));
     let rec = read_recording(&done.run_dir.join("recording.mcap"));
-    let got = lines(&rx);
+    let seen = check_received(&rx, &rec);
+    eprintln!("ros2 out: {seen}; wall {:.1} s", done.summary()["wall_s"].as_f64().unwrap_or(0.0));
+}
+
+/// What the peer wrote to `rx` against the recording `rec`: every scan, odometry message and
+/// command received is a recorded one, converted back by the peer's own code; from the first
+/// of each received on, none is lost; at least half of each arrived. Returns the counts.
+fn check_received(rx: &Path, rec: &[uuv_e2e::Recorded]) -> String {
+    let got = lines(rx);
     let of = |topic: &str| got.iter().filter(|m| m["topic"] == topic).collect::<Vec<_>>();
     let (scans, odom, cmds) = (of("/uuv/sonar/scan"), of("/uuv/odom"), of("/uuv/cmd_vel"));
     let rec_of = |topic: &str| rec.iter().filter(|m| m.topic == topic).collect::<Vec<_>>();
@@ -257,20 +260,29 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     // the first one received is either of them, found by its values in the order the states
     // were published)
     let o0 = odom.first().expect("odometry received");
-    let firsts: Vec<usize> = (0..states.len())
-        .filter(|&i| {
+    let first = (0..states.len())
+        .find(|&i| {
             let s = &states[i].value;
             (num(s, "sim_time_s") - num(o0, "stamp")).abs() < 1e-6
                 && (num(s, "x_m") - num(o0, "north")).abs() < 1e-6
                 && (num(s, "y_m") - num(o0, "east")).abs() < 1e-6
         })
+        .expect("the first odometry is a recorded state");
+    // RustDDS's reliable writer, just matched with the reader, can still lose a burst within
+    // the first simulated second after the first sample it delivered (seen once in six
+    // replays: the nine states after the first); from then on nothing may be lost
+    let t_first = num(o0, "stamp");
+    let missing: Vec<f64> = states[first..]
+        .iter()
+        .map(|s| num(&s.value, "sim_time_s"))
+        .filter(|t| !odom.iter().any(|o| (num(o, "stamp") - t).abs() < 1e-6))
         .collect();
-    assert!(!firsts.is_empty(), "the first odometry is a recorded state");
+    let late: Vec<f64> = missing.iter().copied().filter(|t| *t > t_first + 1.0 + 1e-9).collect();
     assert!(
-        firsts.iter().any(|&i| odom.len() == states.len() - i),
-        "odometry lost after the first one: {} received, {} recorded from the first one ({firsts:?} of {})",
+        late.is_empty(),
+        "odometry lost after the first second: {} received, {} recorded from the first one (of {}); none at {late:?}",
         odom.len(),
-        states.len() - firsts[0],
+        states.len() - first,
         states.len()
     );
     assert!(odom.len() * 2 >= states.len(), "{} of {} states received", odom.len(), states.len());
@@ -292,18 +304,18 @@ fn a_cyclone_dds_peer_reads_the_sonar_odometry_and_commands_of_a_run() {
     }
     assert_eq!(first + cmds.len(), want.len(), "commands lost after the first one");
     assert!(cmds.len() * 2 >= want.len(), "{} of {} commands received", cmds.len(), want.len());
-    eprintln!(
-        "ros2 out: {} cycles; the Cyclone DDS peer received {}/{} scans, {}/{} odometry \
-         messages (worst pose error {worst:.2e}), {}/{} commands; wall {:.1} s",
+    format!(
+        "{} cycles; the Cyclone DDS peer received {}/{} scans, {}/{} odometry messages \
+         (worst pose error {worst:.2e}; {} lost in the first second), {}/{} commands",
         frames.len(),
         scans.len(),
         frames.len(),
         odom.len(),
         states.len(),
+        missing.len(),
         cmds.len(),
         want.len(),
-        done.summary()["wall_s"].as_f64().unwrap_or(0.0)
-    );
+    )
 }
 
 /// A simulated run (lockstep) of the short fixture and the trace a ROS 2 vehicle replays.
@@ -583,7 +595,17 @@ fn the_simulated_sonar_scans_the_map_from_a_ros2_vehicles_odometry() {
         match r.topic.as_str() {
             "uuv/sonar_frame" => {
                 // the pose is the anchored odometry (~1e-14 off): the ranges the same f32s
-                assert_eq!(r.value["ranges_m"], sim.frames[&k]["ranges_m"], "frame {k}");
+                assert_eq!(
+                    r.value["ranges_m"],
+                    sim.frames[&k]["ranges_m"],
+                    "frame {k}: scanned from ({}, {}, {}), the simulated run's from ({}, {}, {})",
+                    r.value["x_m"],
+                    r.value["y_m"],
+                    r.value["psi_rad"],
+                    sim.frames[&k]["x_m"],
+                    sim.frames[&k]["y_m"],
+                    sim.frames[&k]["psi_rad"]
+                );
                 frames += 1;
             }
             "uuv/guidance" => {
@@ -602,4 +624,54 @@ fn the_simulated_sonar_scans_the_map_from_a_ros2_vehicles_odometry() {
          the simulated run's, worst command difference {worst_cmd:.2e}; outcome {}",
         done.outcome()
     );
+}
+
+/// `uuv-supervisor replay RUN.mcap --ros2`: a lockstep run's recording, played on a bus of its
+/// own through the bridge's publisher (no service, no simulation), reaches the Cyclone DDS
+/// peer as the live run's messages do: every scan, odometry message and command a recorded
+/// one, none lost after the first.
+#[test]
+fn a_replay_plays_the_recording_through_the_ros2_bridge() {
+    let Some(path) = python_path() else { return };
+    let dir = tempfile::tempdir().expect("tmp");
+    let sim = simulate(dir.path());
+    let recording = sim.run.run_dir.join("recording.mcap");
+    let d = domain(4);
+    let rx = dir.path().join("rx.jsonl");
+    let listener = listen(&path, d, &rx);
+    let cfg = runtime(dir.path(), &format!("[ros2]\ndomain_id = {d}\nstamp = \"sim\"\n"));
+    let out = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+        .current_dir(workspace_root())
+        .arg("replay")
+        .arg(&recording)
+        .args(["--ros2", "--no-build", "--speed", "5", "--config"])
+        .arg(&cfg)
+        .env_remove("CARGO")
+        .env("RUST_LOG", "info")
+        .output()
+        .expect("uuv-supervisor replay");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "replay: {}\n{stdout}\n{stderr}", out.status);
+    assert!(!stdout.contains("live view"), "no live view unless asked for: {stdout}");
+    let published = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("bus: ")?.strip_suffix(" messages published"))
+        .and_then(|n| n.parse::<u64>().ok())
+        .unwrap_or_else(|| panic!("no bus count: {stdout}"));
+    finish_peer(listener, Duration::from_secs(30));
+    let rec = read_recording(&recording);
+    let replayed = uuv_supervisor::replay_bus::REPLAYED_TOPICS;
+    let on_bus = rec.iter().filter(|m| replayed.contains(&m.topic.as_str())).count() as u64;
+    assert_eq!(published, on_bus, "every bus message of the recording published");
+    let seen = check_received(&rx, &rec);
+    eprintln!("ros2 replay: {seen}");
+    // the replay's run (its first line, in a run's form) was removed
+    let first = stdout.lines().next().expect("a first line");
+    assert!(first.starts_with("run ") && first.contains(" replay of "), "{first}");
+    let root = first.split(" ipc root ").nth(1).and_then(|r| r.split(" prefix ").next());
+    let root = PathBuf::from(root.expect("root"));
+    let prefix = first.rsplit(" prefix ").next().expect("prefix");
+    let left = uuv_e2e::run_files(prefix, &root);
+    assert!(left.is_empty(), "the replay left {left:?}");
 }

@@ -66,6 +66,27 @@ impl GeoOrigin {
         }
     }
 
+    /// The origin at latitude / longitude in degrees; `None` outside -90..=90 / -180..=180 or
+    /// not finite.
+    pub fn from_degrees(lat_deg: f64, lon_deg: f64) -> Option<Self> {
+        let ok = lat_deg.is_finite()
+            && lon_deg.is_finite()
+            && (-90.0..=90.0).contains(&lat_deg)
+            && (-180.0..=180.0).contains(&lon_deg);
+        ok.then(|| Self { lat0_rad: lat_deg.to_radians(), lon0_rad: lon_deg.to_radians() })
+    }
+
+    /// The point `north_m`, `east_m` of the origin as latitude / longitude in 1e-7 degrees
+    /// (`GLOBAL_POSITION_INT`), by the same flat-earth approximation as [`Self::to_ned`], whose
+    /// inverse it is to the message's resolution (1e-7 degrees: about 1 cm). The longitude is
+    /// wrapped into -180..180 degrees; the latitude is clamped to the poles.
+    pub fn to_global(&self, north_m: f64, east_m: f64) -> (i32, i32) {
+        let lat = (self.lat0_rad + north_m / EARTH_RADIUS_M).clamp(-PI / 2.0, PI / 2.0);
+        let lon = wrap_pi(self.lon0_rad + east_m / (EARTH_RADIUS_M * self.lat0_rad.cos()));
+        let e7 = |rad: f64| (rad.to_degrees() * 1e7).round() as i32;
+        (e7(lat), e7(lon))
+    }
+
     /// A `GLOBAL_POSITION_INT` fix (1e-7 degrees, cm/s) as metres and m/s north/east of the
     /// origin.
     pub fn to_ned(&self, lat_e7: i32, lon_e7: i32, vx_cms: i16, vy_cms: i16) -> NedFix {
@@ -144,6 +165,15 @@ pub fn planar_state(
     let u = fix.vn_mps * c + fix.ve_mps * s;
     let v = -fix.vn_mps * s + fix.ve_mps * c;
     (x, y, psi, u, v, att.yaw_rate_radps)
+}
+
+/// The inverse of [`planar_state`] with the map's origin as the autopilot's (no anchor): a
+/// runtime state (x north, y east, heading, surge, sway, yaw rate) as the attitude and the NED
+/// fix an autopilot would report, the yaw wrapped into (-pi, pi].
+pub fn telemetry_of(x: f64, y: f64, psi: f64, u: f64, v: f64, r: f64) -> (Attitude, NedFix) {
+    let (s, c) = psi.sin_cos();
+    let fix = NedFix { north_m: x, east_m: y, vn_mps: u * c - v * s, ve_mps: u * s + v * c };
+    (Attitude { yaw_rad: wrap_pi(psi), yaw_rate_radps: r }, fix)
 }
 
 /// What the bridge asks the autopilot for: a horizontal velocity along the commanded heading
@@ -265,5 +295,48 @@ mod tests {
         assert!(close(f.north_m, 111.319, 1e-3), "{}", f.north_m);
         assert!(close(f.east_m, 55.660, 1e-3), "{}", f.east_m);
         assert!(close(f.vn_mps, 1.5, 1e-12) && close(f.ve_mps, -2.5, 1e-12));
+    }
+
+    #[test]
+    fn a_state_as_telemetry_reads_back_as_the_same_state() {
+        // heading 300 deg (past -pi after the wrap), surge 3, sway 0.4 to starboard
+        let psi = 300f64.to_radians();
+        let (att, fix) = telemetry_of(812.5, -40.25, psi, 3.0, 0.4, -0.05);
+        assert!(close(att.yaw_rad, wrap_pi(psi), 1e-12) && att.yaw_rad < 0.0);
+        // moving mostly north-west: north positive, east negative
+        assert!(fix.vn_mps > 0.0 && fix.ve_mps < 0.0, "{fix:?}");
+        let a = Anchor::at(0.0, 0.0, &NedFix::default());
+        let back = planar_state(&a, Unwrap::from(psi).next(att.yaw_rad), &att, &fix);
+        let want = (812.5, -40.25, psi, 3.0, 0.4, -0.05);
+        for (got, want) in [
+            (back.0, want.0),
+            (back.1, want.1),
+            (back.2, want.2),
+            (back.3, want.3),
+            (back.4, want.4),
+            (back.5, want.5),
+        ] {
+            assert!(close(got, want, 1e-12), "{back:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn a_local_point_as_a_global_fix_reads_back_within_its_resolution() {
+        let o = GeoOrigin::from_degrees(47.5, -122.25).expect("valid");
+        let (lat, lon) = o.to_global(0.0, 0.0);
+        assert_eq!((lat, lon), (475_000_000, -1_222_500_000));
+        let first = GeoOrigin::new(lat, lon);
+        for (n, e) in [(1000.0, 400.0), (-250.5, -1200.25), (0.01, 0.0)] {
+            let (lat, lon) = o.to_global(n, e);
+            let f = first.to_ned(lat, lon, 0, 0);
+            // 1e-7 deg is 1.1 cm of latitude
+            assert!(close(f.north_m, n, 0.012) && close(f.east_m, e, 0.012), "{f:?} vs {n} {e}");
+        }
+        // across the antimeridian the longitude wraps
+        let (_, lon) = GeoOrigin::from_degrees(0.0, 179.9999).expect("valid").to_global(0.0, 100.0);
+        assert!(lon < -1_799_000_000, "{lon}");
+        for (la, lo) in [(91.0, 0.0), (0.0, -180.5), (f64::NAN, 0.0)] {
+            assert!(GeoOrigin::from_degrees(la, lo).is_none(), "{la} {lo}");
+        }
     }
 }

@@ -8,10 +8,13 @@
 //! fail-safe) as a `SET_POSITION_TARGET_LOCAL_NED` velocity-and-yaw setpoint; the sonar keeps
 //! simulating the scenario's returns from the reported pose. A stopped heartbeat is a
 //! fault: [`watch::LinkWatch`]. Frames and units: [`frames`]; the wire: [`wire`]; the socket
-//! and the reader thread: [`link`]. Operation, ArduSub setup and the fail-safe:
-//! `docs/integration.md`, section "MAVLink bridge".
+//! and the reader thread: [`link`]. The other direction, the runtime's vehicle as a MAVLink
+//! vehicle for a ground station (a recording replayed onto QGroundControl's map):
+//! [`telemetry`]. Operation, ArduSub setup and the fail-safe: `docs/integration.md`, section
+//! "MAVLink bridge".
 
 pub mod frames;
 pub mod link;
+pub mod telemetry;
 pub mod watch;
 pub mod wire;

@@ -893,6 +893,108 @@ pub fn encode_raw(msg: &Msg) -> (usize, f64, Value) {
     }
 }
 
+/// The message of one raw bus channel's JSON ([`encode_raw`]'s inverse) for the channels a
+/// replay puts back on the bus: `uuv/clock`, `uuv/vehicle_state`, `uuv/sonar_frame`,
+/// `uuv/guidance`, `uuv/actuation` and `uuv/world_status` (`Ok(None)` for any other topic).
+/// Numbers are read back bit for bit (JSON numbers print the shortest round-trip form); the
+/// derived fields (`psi_deg`, `min_range_m`, ...) are ignored. A missing field, a wrong type or
+/// a sonar frame without its 80 ranges is an error naming the field.
+pub fn decode_raw(topic: &str, v: &Value) -> Result<Option<Msg>, String> {
+    let f = |k: &str| {
+        v.get(k).and_then(Value::as_f64).ok_or_else(|| format!("field {k:?}: not a number"))
+    };
+    let u = |k: &str| {
+        v.get(k)
+            .and_then(Value::as_u64)
+            .ok_or_else(|| format!("field {k:?}: not an unsigned integer"))
+    };
+    let u32f = |k: &str| {
+        u(k).and_then(|x| u32::try_from(x).map_err(|_| format!("field {k:?}: {x} out of range")))
+    };
+    let b = |k: &str| {
+        v.get(k)
+            .and_then(Value::as_bool)
+            .map(u8::from)
+            .ok_or_else(|| format!("field {k:?}: not a boolean"))
+    };
+    Ok(Some(match topic {
+        "uuv/clock" => Msg::Clock(shared_types::ClockTick {
+            cycle: u("cycle")?,
+            sim_time_s: f("sim_time_s")?,
+            budget_ns: u("budget_ns")?,
+            mode: u32f("mode")?,
+            stop: b("stop")?,
+            _pad: [0; 3],
+        }),
+        "uuv/vehicle_state" => Msg::State(VehicleState {
+            cycle: u("cycle")?,
+            tick: u32f("tick")?,
+            _pad: 0,
+            sim_time_s: f("sim_time_s")?,
+            x_m: f("x_m")?,
+            y_m: f("y_m")?,
+            psi_rad: f("psi_rad")?,
+            u_mps: f("u_mps")?,
+            v_mps: f("v_mps")?,
+            r_radps: f("r_radps")?,
+        }),
+        "uuv/sonar_frame" => {
+            let r = v
+                .get("ranges_m")
+                .and_then(Value::as_array)
+                .ok_or("field \"ranges_m\": not an array")?;
+            if r.len() != shared_types::BEAM_COUNT {
+                return Err(format!(
+                    "field \"ranges_m\": {} ranges, not {}",
+                    r.len(),
+                    shared_types::BEAM_COUNT
+                ));
+            }
+            let mut ranges_m = [0f32; shared_types::BEAM_COUNT];
+            for (i, (o, x)) in ranges_m.iter_mut().zip(r).enumerate() {
+                *o = x.as_f64().ok_or_else(|| format!("field \"ranges_m\"[{i}]: not a number"))?
+                    as f32;
+            }
+            Msg::Sonar(SonarFrame {
+                cycle: u("cycle")?,
+                sim_time_s: f("sim_time_s")?,
+                pose: shared_types::Pose { x_m: f("x_m")?, y_m: f("y_m")?, psi_rad: f("psi_rad")? },
+                ranges_m,
+            })
+        }
+        "uuv/guidance" => Msg::Guidance(shared_types::Guidance {
+            cycle: u("cycle")?,
+            sim_time_s: f("sim_time_s")?,
+            yaw_delta_rad: f("yaw_delta_rad")?,
+            speed_mps: f("speed_mps")?,
+            compute_ns: u("compute_ns")?,
+            policy: u32f("policy")?,
+            fail_safe: b("fail_safe")?,
+            _pad: [0; 3],
+        }),
+        "uuv/actuation" => Msg::Actuation(shared_types::Actuation {
+            cycle: u("cycle")?,
+            tick: u32f("tick")?,
+            fail_safe: b("fail_safe")?,
+            _pad: [0; 3],
+            sim_time_s: f("sim_time_s")?,
+            tau_u_n: f("tau_u_n")?,
+            tau_r_nm: f("tau_r_nm")?,
+        }),
+        "uuv/world_status" => Msg::World(WorldStatus {
+            cycle: u("cycle")?,
+            sim_time_s: f("sim_time_s")?,
+            clearance_m: f("clearance_m")?,
+            target_distance_m: f("target_distance_m")?,
+            collision: b("collision")?,
+            out_of_map: b("out_of_map")?,
+            target_reached: b("target_reached")?,
+            _pad: [0; 5],
+        }),
+        _ => return Ok(None),
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -920,6 +1022,90 @@ center = [200.0, 360.0]
 size = [30.0, 20.0]
 velocity = [0.0, 0.5]
 "#;
+
+    /// Every bus message a replay decodes reads back from its raw JSON as it was, bit for bit.
+    #[test]
+    fn raw_channels_decode_back_to_their_messages() {
+        let ranges: [f32; BEAM_COUNT] =
+            core::array::from_fn(|i| if i % 7 == 0 { 120.0 } else { 0.1 + i as f32 * 1.37 });
+        let msgs = [
+            Msg::Clock(ClockTick {
+                cycle: 4,
+                sim_time_s: 4.0,
+                budget_ns: 250_000_000,
+                mode: 1,
+                stop: 1,
+                _pad: [0; 3],
+            }),
+            Msg::State(VehicleState {
+                cycle: 7,
+                tick: 3,
+                _pad: 0,
+                sim_time_s: 7.3,
+                x_m: 0.1 + 0.2,
+                y_m: -1e-300,
+                psi_rad: 12.566_370_614_359_172,
+                u_mps: 2.057_777_777_777_778,
+                v_mps: -0.0,
+                r_radps: f64::MIN_POSITIVE,
+            }),
+            Msg::Sonar(SonarFrame {
+                cycle: 9,
+                sim_time_s: 9.0,
+                pose: Pose { x_m: 101.25, y_m: 399.999_999_999_9, psi_rad: -3.0 },
+                ranges_m: ranges,
+            }),
+            Msg::Guidance(Guidance {
+                cycle: 9,
+                sim_time_s: 9.0,
+                yaw_delta_rad: -0.261_799_387_799_149_4,
+                speed_mps: 1.5,
+                compute_ns: 123_456,
+                policy: 2,
+                fail_safe: 1,
+                _pad: [0; 3],
+            }),
+            Msg::Actuation(shared_types::Actuation {
+                cycle: 9,
+                tick: 9,
+                fail_safe: 0,
+                _pad: [0; 3],
+                sim_time_s: 9.9,
+                tau_u_n: 1234.5,
+                tau_r_nm: -77.125,
+            }),
+            Msg::World(WorldStatus {
+                cycle: 9,
+                sim_time_s: 10.0,
+                clearance_m: 33.3,
+                target_distance_m: 1e3 / 3.0,
+                collision: 0,
+                out_of_map: 1,
+                target_reached: 0,
+                _pad: [0; 5],
+            }),
+        ];
+        for m in &msgs {
+            let (c, _, v) = encode_raw(m);
+            // through the text, as the file holds it
+            let text = serde_json::to_vec(&v).expect("json");
+            let back: Value = serde_json::from_slice(&text).expect("parse");
+            let got = decode_raw(CHANNELS[c].topic, &back).expect("decodes").expect("a bus topic");
+            assert_eq!(&got, m, "{}", CHANNELS[c].topic);
+            if let (Msg::State(a), Msg::State(b)) = (&got, m) {
+                assert_eq!(a.v_mps.to_bits(), b.v_mps.to_bits(), "-0.0 kept");
+            }
+        }
+        assert_eq!(decode_raw("/sonar/scan", &json!({})), Ok(None));
+        let (_, _, mut v) = encode_raw(&msgs[2]);
+        v["ranges_m"].as_array_mut().expect("ranges").pop();
+        let e = decode_raw("uuv/sonar_frame", &v).expect_err("79 ranges");
+        assert!(e.contains("79 ranges, not 80"), "{e}");
+        let (_, _, mut v) = encode_raw(&msgs[1]);
+        v["x_m"] = json!("north");
+        let e = decode_raw("uuv/vehicle_state", &v).expect_err("a string");
+        assert!(e.contains("\"x_m\""), "{e}");
+    }
 
     fn validators() -> Vec<jsonschema::Validator> {
         CHANNELS

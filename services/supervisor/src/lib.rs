@@ -49,6 +49,7 @@ mod ports;
 mod reactions;
 pub mod recorder;
 pub mod replay;
+pub mod replay_bus;
 pub mod report;
 pub mod restart;
 mod ros2;

@@ -53,17 +53,57 @@ fn parse_live_addr(s: &str) -> Result<std::net::SocketAddr, String> {
 struct ReplayArgs {
     /// The recording (an MCAP file of `uuv-supervisor run`).
     recording: PathBuf,
-    /// Address of the live view (default 127.0.0.1:8765, loopback only; the flag itself is
-    /// optional: a replay always serves it).
+    /// Serve the live view (default 127.0.0.1:8765, loopback only). On unless only --ros2,
+    /// --bus or --mavlink are given.
     #[arg(long, value_name = "ADDR", num_args = 0..=1,
           default_missing_value = uuv_supervisor::live::DEFAULT_ADDR, value_parser = parse_live_addr)]
     live: Option<std::net::SocketAddr>,
+    /// Play the bus channels on a run's bus and through the ROS 2 bridge's publisher (the
+    /// `[ros2]` settings of --config: domain, topics, frames, stamps).
+    #[arg(long)]
+    ros2: bool,
+    /// Play the bus channels on a run's bus (for Python readers; printed: UUV_RUN_ID and
+    /// UUV_IPC_ROOT to join it). Implied by --ros2.
+    #[arg(long)]
+    bus: bool,
+    /// Stream the vehicle to a MAVLink ground station as a vehicle's telemetry
+    /// (udpout:HOST:PORT, QGroundControl listens on 14550; or udpin:HOST:PORT).
+    #[arg(long, value_name = "ADDR")]
+    mavlink: Option<String>,
+    /// Latitude and longitude (degrees) of the map's origin, for GLOBAL_POSITION_INT.
+    #[arg(long, value_name = "LAT,LON", default_value = "0,0", value_parser = parse_origin)]
+    origin: (f64, f64),
+    /// The MAVLink system id of the streamed vehicle.
+    #[arg(long, default_value_t = uuv_mavlink::telemetry::DEFAULT_SYSTEM_ID)]
+    system_id: u8,
+    /// Runtime configuration (its `[ros2]` and `ipc` tables).
+    #[arg(long, default_value = DEFAULT_RUNTIME_PATH)]
+    config: PathBuf,
     /// Simulated seconds per wall second (default 1: as recorded; 10: ten times faster).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
-    /// Start at once instead of waiting (up to 10 minutes) for a client to subscribe.
+    /// Start at once instead of waiting (up to 10 minutes) for a live-view client to subscribe.
     #[arg(long)]
     no_wait: bool,
+    /// Seconds to wait after the ROS 2 bridge started, before playing: DDS discovery
+    /// (a reader that matched the bridge's writers only later misses what came before, as
+    /// with `ros2 bag play --delay`). Default 2 with --ros2, else 0.
+    #[arg(long, value_name = "SECONDS")]
+    delay: Option<f64>,
+    /// Do not build uuv-ros2 with cargo first (--ros2).
+    #[arg(long)]
+    no_build: bool,
+}
+
+/// `LAT,LON` in degrees.
+fn parse_origin(s: &str) -> Result<(f64, f64), String> {
+    let bad = || format!("{s:?} is not LAT,LON in degrees (e.g. 47.6,-122.3)");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    let lat: f64 = a.trim().parse().map_err(|_| bad())?;
+    let lon: f64 = b.trim().parse().map_err(|_| bad())?;
+    uuv_mavlink::frames::GeoOrigin::from_degrees(lat, lon)
+        .map(|_| (lat, lon))
+        .ok_or_else(|| format!("{s:?}: latitude must be in -90..=90 and longitude in -180..=180"))
 }
 
 #[derive(Debug, clap::Args)]
@@ -432,32 +472,104 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
 
 fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     use uuv_supervisor::live::{DEFAULT_ADDR, LiveServer};
-    use uuv_supervisor::replay::{ReplayOptions, replay};
+    use uuv_supervisor::replay::{Outputs, ReplayOptions, replay};
     anyhow::ensure!(
         a.speed.is_finite() && a.speed > 0.0,
         "--speed must be a positive finite number, got {}",
         a.speed
     );
     anyhow::ensure!(a.recording.is_file(), "recording {} not found", a.recording.display());
-    let addr = match a.live {
-        Some(x) => x,
-        None => parse_live_addr(DEFAULT_ADDR).map_err(anyhow::Error::msg)?,
+    let delay = a.delay.unwrap_or(if a.ros2 { 2.0 } else { 0.0 });
+    anyhow::ensure!(
+        delay.is_finite() && (0.0..=600.0).contains(&delay),
+        "--delay must be 0 to 600 seconds, got {delay}"
+    );
+    let on_bus = a.ros2 || a.bus;
+    let mut bus = if on_bus {
+        let cfg = load_config(&a.config)
+            .with_context(|| format!("loading the runtime config {}", a.config.display()))?;
+        if a.ros2
+            && !a.no_build
+            && cfg.binaries.build_with_cargo
+            && runner::build_services_with_cargo(false, true)?
+        {
+            tracing::info!("service binaries built with cargo");
+        }
+        let logs =
+            cfg.mission.runs_dir.join(format!("replay-{}", runner::utc_stamp())).join("logs");
+        let b = uuv_supervisor::replay_bus::ReplayBus::open(&cfg, a.ros2, &logs)
+            .context("opening the replay's bus")?;
+        // first, in a run's form, for a Python reader's `--run-line "$(head -1 ...)"`
+        println!("{}", b.run_line(&a.recording));
+        if a.ros2 {
+            println!(
+                "ROS 2: domain {} topics {} {} {} (log {})",
+                cfg.ros2.domain_id,
+                cfg.ros2.scan_topic,
+                cfg.ros2.odom_topic,
+                cfg.ros2.cmd_topic,
+                logs.join("ros2.log").display()
+            );
+        }
+        Some(b)
+    } else {
+        None
     };
-    let mut server = LiveServer::start_low_priority(addr).context("starting the live view")?;
-    println!("live view: ws://{} (Foxglove: Open connection)", server.local_addr());
-    let wait = (!a.no_wait).then(|| std::time::Duration::from_secs(600));
+    let mut server = match (a.live, on_bus || a.mavlink.is_some()) {
+        (None, true) => None,
+        (addr, _) => {
+            let addr = match addr {
+                Some(x) => x,
+                None => parse_live_addr(DEFAULT_ADDR).map_err(anyhow::Error::msg)?,
+            };
+            let s = LiveServer::start_low_priority(addr).context("starting the live view")?;
+            println!("live view: ws://{} (Foxglove: Open connection)", s.local_addr());
+            Some(s)
+        }
+    };
+    let mut stream = match &a.mavlink {
+        Some(addr) => {
+            let origin = uuv_mavlink::frames::GeoOrigin::from_degrees(a.origin.0, a.origin.1)
+                .context("--origin")?;
+            let s = uuv_mavlink::telemetry::VehicleStream::open(addr, a.system_id, origin)
+                .with_context(|| format!("opening the MAVLink link {addr}"))?;
+            println!("MAVLink: the vehicle as system {} to {addr}", a.system_id);
+            Some(s)
+        }
+        None => None,
+    };
+    std::thread::sleep(std::time::Duration::from_secs_f64(delay));
+    let wait = (server.is_some() && !a.no_wait).then(|| std::time::Duration::from_secs(600));
     if wait.is_some() {
         println!("waiting for a client to subscribe (--no-wait starts at once)");
     }
     let opts = ReplayOptions { speed: a.speed, wait_for_client: wait };
-    let r = replay(&a.recording, &mut server, &opts)
+    let mut out = Outputs { live: server.as_mut(), bus: bus.as_mut(), mavlink: stream.as_mut() };
+    let r = replay(&a.recording, &mut out, &opts)
         .with_context(|| format!("replaying {}", a.recording.display()))?;
     println!(
         "replayed {} messages on {} channels: {:.1} s simulated in {:.1} s",
         r.messages, r.channels, r.sim_s, r.wall_s
     );
     std::thread::sleep(std::time::Duration::from_millis(200));
-    server.stop();
+    if let Some(b) = bus {
+        let br = b
+            .finish(r.last_cycle, std::time::Duration::from_secs(5))
+            .context("ending the replay's bus")?;
+        println!("bus: {} messages published", br.published);
+        if let Some(f) = br.ros2_failure {
+            anyhow::bail!("the ROS 2 bridge failed: {f} (its log has the details)");
+        }
+    }
+    if let Some(s) = &stream {
+        let (states, skipped, (sent, failed)) = s.counts();
+        println!(
+            "MAVLink: {states} states streamed ({skipped} skipped, {sent} messages sent, {failed} sends failed)"
+        );
+    }
+    if let Some(mut s) = server {
+        s.stop();
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -46,7 +46,7 @@ pub const LOG_QUEUE: usize = 1024;
 // A sonar frame is 360 bytes and the others < 80: the queue holds fixed-size copies on
 // purpose, so the cycle thread never allocates (boxing would).
 #[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Msg {
     /// Clock tick.
     Clock(ClockTick),

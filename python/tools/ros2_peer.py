@@ -277,6 +277,13 @@ def replay(a) -> int:
         w_scan.write(scan(c["ranges"], sim_s))
 
     print("ready", flush=True)
+    # A vehicle listens before it talks: nothing is sent until the bridge's command writer has
+    # matched this reader (at most --match-timeout s), so the set's first Twist, published
+    # once the clock starts on this odometry, is not lost to DDS discovery (volatile QoS).
+    match_until = time.monotonic() + a.match_timeout
+    while not r_cmd.get_matched_publications() and time.monotonic() < match_until:
+        time.sleep(0.01)
+    out.write(json.dumps({"event": "matched", "writers": len(r_cmd.get_matched_publications())}) + "\n")
     started = time.monotonic()
     last_cmd = None
     next_resend = 0.0
@@ -339,6 +346,8 @@ def main() -> int:
     r.add_argument("--east", type=float, default=0.0, help="offset of the odometry frame, m east")
     r.add_argument("--bad-every", type=int, default=0, help="a malformed pair every N cycles")
     r.add_argument("--resend-s", type=float, default=0.1)
+    r.add_argument("--match-timeout", type=float, default=20.0,
+                   help="send nothing until the set's command writer matched, at most this long (s)")
     r.add_argument("--stop-after", type=int, default=0,
                    help="publish nothing more once cycle N was sent (the vehicle goes quiet)")
     a = p.parse_args()

@@ -176,11 +176,13 @@ impl Drop for LiveServer {
     }
 }
 
-/// The live view's thread: every message of `receivers` encoded as the recorder does and
-/// published, until the queues close; then the server stops.
 /// The nice value of the live view's threads (the feed and the server's), below the cycle's
 /// processes (nice 0): like the ROS 2 publisher's.
 pub const LIVE_NICE: i32 = 10;
+
+/// The live view's feed thread wakes this often and publishes what was queued since, instead
+/// of being woken by each of the cycle's ~50 messages (a viewer sees them at most 50 ms late).
+pub const LIVE_BATCH: std::time::Duration = std::time::Duration::from_millis(50);
 
 /// Lowers the calling thread's scheduling priority to `nice` (Linux sets it per thread; the
 /// threads it starts afterwards inherit it). Best effort: a refusal is logged, not fatal.
@@ -192,6 +194,8 @@ pub fn lower_thread_priority(nice: i32) {
     }
 }
 
+/// The live view's thread: every message of `receivers` encoded as the recorder does and
+/// published, in batches every [`LIVE_BATCH`], until the queues close; then the server stops.
 pub(crate) fn feed_thread(
     mut server: LiveServer,
     receivers: Receivers,
@@ -212,7 +216,7 @@ pub(crate) fn feed_thread(
             }
         }
     };
-    let _ = receivers.pump(|taken| {
+    let _ = receivers.pump_every(LIVE_BATCH, |taken| {
         out.clear();
         match taken {
             Taken::Record(r) => {

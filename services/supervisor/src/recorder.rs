@@ -26,7 +26,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::thread::JoinHandle;
 
-use crossbeam::channel::{Receiver, Sender, bounded, never, select};
+use crossbeam::channel::{Receiver, Sender, TryRecvError, bounded, never, select};
 use shared_types::{
     Actuation, ClockTick, Guidance, HealthReport, ObstacleTracks, SonarFrame, VehicleState,
     WorldStatus,
@@ -202,6 +202,45 @@ impl Receivers {
             }
         }
         Ok(())
+    }
+}
+
+impl Receivers {
+    /// Like [`Receivers::pump`], but woken by a timer instead of by each message: every
+    /// `period` it calls `f` on everything queued since (the records, then the tracks, then
+    /// the log events; each queue in its order) until every queue is closed and empty. A
+    /// sender never has to wake this thread (a receiver blocked in `recv` is woken by every
+    /// send: a futex wake on the sender's thread and a thread wake-up per message).
+    pub(crate) fn pump_every(
+        self,
+        period: std::time::Duration,
+        mut f: impl FnMut(Taken) -> Result<(), String>,
+    ) -> Result<(), String> {
+        fn drain<T>(
+            rx: &Receiver<T>,
+            f: &mut impl FnMut(Taken) -> Result<(), String>,
+            wrap: impl Fn(T) -> Taken,
+        ) -> Result<bool, String> {
+            loop {
+                match rx.try_recv() {
+                    Ok(m) => f(wrap(m))?,
+                    Err(TryRecvError::Empty) => return Ok(false),
+                    Err(TryRecvError::Disconnected) => return Ok(true),
+                }
+            }
+        }
+        let Receivers { rx, tracks_rx, log_rx } = self;
+        loop {
+            std::thread::sleep(period);
+            let closed = [
+                drain(&rx, &mut f, Taken::Record)?,
+                drain(&tracks_rx, &mut f, |(t, tr)| Taken::Tracks(t, tr))?,
+                drain(&log_rx, &mut f, Taken::Log)?,
+            ];
+            if closed.iter().all(|c| *c) {
+                return Ok(());
+            }
+        }
     }
 }
 

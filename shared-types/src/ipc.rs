@@ -834,6 +834,8 @@ impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 pub struct HealthReporter {
     outbox: Outbox<HealthReport>,
     report: HealthReport,
+    /// Wake-ups since the last completed cycle.
+    wakes: u32,
 }
 
 impl HealthReporter {
@@ -847,7 +849,12 @@ impl HealthReporter {
             pid: std::process::id(),
             ..Default::default()
         };
-        Ok(Self { outbox, report })
+        Ok(Self { outbox, report, wakes: 0 })
+    }
+
+    /// Counts one wake-up of the process's loop (reported with the next completed cycle).
+    pub fn note_wake(&mut self) {
+        self.wakes = self.wakes.saturating_add(1);
     }
 
     /// The report that will be sent next (update its counters freely).
@@ -872,6 +879,7 @@ impl HealthReporter {
     pub fn cycle_done(&mut self, cycle: u64, step_ns: u64) -> Result<(), IpcError> {
         self.report.cycle = cycle;
         self.report.last_step_ns = step_ns;
+        self.report.wakes = std::mem::take(&mut self.wakes);
         self.report.seq += 1;
         self.outbox.publish_quiet(self.report)
     }

@@ -375,8 +375,9 @@ pub struct HealthReport {
     pub state: u32,
     /// Operating-system process id.
     pub pid: u32,
-    /// Padding, always zero.
-    pub _pad: u32,
+    /// Wake-ups of the process's loop (every cause: inputs, clock, heartbeat, its own
+    /// deadline) from its previous completed cycle to `cycle`'s completion.
+    pub wakes: u32,
     /// Report sequence number, increasing by one per report.
     pub seq: u64,
     /// Last decision cycle the process completed.

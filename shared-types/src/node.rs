@@ -382,7 +382,7 @@ impl ServiceLoop {
                 timeout,
             );
             match ipc::wake_of(r) {
-                Ok(Wake::Continue) => {}
+                Ok(Wake::Continue) => core.health.note_wake(),
                 Ok(Wake::Signal) => break Stop::Signal,
                 Err(detail) => return Err(IpcError::WaitSet { op: "wait", detail }),
             }

@@ -226,7 +226,7 @@ pub fn layouts() -> Vec<StructLayout> {
             role: u32,
             state: u32,
             pid: u32,
-            _pad: u32,
+            wakes: u32,
             seq: u64,
             cycle: u64,
             last_step_ns: u64,

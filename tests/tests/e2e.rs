@@ -40,6 +40,19 @@ fn lockstep_run_equals_in_process_mission() {
     assert_same_trace(&done.run_dir, &expected);
     let summary = done.summary();
     assert_eq!(summary["deadline_misses"], 0);
+    // Wake-ups per cycle: each of the ten actuations reaches dynamics only after it published
+    // the state the actuation answers, and each state after it reaches control, so both wake
+    // at least ten times a cycle; every child reported (nearly) every cycle.
+    let w = &summary["wakes"];
+    let n = |k: &str| w[k].as_u64().unwrap_or_else(|| panic!("wakes.{k}: {w}"));
+    assert!(n("dynamics") >= 10 && n("control") >= 10, "{w}");
+    assert!(n("sonar") >= 1 && n("inference") >= 1 && n("tracker") >= 1, "{w}");
+    assert!(n("total") >= 25 && n("total") < 200, "{w}");
+    assert!(
+        n("cycles") + 2 >= expected.steps.len() as u64,
+        "{w} vs {} steps",
+        expected.steps.len()
+    );
     // The summary ends where the in-process mission ended (not at the stop tick).
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
     let path = summary["path_length_m"].as_f64().expect("path");

@@ -179,6 +179,7 @@ pub const CHANNELS: [ChannelDef; CHANNEL_COUNT] = [
             ("role", I),
             ("state", I),
             ("pid", I),
+            ("wakes", I),
             ("seq", I),
             ("cycle", I),
             ("last_step_ns", I),
@@ -888,7 +889,7 @@ pub fn encode_raw(msg: &Msg) -> (usize, f64, Value) {
         Msg::Health(m) => (
             ch::HEALTH,
             0.0,
-            json!({"role": m.role, "state": m.state, "pid": m.pid, "seq": m.seq, "cycle": m.cycle, "last_step_ns": m.last_step_ns, "rejected_inputs": m.rejected_inputs, "deadline_misses": m.deadline_misses}),
+            json!({"role": m.role, "state": m.state, "pid": m.pid, "wakes": m.wakes, "seq": m.seq, "cycle": m.cycle, "last_step_ns": m.last_step_ns, "rejected_inputs": m.rejected_inputs, "deadline_misses": m.deadline_misses}),
         ),
     }
 }

@@ -6,12 +6,12 @@
 
 use std::time::Instant;
 
-use shared_types::ipc;
+use shared_types::ipc::{self, CHILD_ROLES};
 use shared_types::realtime::prefault_spare;
 use shared_types::{Guidance, HealthReport, ProcessRole, VehicleState, WorldStatus};
 
 use crate::reactions::FaultLog;
-use crate::report::{Outcome, STOPPED_BELOW_MPS, SpeedStats, StageStats};
+use crate::report::{Outcome, STOPPED_BELOW_MPS, SpeedStats, StageStats, WakeStats};
 use crate::stats::Samples;
 use crate::trace::TraceRow;
 
@@ -40,6 +40,9 @@ pub(crate) struct Mission {
     pub(crate) replays: u64,
     pub(crate) cycle_ns: Vec<u64>,
     pub(crate) stage_ns: Vec<[u64; STAGES]>,
+    /// Per cycle: the wake-ups each child reported with it plus one ([`CHILD_ROLES`] order; 0:
+    /// no report) and the supervisor's own.
+    pub(crate) wakes: Vec<[u32; CHILD_ROLES.len() + 1]>,
     pub(crate) progress: bool,
     /// Faults seen and the reactions, for the summary.
     pub(crate) faults: FaultLog,
@@ -100,6 +103,7 @@ impl Mission {
             replays: 0,
             cycle_ns: resident_zeroed(max_cycles),
             stage_ns: resident_zeroed(max_cycles),
+            wakes: resident_zeroed(max_cycles),
             progress,
             faults: FaultLog::new(),
             rejected: [(0, 0, 0); 8],
@@ -209,6 +213,12 @@ impl Mission {
 
     pub(crate) fn on_health(&mut self, rep: &HealthReport) {
         self.note_rejections(rep);
+        if rep.last_step_ns > 0
+            && let Some(i) = CHILD_ROLES.iter().position(|r| *r as u32 == rep.role)
+            && let Some(w) = self.wakes.get_mut(rep.cycle as usize)
+        {
+            w[i] = rep.wakes.saturating_add(1);
+        }
         let stage = match ProcessRole::from_code(rep.role) {
             Some(ProcessRole::Sonar) => STAGE_SONAR,
             Some(ProcessRole::Control) => STAGE_CONTROL,
@@ -305,6 +315,41 @@ impl Mission {
         self.cycle_complete = false;
         self.started = true;
         self.tick_sent_at = Instant::now();
+    }
+
+    /// Counts one wake of the supervisor's loop, for the cycle in flight.
+    pub(crate) fn note_supervisor_wake(&mut self) {
+        if self.started
+            && let Some(w) = self.wakes.get_mut(self.cycle as usize)
+        {
+            w[CHILD_ROLES.len()] = w[CHILD_ROLES.len()].saturating_add(1);
+        }
+    }
+
+    /// The medians of the wake-ups per cycle over the cycles every child reported.
+    pub(crate) fn wake_stats(&self) -> WakeStats {
+        let full: Vec<&[u32; CHILD_ROLES.len() + 1]> =
+            self.wakes.iter().filter(|w| w[..CHILD_ROLES.len()].iter().all(|&n| n > 0)).collect();
+        let median = |f: &dyn Fn(&[u32; CHILD_ROLES.len() + 1]) -> u32| {
+            let mut v: Vec<u32> = full.iter().map(|w| f(w)).collect();
+            // (the children's counts are stored plus one)
+            v.sort_unstable();
+            v.get(v.len() / 2).copied().unwrap_or(0)
+        };
+        let role = |r: ProcessRole| {
+            let i = CHILD_ROLES.iter().position(|x| *x == r).unwrap_or(0);
+            median(&|w| w[i] - 1)
+        };
+        WakeStats {
+            sonar: role(ProcessRole::Sonar),
+            dynamics: role(ProcessRole::Dynamics),
+            tracker: role(ProcessRole::Tracker),
+            inference: role(ProcessRole::Inference),
+            control: role(ProcessRole::Control),
+            supervisor: median(&|w| w[CHILD_ROLES.len()]),
+            total: median(&|w| w.iter().sum::<u32>() - CHILD_ROLES.len() as u32),
+            cycles: full.len() as u64,
+        }
     }
 
     pub(crate) fn stats(&self) -> StageStats {
@@ -411,6 +456,58 @@ mod tests {
 
     fn report(role: ProcessRole, pid: u32, rejected_inputs: u64) -> HealthReport {
         HealthReport { role: role as u32, pid, rejected_inputs, ..Default::default() }
+    }
+
+    #[test]
+    fn wake_ups_are_the_medians_of_the_cycles_every_child_reported() {
+        let mut m = Mission::new(100.0, 10, false);
+        let wake = |m: &mut Mission, role: ProcessRole, cycle: u64, wakes: u32| {
+            m.on_health(&HealthReport {
+                role: role as u32,
+                cycle,
+                wakes,
+                last_step_ns: 1,
+                ..Default::default()
+            });
+        };
+        for k in 0..3u64 {
+            m.begin_cycle(k);
+            for _ in 0..=k {
+                m.note_supervisor_wake();
+            }
+            for (i, r) in CHILD_ROLES.iter().enumerate() {
+                // dynamics 10, 11, 12; the others their index, and 0 once (a cycle completed
+                // in the wake of the previous one still counts as reported)
+                let n = if *r == ProcessRole::Dynamics {
+                    10 + k as u32
+                } else {
+                    i as u32 * (k as u32).min(1)
+                };
+                wake(&mut m, *r, k, n);
+            }
+        }
+        // cycle 3: the tracker never reported, so the cycle is left out
+        m.begin_cycle(3);
+        for r in CHILD_ROLES.iter().filter(|r| **r != ProcessRole::Tracker) {
+            wake(&mut m, *r, 3, 100);
+        }
+        // a heartbeat (no completed cycle yet: last_step_ns 0) is not a cycle's report
+        m.on_health(&HealthReport {
+            role: ProcessRole::Tracker as u32,
+            cycle: 3,
+            wakes: 7,
+            ..Default::default()
+        });
+        let w = m.wake_stats();
+        let idx = |r: ProcessRole| CHILD_ROLES.iter().position(|x| *x == r).expect("role") as u32;
+        assert_eq!(w.cycles, 3);
+        assert_eq!(w.dynamics, 11);
+        assert_eq!(w.sonar, idx(ProcessRole::Sonar));
+        assert_eq!(w.control, idx(ProcessRole::Control));
+        assert_eq!(w.supervisor, 2);
+        // per cycle: 10 + 0 + 1 / 11 + sum(i != dyn) + 2 / 12 + ... + 3: the middle one
+        let others: u32 = (0..CHILD_ROLES.len() as u32).sum::<u32>() - idx(ProcessRole::Dynamics);
+        assert_eq!(w.total, 11 + others + 2);
     }
 
     #[test]

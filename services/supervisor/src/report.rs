@@ -60,6 +60,31 @@ pub struct StageStats {
     pub overhead: Percentiles,
 }
 
+/// Process wake-ups per decision cycle: the medians over the completed cycles of what each
+/// process's loop reported with its completed cycle (`HealthReport::wakes`, every cause:
+/// inputs, clock, heartbeat, its own deadline) and of the supervisor's own wakes from a
+/// cycle's tick to the next one's. The sequential part (the causal chain of one decision) is
+/// the message flow's, `ARCHITECTURE.md`, "The cycle's wake-ups".
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct WakeStats {
+    /// Sonar (world) process.
+    pub sonar: u32,
+    /// Dynamics slot (the simulator, or a bridge in its place).
+    pub dynamics: u32,
+    /// Tracker.
+    pub tracker: u32,
+    /// Inference.
+    pub inference: u32,
+    /// Control.
+    pub control: u32,
+    /// The supervisor.
+    pub supervisor: u32,
+    /// The median of the per-cycle sums over every process.
+    pub total: u32,
+    /// Cycles with a report from every child.
+    pub cycles: u64,
+}
+
 /// Below this surge speed the vehicle counts as stopped (the lab's evaluation uses the same
 /// threshold for "missions that stopped").
 pub const STOPPED_BELOW_MPS: f64 = 0.5;
@@ -110,6 +135,8 @@ pub struct Summary {
     pub restarts: Vec<(String, u32)>,
     /// Latency statistics.
     pub stages: StageStats,
+    /// Process wake-ups per decision cycle.
+    pub wakes: WakeStats,
     /// Messages written to the recording.
     pub recorded: u64,
     /// Messages the recorder dropped (queue full, or the recorder thread gone).
@@ -323,6 +350,11 @@ pub fn summary_text(s: &Summary) -> String {
             p.count
         );
     }
+    let w = &s.wakes;
+    t += &format!(
+        "wake-ups / cycle: {} (median over {} cycles: sonar {}, dynamics {}, tracker {}, inference {}, control {}, supervisor {})\n",
+        w.total, w.cycles, w.sonar, w.dynamics, w.tracker, w.inference, w.control, w.supervisor
+    );
     if !s.injected.is_empty() {
         t += &format!("injected faults:  {}\n", s.injected.join(" "));
     }

@@ -370,6 +370,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             tracing::info!("signal received: stopping the run");
             break Outcome::Interrupted;
         }
+        m.note_supervisor_wake();
         let now = Instant::now();
         ports.drain(m, &mut children, &recorder, now)?;
         recorder.log_faults(&m.faults.events);
@@ -464,6 +465,7 @@ fn run_inner(opts: &RunOptions, run: &RunIpc, run_dir: &Path) -> Result<Summary,
             .map(|s| (role_name(s.role).to_string(), s.tracker.total()))
             .collect(),
         stages: m.stats(),
+        wakes: m.wake_stats(),
         recorded: rec.written,
         recorder_dropped: dropped,
         recording_lost: rec.lost,

@@ -1,5 +1,6 @@
 //! CNN engine benchmarks: batch-1 forward latency (default and paper-sized networks, and the
-//! default network on the portable im2col + faer path), the convolution layers of that
+//! default network on the portable im2col + faer path; the direct-kernel ones also with the
+//! first dense layer's weights in half precision, `*_dense_f16`), the convolution layers of that
 //! forward alone (all of them, and each layer), batched forward throughput, and one training
 //! step (forward + backward + Adam) at batch 256 and 5000 on 1 and 2 threads. After each
 //! measurement a `SUMMARY` line on stderr prints the achieved GFLOP/s next to the FLOP count
@@ -15,7 +16,9 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use uuv_bench::peak::fma_peak_gflops;
-use uuv_inference::engine::{self, KernelChoice, KernelFamily, Network, NetworkConfig, Workspace};
+use uuv_inference::engine::{
+    self, DenseStorage, KernelChoice, KernelFamily, Network, NetworkConfig, Workspace,
+};
 use uuv_inference::model::{CommandLimits, Model, Normalization};
 use uuv_inference::train::{TrainOptions, Trainer};
 
@@ -50,10 +53,16 @@ fn data(net: &Network, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     (grid, side, y)
 }
 
-/// Median wall time of `reps` calls of `f` (for the summary lines).
-fn median_time(reps: usize, mut f: impl FnMut()) -> Duration {
+/// Median wall time of `reps` calls of `f`, each after a sweep through `evict` (64 MiB: more
+/// than the last-level cache; empty: no sweep), so the weights come from memory as in the runtime's 1 Hz
+/// decision, not from a cache a tight loop keeps warm.
+fn median_time_cold(reps: usize, evict: &mut [u64], mut f: impl FnMut()) -> Duration {
     let mut t: Vec<Duration> = (0..reps)
-        .map(|_| {
+        .map(|r| {
+            for v in evict.iter_mut().step_by(8) {
+                *v = v.wrapping_add(r as u64);
+            }
+            black_box(evict.first());
             let s = Instant::now();
             f();
             s.elapsed()
@@ -61,6 +70,11 @@ fn median_time(reps: usize, mut f: impl FnMut()) -> Duration {
         .collect();
     t.sort();
     t[reps / 2]
+}
+
+/// Median wall time of `reps` calls of `f` (for the summary lines).
+fn median_time(reps: usize, f: impl FnMut()) -> Duration {
+    median_time_cold(reps, &mut [], f)
 }
 
 /// Whether a criterion name filter given on the command line selects `group` (the summary
@@ -97,13 +111,18 @@ fn forward_b1(c: &mut Criterion) {
     }
     let mut g = c.benchmark_group("forward_b1");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    for (name, config, kernels) in variants() {
-        let model = Model::random(config, 1).unwrap();
+    // every variant with f32 dense weights, then the direct-kernel ones with the first dense
+    // layer in half precision (UUV_CNN_DENSE=f16), side by side in this run
+    let f16 = variants().into_iter().filter(|v| v.2 == KernelChoice::Auto).map(|v| (v, true));
+    for ((name, config, kernels), half) in variants().into_iter().map(|v| (v, false)).chain(f16) {
+        let storage = if half { DenseStorage::F16 } else { DenseStorage::F32 };
+        let model = Model::random(config, 1).unwrap().with_dense_storage(storage);
+        let name = if half { format!("{name}_dense_f16") } else { name.to_string() };
         let net = model.network().clone();
         let (grid, side, _) = data(&net, 1, 2);
         let mut ws = Workspace::with_kernels(&net, 1, kernels);
         let mut out = [0.0f32; 2];
-        g.bench_function(name, |b| {
+        g.bench_function(&name, |b| {
             b.iter(|| {
                 model.forward(&mut ws, black_box(&grid), black_box(&side), &mut out);
                 black_box(out)
@@ -112,6 +131,15 @@ fn forward_b1(c: &mut Criterion) {
         let t = median_time(2001, || model.forward(&mut ws, &grid, &side, &mut out));
         summary(
             &format!("forward batch-1 {name} (1 thread)"),
+            net.forward_flops() as f64,
+            t,
+            peak(kernels.family(), 1),
+        );
+        let mut evict = vec![0u64; 8 << 20];
+        let t =
+            median_time_cold(301, &mut evict, || model.forward(&mut ws, &grid, &side, &mut out));
+        summary(
+            &format!("forward batch-1 {name} (1 thread, cold caches)"),
             net.forward_flops() as f64,
             t,
             peak(kernels.family(), 1),

@@ -84,6 +84,11 @@ fn main() -> std::process::ExitCode {
         eprintln!("error: CNN convolution algorithm: {e}");
         return std::process::ExitCode::FAILURE;
     }
+    // And a bad UUV_CNN_DENSE.
+    if let Err(e) = uuv_inference::engine::process_dense() {
+        eprintln!("error: CNN dense weights: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Sonar(a) => commands::sonar::run(a),
         Command::Dynamics(a) => commands::dynamics::run(a),

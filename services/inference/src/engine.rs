@@ -44,8 +44,8 @@ mod workspace;
 pub use backward::backward;
 pub use cpu::{enable_flush_denormals, flush_denormals_enabled};
 pub use forward::{
-    DropoutCtx, conv_forward, conv_layer_forward, forward, forward_batch, forward_chunks,
-    split_ranges,
+    DropoutCtx, conv_forward, conv_layer_forward, dense_weights_f16, forward, forward_batch,
+    forward_chunks, forward_dense_f16, split_ranges,
 };
 pub use network::{
     ConfigError, ConvShape, ConvSpec, DEFAULT_CHUNK, DenseShape, INPUT_CHANNELS, MAX_ACTIVATION,
@@ -53,8 +53,9 @@ pub use network::{
 };
 pub use normalization::{CommandLimits, InputScaling, Normalization};
 pub use select::{
-    CONV_ENV, ConvAlgo, ConvEnvError, KERNELS_ENV, KernelChoice, KernelEnvError, KernelFamily,
-    KernelSelection, KernelSource, parse_conv_env, parse_kernel_env, process_conv, process_kernels,
+    CONV_ENV, ConvAlgo, ConvEnvError, DENSE_ENV, DenseEnvError, DenseStorage, KERNELS_ENV,
+    KernelChoice, KernelEnvError, KernelFamily, KernelSelection, KernelSource, parse_conv_env,
+    parse_dense_env, parse_kernel_env, process_conv, process_dense, process_kernels,
 };
 pub use workspace::Workspace;
 

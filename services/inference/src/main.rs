@@ -59,6 +59,8 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         let family = uuv_inference::engine::process_kernels().context("CNN kernel family")?;
         // UUV_CNN_CONV (direct, winograd or auto); likewise.
         let conv = uuv_inference::engine::process_conv().context("CNN convolution algorithm")?;
+        // UUV_CNN_DENSE (f32 or f16); likewise.
+        let dense = uuv_inference::engine::process_dense().context("CNN dense weights")?;
         let path = a
             .model
             .clone()
@@ -72,7 +74,7 @@ fn run(a: Args, mut node: ServiceLoop) -> anyhow::Result<Stop> {
         let in_model = || format!("model {} for --policy {}", path.display(), a.policy);
         if a.policy == "cnn" {
             let cnn = CnnPolicy::new(model).with_context(in_model)?;
-            tracing::info!(%family, %conv, kernels = %cnn.kernel_summary(), "CNN convolution kernels");
+            tracing::info!(%family, %conv, dense = dense.name(), kernels = %cnn.kernel_summary(), "CNN convolution kernels");
             Box::new(cnn)
         } else {
             let cruise = vehicle()?.cruise_speed_mps;

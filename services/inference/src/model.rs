@@ -191,6 +191,9 @@ pub struct Model {
     scaling: InputScaling,
     provenance: String,
     inputs: InputLayout,
+    /// The first dense layer's weights in half precision, for [`Model::forward`], under
+    /// [`engine::DenseStorage::F16`].
+    dense16: Option<Vec<u16>>,
 }
 
 /// Checks that `layout` is valid and, for predicted scans, that `network` reads its grid.
@@ -245,14 +248,37 @@ impl Model {
             detail,
         })?;
         let scaling = InputScaling::new(&normalization);
-        Ok(Self {
+        let m = Self {
             network,
             params,
             normalization,
             scaling,
             provenance: provenance.into(),
             inputs: InputLayout::standard(),
-        })
+            dense16: None,
+        };
+        Ok(m.with_dense_storage(engine::process_dense().unwrap_or_default()))
+    }
+
+    /// The same model with its batch-1 forward's first dense layer stored as `storage` (by
+    /// default the process's, [`engine::process_dense`]: `UUV_CNN_DENSE`). Half precision
+    /// converts the layer's weights once, here.
+    pub fn with_dense_storage(mut self, storage: engine::DenseStorage) -> Self {
+        self.dense16 = match storage {
+            engine::DenseStorage::F32 => None,
+            engine::DenseStorage::F16 => {
+                Some(engine::dense_weights_f16(&self.network, &self.params))
+            }
+        };
+        self
+    }
+
+    /// How [`Model::forward`] stores the first dense layer's weights.
+    pub fn dense_storage(&self) -> engine::DenseStorage {
+        match self.dense16 {
+            Some(_) => engine::DenseStorage::F16,
+            None => engine::DenseStorage::F32,
+        }
     }
 
     /// The same model reading the inputs of `layout` (the paper's input by default); the
@@ -313,12 +339,16 @@ impl Model {
     }
 
     /// Batch-1 forward on the calling thread, allocation-free: raw `grid` (H * W values,
-    /// `[beam][scan]`, oldest scan first) and `side`, de-normalised outputs into `out`.
+    /// `[beam][scan]`, oldest scan first) and `side`, de-normalised outputs into `out`; the
+    /// first dense layer in half precision under [`engine::DenseStorage::F16`].
     /// Sets FTZ/DAZ on the calling thread (cheap).
     pub fn forward(&self, ws: &mut Workspace, grid: &[f32], side: &[f32], out: &mut [f32]) {
         engine::enable_flush_denormals();
-        let y =
-            engine::forward(&self.network, &self.params, &self.scaling, grid, side, 1, ws, None);
+        let (net, p, sc) = (&self.network, &self.params, &self.scaling);
+        let y = match &self.dense16 {
+            Some(h) => engine::forward_dense_f16(net, p, h, sc, grid, side, ws),
+            None => engine::forward(net, p, sc, grid, side, 1, ws, None),
+        };
         for (i, o) in out.iter_mut().enumerate().take(self.network.outputs()) {
             *o = self.normalization.denormalize_output(i, y[i]);
         }
@@ -603,5 +633,6 @@ pub(crate) fn parse(bytes: &[u8], origin: &str) -> Result<(Model, Extras), Model
     }
     extras.meta = meta.clone();
     let scaling = InputScaling::new(&normalization);
-    Ok((Model { network, params, normalization, scaling, provenance, inputs }, extras))
+    let m = Model { network, params, normalization, scaling, provenance, inputs, dense16: None };
+    Ok((m.with_dense_storage(engine::process_dense().unwrap_or_default()), extras))
 }

@@ -215,3 +215,67 @@ fn normalization_roundtrip_and_identity_scaling() {
         engine::forward(&net, &p, &InputScaling::identity(22), &gn, &sn, 1, &mut ws, None).to_vec();
     assert!((a[0] - b[0]).abs() < 1e-5 && (a[1] - b[1]).abs() < 1e-5);
 }
+
+/// Half-precision storage of the first dense layer (`UUV_CNN_DENSE=f16`, issue 24): where
+/// the F16C kernel runs, the forward equals, bit for bit, the f32 forward of the same model
+/// with that layer's weights rounded to half precision (the conversion is exact and the
+/// product keeps the f32 kernel's lanes and order); elsewhere it is the f32 forward. Against
+/// the f64 reference of the unrounded model it stays within the stated bound on both
+/// architectures, random and shipped weights.
+#[test]
+fn half_precision_dense_weights_keep_the_f32_product_and_the_stated_bound() {
+    use uuv_inference::engine::DenseStorage;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let shipped = |f: &str| Model::load(&root.join("models").join(f)).expect("shipped model");
+    let cases = [
+        ("default architecture, random", model_with_biases(NetworkConfig::default(), 5)),
+        ("paper-sized, random", model_with_biases(NetworkConfig::paper_sized(), 6)),
+        ("models/static.safetensors", shipped("static.safetensors")),
+        ("models/default.safetensors", shipped("default.safetensors")),
+    ];
+    for (name, m) in cases {
+        let net = m.network().clone();
+        let m32 = m.clone().with_dense_storage(DenseStorage::F32);
+        let m16 = m.clone().with_dense_storage(DenseStorage::F16);
+        assert_eq!(m16.dense_storage(), DenseStorage::F16);
+        // the same model with the first dense layer's weights rounded through f16
+        let l = &net.dense_layers()[0];
+        let mut p = m.params().to_vec();
+        for w in &mut p[l.w_off..l.w_off + l.dout * l.din] {
+            *w = half::f16::from_f32(*w).to_f32();
+        }
+        let rounded = Model::new(net.clone(), p, m.normalization().clone(), "rounded")
+            .unwrap()
+            .with_dense_storage(DenseStorage::F32);
+        let r = RefModel::from_bytes(&m.to_bytes(&[], &[])).unwrap();
+        let no = net.outputs();
+        let (grid, side) = random_inputs(&net, 16, 77);
+        let (mut ws16, mut ws32, mut wsr) = (m16.workspace(), m32.workspace(), rounded.workspace());
+        let runs = ws16.runs_dense_f16();
+        let (mut worst16, mut worst32) = (0.0f64, 0.0f64);
+        for s in 0..16 {
+            let g = &grid[s * net.grid_len()..(s + 1) * net.grid_len()];
+            let sd = &side[s * net.side_len()..(s + 1) * net.side_len()];
+            let (mut o16, mut o32, mut or) = (vec![0.0f32; no], vec![0.0f32; no], vec![0.0f32; no]);
+            m16.forward(&mut ws16, g, sd, &mut o16);
+            m32.forward(&mut ws32, g, sd, &mut o32);
+            rounded.forward(&mut wsr, g, sd, &mut or);
+            let want = if runs { &or } else { &o32 };
+            assert_eq!(
+                o16.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "{name}, sample {s}: f16 {o16:?} vs {want:?} (F16C kernel runs: {runs})"
+            );
+            let reference = r.forward(g, sd);
+            for i in 0..no {
+                worst16 = worst16.max((o16[i] as f64 - reference[i]).abs());
+                worst32 = worst32.max((o32[i] as f64 - reference[i]).abs());
+            }
+        }
+        println!(
+            "{name}: max abs difference to the f64 reference: f32 {worst32:.2e}, f16 dense {worst16:.2e} (F16C kernel runs: {runs})"
+        );
+        assert!(worst32 < 1e-4, "{name}: f32 {worst32}");
+        assert!(worst16 < 2e-3, "{name}: f16 dense {worst16}");
+    }
+}

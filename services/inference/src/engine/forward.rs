@@ -266,7 +266,36 @@ pub fn forward<'w>(
     ws: &'w mut Workspace,
     dropout: Option<DropoutCtx>,
 ) -> &'w [f32] {
-    forward_impl(net, params, scaling, grid, side, n, ws, dropout, true)
+    forward_impl(net, params, scaling, grid, side, n, ws, dropout, true, None)
+}
+
+/// The batch-1 [`forward`] with the first dense layer's weights `dense0_f16` in half
+/// precision (`u16` bit patterns of `params`' layer, `[dout][din]`, made by
+/// [`dense_weights_f16`] from these `params`): half the bytes streamed, f32 accumulation.
+/// Where the CPU or the workspace's family has no F16C kernel, `params`' f32 weights run.
+/// Runs on the calling thread, allocates nothing.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_dense_f16<'w>(
+    net: &Network,
+    params: &[f32],
+    dense0_f16: &[u16],
+    scaling: &InputScaling,
+    grid: &[f32],
+    side: &[f32],
+    ws: &'w mut Workspace,
+) -> &'w [f32] {
+    forward_impl(net, params, scaling, grid, side, 1, ws, None, true, Some(dense0_f16))
+}
+
+/// The first dense layer's weights of `params` in IEEE half precision (round to nearest
+/// even; out-of-range values become infinities, which no trained layer holds), for
+/// [`forward_dense_f16`]. Allocates: once, at load.
+pub fn dense_weights_f16(net: &Network, params: &[f32]) -> Vec<u16> {
+    let l = &net.dense[0];
+    params[l.w_off..l.w_off + l.dout * l.din]
+        .iter()
+        .map(|&w| half::f16::from_f32(w).to_bits())
+        .collect()
 }
 
 /// [`forward`]; `keep`: keep every sample's conv activations for [`backward`].
@@ -280,6 +309,7 @@ fn forward_impl<'w>(
     ws: &'w mut Workspace,
     dropout: Option<DropoutCtx>,
     keep: bool,
+    dense0_f16: Option<&[u16]>,
 ) -> &'w [f32] {
     conv_forward_impl(net, params, scaling, grid, n, ws, keep);
     // Side inputs after the flattened features.
@@ -301,8 +331,14 @@ fn forward_impl<'w>(
         let wt = &params[l.w_off..l.w_off + l.dout * l.din];
         let b = &params[l.b_off..l.b_off + l.dout];
         // Batch 1 on a direct-kernel family: the hand-written product that streams the
-        // weights at memory speed; faer's GEMM otherwise (and for every batch).
-        if !(n == 1 && kernels::dense_gemv(ws.family.isa(), wt, l.din, l.dout, x, y)) {
+        // weights at memory speed (the first layer's in half precision when given); faer's
+        // GEMM otherwise (and for every batch).
+        let isa = ws.family.isa();
+        let f16 = match dense0_f16 {
+            Some(h) if j == 0 && n == 1 => kernels::dense_gemv_f16(isa, h, l.din, l.dout, x, y),
+            _ => false,
+        };
+        if !(f16 || n == 1 && kernels::dense_gemv(isa, wt, l.din, l.dout, x, y)) {
             matmul(
                 cm_mut(y, l.dout, n),
                 Accum::Replace,
@@ -388,6 +424,7 @@ pub fn forward_chunks(
             ws,
             None,
             false,
+            None,
         );
         out[s0 * no..(s0 + c) * no].copy_from_slice(y);
         s0 += c;

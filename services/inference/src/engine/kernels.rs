@@ -117,6 +117,46 @@ pub(super) fn dense_gemv(
     false
 }
 
+/// Whether [`dense_gemv_f16`] has a kernel under `isa` on this CPU (AVX2 + FMA + F16C, not
+/// the portable family).
+pub(super) fn has_dense_f16(isa: Isa) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        isa != Isa::Portable && x86::has_avx2() && std::arch::is_x86_feature_detected!("f16c")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = isa;
+        false
+    }
+}
+
+/// [`dense_gemv`] with the weights `w` in IEEE half precision (`u16` bit patterns, row-major
+/// `[dout][din]`), converted to f32 in registers (F16C) and accumulated in f32 in the same
+/// lanes and order: half the bytes streamed. `false` (nothing written) without AVX2 + FMA +
+/// F16C or on the portable family: the caller runs the f32 weights.
+pub(super) fn dense_gemv_f16(
+    isa: Isa,
+    w: &[u16],
+    din: usize,
+    dout: usize,
+    x: &[f32],
+    y: &mut [f32],
+) -> bool {
+    assert!(w.len() >= din * dout && x.len() >= din && y.len() >= dout, "dense gemv sizes");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if has_dense_f16(isa) {
+            // SAFETY: AVX2 + FMA + F16C checked; the slices hold `din * dout`, `din` and
+            // `dout` values (asserted above).
+            unsafe { x86::gemv_f16_avx2(w.as_ptr(), din, dout, x.as_ptr(), y.as_mut_ptr()) };
+            return true;
+        }
+    }
+    let _ = (isa, w, din, dout, x, y);
+    false
+}
+
 /// The products `M_xi = V_xi U_xi` of a Winograd convolution ([`super::winograd`]) for
 /// `xi` in `0..xis`, with the SIMD kernel `isa` allows on this CPU: `v` is `[xi][tp][ci]`, `u`
 /// `[xi][ci][co]`, `mm` `[xi][tp][co]` (row-major blocks). Returns `false` (nothing written)
@@ -174,6 +214,7 @@ mod x86 {
     };
 
     use std::arch::x86_64::_mm512_mask_storeu_ps;
+    use std::arch::x86_64::{_mm_loadu_si128, _mm256_cvtph_ps};
 
     use super::{DwArgs, DwKernel, FwdArgs, FwdKernel, FwdSel, WeightLayout, no_scratch};
 
@@ -189,6 +230,69 @@ mod x86 {
     /// Whether the AVX2 kernels may run (AVX2 + FMA).
     pub(super) fn has_avx2() -> bool {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    /// See [`super::dense_gemv_f16`]: [`gemv_avx2`]'s loop with each 8 weights loaded as
+    /// 16 bytes and widened by `vcvtph2ps`.
+    ///
+    /// # Safety
+    /// AVX2 + FMA + F16C are available; `w` holds `din * dout` values, `x` `din`, `y` `dout`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub(super) unsafe fn gemv_f16_avx2(
+        w: *const u16,
+        din: usize,
+        dout: usize,
+        x: *const f32,
+        y: *mut f32,
+    ) {
+        let main = din / 16 * 16;
+        // SAFETY (every block below): rows o..o + 4 (or o) are inside `w`; the vector reads
+        // stop at i + 16 <= main <= din; `l` holds 16 floats.
+        let half = |p: *const u16| unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) };
+        let finish = |acc: [__m256; 2], row: *const u16| unsafe {
+            let mut l = [0.0f32; 16];
+            _mm256_storeu_ps(l.as_mut_ptr(), acc[0]);
+            _mm256_storeu_ps(l.as_mut_ptr().add(8), acc[1]);
+            let mut s = l.iter().sum::<f32>();
+            for i in main..din {
+                s += half::f16::from_bits(*row.add(i)).to_f32() * *x.add(i);
+            }
+            s
+        };
+        unsafe {
+            let mut o = 0;
+            while o + 4 <= dout {
+                let r = [0, 1, 2, 3].map(|k| w.add((o + k) * din));
+                let mut acc = [[_mm256_setzero_ps(); 2]; 4];
+                let mut i = 0;
+                while i < main {
+                    let x0 = _mm256_loadu_ps(x.add(i));
+                    let x1 = _mm256_loadu_ps(x.add(i + 8));
+                    for k in 0..4 {
+                        acc[k][0] = _mm256_fmadd_ps(half(r[k].add(i)), x0, acc[k][0]);
+                        acc[k][1] = _mm256_fmadd_ps(half(r[k].add(i + 8)), x1, acc[k][1]);
+                    }
+                    i += 16;
+                }
+                for k in 0..4 {
+                    *y.add(o + k) = finish(acc[k], r[k]);
+                }
+                o += 4;
+            }
+            while o < dout {
+                let r = w.add(o * din);
+                let mut acc = [_mm256_setzero_ps(); 2];
+                let mut i = 0;
+                while i < main {
+                    acc[0] = _mm256_fmadd_ps(half(r.add(i)), _mm256_loadu_ps(x.add(i)), acc[0]);
+                    acc[1] =
+                        _mm256_fmadd_ps(half(r.add(i + 8)), _mm256_loadu_ps(x.add(i + 8)), acc[1]);
+                    i += 16;
+                }
+                *y.add(o) = finish(acc, r);
+                o += 1;
+            }
+        }
     }
 
     /// See [`super::dense_gemv`].

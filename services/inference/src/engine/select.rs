@@ -340,3 +340,67 @@ pub(super) fn forward_kernel(
         None => kernels::select_fwd(ci, co, family.isa()),
     }
 }
+
+/// The environment variable that chooses how [`crate::Model`] stores the first dense layer's
+/// weights for its batch-1 forward (`f32`, the default, or `f16`); read once, at the first use.
+pub const DENSE_ENV: &str = "UUV_CNN_DENSE";
+
+/// The storage of the first dense layer's weights in the batch-1 forward.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DenseStorage {
+    /// The model's f32 weights.
+    #[default]
+    F32,
+    /// A half-precision copy made at load (IEEE binary16, round to nearest even), converted
+    /// back to f32 in the product (F16C) with f32 accumulation: half the bytes streamed.
+    /// Needs AVX2 + FMA + F16C and a direct-kernel family; elsewhere the f32 weights run.
+    F16,
+}
+
+impl DenseStorage {
+    /// Every choice.
+    pub const ALL: [DenseStorage; 2] = [DenseStorage::F32, DenseStorage::F16];
+
+    /// The name used in [`DENSE_ENV`] and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            DenseStorage::F32 => "f32",
+            DenseStorage::F16 => "f16",
+        }
+    }
+}
+
+/// A bad [`DENSE_ENV`] value.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{DENSE_ENV}={value:?}: expected f32 or f16")]
+pub struct DenseEnvError {
+    /// The value found.
+    pub value: String,
+}
+
+/// Parses a [`DENSE_ENV`] value (`None` or empty: `f32`).
+pub fn parse_dense_env(value: Option<&str>) -> Result<DenseStorage, DenseEnvError> {
+    let v = value.map(str::trim).unwrap_or("");
+    if v.is_empty() {
+        return Ok(DenseStorage::F32);
+    }
+    DenseStorage::ALL
+        .into_iter()
+        .find(|d| v.eq_ignore_ascii_case(d.name()))
+        .ok_or_else(|| DenseEnvError { value: v.to_string() })
+}
+
+/// The dense storage of this process: [`DENSE_ENV`] if set (read once), else f32. Binaries
+/// call it at start-up and refuse to start on an error; a model loaded despite an error keeps
+/// f32.
+pub fn process_dense() -> Result<DenseStorage, DenseEnvError> {
+    static DENSE: std::sync::OnceLock<Result<DenseStorage, DenseEnvError>> =
+        std::sync::OnceLock::new();
+    DENSE
+        .get_or_init(|| {
+            let value = std::env::var_os(DENSE_ENV).map(|v| v.to_string_lossy().into_owned());
+            parse_dense_env(value.as_deref())
+        })
+        .clone()
+}

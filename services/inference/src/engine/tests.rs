@@ -561,6 +561,19 @@ fn winograd_kernels_match_the_naive_oracle() {
 }
 
 #[test]
+fn dense_env_values_parse() {
+    use super::select::{DenseStorage, parse_dense_env, process_dense};
+    for v in [None, Some(""), Some(" f32 "), Some("F32")] {
+        assert_eq!(parse_dense_env(v), Ok(DenseStorage::F32), "{v:?}");
+    }
+    assert_eq!(parse_dense_env(Some("F16")), Ok(DenseStorage::F16));
+    let e = parse_dense_env(Some("bf16")).unwrap_err();
+    assert_eq!(e.to_string(), "UUV_CNN_DENSE=\"bf16\": expected f32 or f16");
+    // This test run's value (CI may set it) must be valid.
+    assert!(process_dense().is_ok());
+}
+
+#[test]
 fn conv_env_values_parse() {
     for v in [None, Some(""), Some(" auto "), Some("AUTO")] {
         assert_eq!(parse_conv_env(v), Ok(ConvAlgo::Auto), "{v:?}");

@@ -148,6 +148,13 @@ impl Workspace {
         self.capacity
     }
 
+    /// Whether a batch-1 forward with half-precision dense weights runs them here
+    /// ([`super::forward_dense_f16`]; else it runs the f32 weights): AVX2 + FMA + F16C on a
+    /// direct-kernel family.
+    pub fn runs_dense_f16(&self) -> bool {
+        super::kernels::has_dense_f16(self.family.isa())
+    }
+
     /// The kernel family this workspace runs (its layers run this family's kernels where
     /// their channel counts have one, the portable path otherwise: [`Self::kernel_summary`]).
     pub fn family(&self) -> KernelFamily {

@@ -510,6 +510,14 @@ pub fn load_dataset_dir(dir: &Path) -> Result<TrainingData, TrainError> {
 /// `1 - side_quantile` quantiles (0 = the plain minimum and maximum); with `mirror` the
 /// mirrored samples count too, so signed features get a symmetric range. Outputs keep the
 /// command limits (see [`Normalization::fit`]). Values outside a range are not clipped.
+///
+/// The policy's own fed-back commands (the standard side layout's T (yaw, speed) pairs) get
+/// at least the command limits' range: a teacher that almost always commands cruise speed
+/// leaves the speed history a range of a few cm/s (4.06-4.14 m/s on the space-time
+/// teacher's data), so a student's first small speed error reads back as an input many
+/// ranges outside what it was trained on, and its next command follows it: a feedback loop
+/// that stopped such a student in 81 % of the 8 kn validation missions. What the policy can
+/// command, it must be able to read back inside its trained range.
 pub fn fit_normalization(
     data: &TrainingData,
     idx: &[usize],
@@ -546,6 +554,13 @@ pub fn fit_normalization(
         let at = |p: f64| col[((col.len() - 1) as f64 * p).round() as usize];
         slo[k] = at(q);
         shi[k] = at(1.0 - q);
+    }
+    if data.side_len == 2 + 2 * shared_types::HISTORY_T {
+        let std = Normalization::standard(net, limits);
+        for k in 2..data.side_len {
+            slo[k] = slo[k].min(std.side_min[k]);
+            shi[k] = shi[k].max(std.side_max[k]);
+        }
     }
     n.grid_min = lo;
     n.grid_max = hi;
@@ -882,6 +897,48 @@ pub enum TrainError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A teacher that always commands cruise speed: the speed history's range is still the
+    /// command limits', the bearing's and distance's stay fitted.
+    #[test]
+    fn fed_back_commands_get_at_least_the_command_limits_range() {
+        let t = shared_types::HISTORY_T;
+        let (gl, sl, n) = (80 * t, 2 + 2 * t, 50);
+        let mut side = vec![0.0f32; n * sl];
+        for s in 0..n {
+            side[s * sl] = 0.1 * (s as f32 / n as f32 - 0.5);
+            side[s * sl + 1] = 300.0 + s as f32;
+            for j in 0..t {
+                side[s * sl + 2 + 2 * j] = 0.01 * (s % 3) as f32;
+                side[s * sl + 3 + 2 * j] = 4.1 + 0.001 * (s % 5) as f32;
+            }
+        }
+        let data = TrainingData {
+            grid: vec![60.0; n * gl],
+            side,
+            y: vec![0.0; n * 2],
+            grid_len: gl,
+            side_len: sl,
+            outputs: 2,
+            episode: None,
+            origin: String::new(),
+            description: serde_json::Value::Null,
+            inputs: Default::default(),
+        };
+        let net = NetworkConfig::default();
+        let limits = CommandLimits::default();
+        let idx: Vec<usize> = (0..n).collect();
+        let norm = fit_normalization(&data, &idx, &net, limits, false, 0.0);
+        assert!(norm.side_min[0] > -0.06 && norm.side_max[0] < 0.06, "bearing fitted");
+        assert_eq!((norm.side_min[1], norm.side_max[1]), (300.0, 349.0), "distance fitted");
+        for j in 0..t {
+            let (y, v) = (2 + 2 * j, 3 + 2 * j);
+            assert_eq!(norm.side_min[y], -limits.max_yaw_delta_rad, "yaw history {j}");
+            assert_eq!(norm.side_max[y], limits.max_yaw_delta_rad, "yaw history {j}");
+            assert_eq!(norm.side_min[v], limits.min_speed_mps, "speed history {j}");
+            assert_eq!(norm.side_max[v], limits.max_speed_mps.max(4.104), "speed history {j}");
+        }
+    }
 
     #[test]
     fn split_is_disjoint_complete_and_seeded() {

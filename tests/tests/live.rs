@@ -263,6 +263,25 @@ fn replay_of_a_file_that_is_not_a_recording_fails_with_its_name() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "clap usage error: {err}");
     assert!(err.contains("not an IP:PORT address"), "{err}");
+    // the other outputs' options: named, never a start
+    let run = |args: &[&str]| {
+        let out = Command::new(uuv_e2e::bin_dir().join("uuv-supervisor"))
+            .arg("replay")
+            .arg(&bad)
+            .args(args)
+            .output()
+            .expect("replay");
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (code, err) = run(&["--mavlink", "udpout:127.0.0.1:9", "--origin", "95,0"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("latitude must be in -90..=90"), "{err}");
+    let (code, err) = run(&["--mavlink", "tcp:127.0.0.1:9"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("MAVLink address \"tcp:127.0.0.1:9\""), "{err}");
+    let (code, err) = run(&["--bus", "--delay", "700"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--delay must be 0 to 600 seconds"), "{err}");
 }
 
 /// A child killed (SIGKILL, also when stopped) and reaped when dropped, so a failing test

@@ -27,8 +27,9 @@ enum Cmd {
     /// Run one mission with the process set; leaves recording, trace, logs and figures in a
     /// run folder (default runs/<UTC timestamp>/).
     Run(RunArgs),
-    /// Play a recording back through the live view (Foxglove WebSocket), paced by its
-    /// simulated time: the run shown again without re-simulating.
+    /// Play a recording back, paced by its simulated time, through the live view (Foxglove
+    /// WebSocket), on a bus of its own, through the ROS 2 bridge and to a MAVLink ground
+    /// station: the run shown again without re-simulating.
     Replay(ReplayArgs),
     /// Soak the process set: missions back to back (scenarios in turn, one injected restart
     /// each) until --cycles decision cycles have run, sampling the memory, descriptors and
@@ -62,8 +63,8 @@ struct ReplayArgs {
     /// `[ros2]` settings of --config: domain, topics, frames, stamps).
     #[arg(long)]
     ros2: bool,
-    /// Play the bus channels on a run's bus (for Python readers; printed: UUV_RUN_ID and
-    /// UUV_IPC_ROOT to join it). Implied by --ros2.
+    /// Play the bus channels on a run's bus (for Python readers: the first line printed is
+    /// the run line they join with). Implied by --ros2.
     #[arg(long)]
     bus: bool,
     /// Stream the vehicle to a MAVLink ground station as a vehicle's telemetry

@@ -131,7 +131,10 @@ def qos(reliable: bool) -> Qos:
     return Qos(
         rel,
         Policy.Durability.Volatile,
-        Policy.History.KeepLast(200),
+        # deep enough that a listener starved of CPU for seconds (CI runs the ROS 2 tests in
+        # parallel on two cores) loses nothing from its reader cache: 2000 odometry messages
+        # are 18 s of a run at 10x
+        Policy.History.KeepLast(2000),
         # plain CDR (XCDR1), what every ROS 2 RMW writes
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )
@@ -197,7 +200,7 @@ def listen(a) -> int:
             break
         got = False
         for name, typ, r in readers:
-            for m in r.take(N=256):
+            for m in r.take(N=2000):
                 if not isinstance(m, typ):
                     continue
                 got = True

@@ -201,8 +201,12 @@ fn run_publish(a: Args) -> anyhow::Result<ExitCode> {
     // States are not waited on: eleven a cycle, they are read on the other wakes (the frame,
     // the guidance, the end-of-cycle world status), so this process wakes three times a cycle,
     // twice of them when the cycle's work is over.
+    // The deepest queue iceoryx2 allows here (1024 states, 93 s of a run): at nice 10 on a
+    // busy machine this process may not run for a while, and a full queue overwrites the
+    // oldest state unseen (64, the default, is under 6 s; at a 5x replay on a loaded CI
+    // machine two states were lost that way).
     let states = TopicServices::<VehicleState>::open(&node, Topic::VehicleState, open)?
-        .inbox(SUBSCRIBER_BUFFER, false)?;
+        .inbox(ipc::MAX_SUBSCRIBER_BUFFER, false)?;
     let world = TopicServices::<WorldStatus>::open(&node, Topic::WorldStatus, open)?
         .inbox(SUBSCRIBER_BUFFER, true)?;
     let guidance = TopicServices::<Guidance>::open(&node, Topic::Guidance, open)?

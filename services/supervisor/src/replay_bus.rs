@@ -22,17 +22,10 @@ use shared_types::{Actuation, ClockTick, Guidance, SonarFrame, VehicleState, Wor
 use crate::config::RuntimeConfig;
 use crate::recorder::Msg;
 
-/// The recording's channels a replay puts on the bus (the first six raw channels,
-/// [`crate::recorder::TOPICS`]); the health reports, the tracks and the Foxglove channels are
-/// not replayed there.
-pub const REPLAYED_TOPICS: [&str; 6] = [
-    "uuv/clock",
-    "uuv/vehicle_state",
-    "uuv/sonar_frame",
-    "uuv/guidance",
-    "uuv/actuation",
-    "uuv/world_status",
-];
+/// The recording's channels a replay puts on the bus: the first six raw channels of
+/// [`crate::recorder::TOPICS`] (clock, state, frame, guidance, actuation, world status); the
+/// health reports, the tracks and the Foxglove channels are not replayed there.
+pub const REPLAYED_TOPICS: &[&str] = crate::recorder::TOPICS.as_slice().split_at(6).0;
 
 /// Failure of the replay's bus or of the bridge it started.
 #[derive(Debug, thiserror::Error)]
@@ -97,7 +90,9 @@ impl ReplayBus {
         let id = format!("{}-{}", crate::runner::utc_stamp(), std::process::id());
         let run = RunIpc::with_root_base(&id, &base)?;
         run.secure_root(Some(&base))?;
-        run.remove_leftovers();
+        for skipped in run.remove_leftovers().skipped {
+            tracing::warn!(%skipped, "replay start-up cleanup left alone");
+        }
         run.secure_root(None)?;
         let node = run.node(ipc::SUPERVISOR_NODE, true)?;
         let create = || Open::Create { deadline: None };
@@ -152,7 +147,6 @@ impl ReplayBus {
     /// Publishes one message of the recording (the channels without a bus message, the
     /// health reports and the Foxglove channels, are not published here).
     pub fn publish(&mut self, m: &Msg) -> Result<(), BusError> {
-        debug_assert_eq!(REPLAYED_TOPICS[..], crate::recorder::TOPICS[..REPLAYED_TOPICS.len()]);
         let Some(p) = self.ports.as_mut() else { return Ok(()) };
         match *m {
             // The stop tick is held back to the end: what the recording holds after it (the
@@ -197,8 +191,8 @@ impl ReplayBus {
     fn close(&mut self) {
         self.ports = None;
         let removal = self.run.remove_leftovers();
-        for s in removal.skipped {
-            tracing::warn!(%s, "replay cleanup left alone");
+        for skipped in removal.skipped {
+            tracing::warn!(%skipped, "replay cleanup left alone");
         }
     }
 }
